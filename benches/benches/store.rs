@@ -12,10 +12,9 @@ use std::time::{Duration, SystemTime};
 use brickvol_benches::{Meta, SliceReader, SplitMix, collect, criterion_dir, write_report};
 use brickvol_store::format::codec;
 use brickvol_store::{
-    Accessor, BrickData, BrickKey, BuildOptions, BuildSummary, NoProgress, Store, StoreOptions,
-    build,
+    Accessor, BrickKey, BuildOptions, BuildSummary, NoProgress, Store, StoreOptions, build,
 };
-use brickvol_volume::{Region, VolumeInfo, read_all};
+use brickvol_volume::{Grid, MemoryReader, Region, VolumeInfo, read_all};
 use criterion::{BatchSize, BenchmarkId, Criterion, SamplingMode, Throughput};
 
 const DIMS: [usize; 3] = [256, 256, 256];
@@ -54,6 +53,8 @@ struct Fixture {
     phantom: Input,
     sparse: Input,
     store: Store,
+    /// The phantom as u16 (HU + 1024), for the u16 view bench.
+    store_u16: Store,
     dir: tempfile::TempDir,
     meta: Vec<Meta>,
 }
@@ -73,10 +74,26 @@ impl Fixture {
             summary.seconds
         );
         let store = Store::open_with(&path, &StoreOptions::default()).expect("open");
+        let as_u16: Vec<u16> = phantom
+            .bytes
+            .chunks_exact(2)
+            .map(|b| (i16::from_le_bytes([b[0], b[1]]) as i32 + 1024).clamp(0, 65535) as u16)
+            .collect();
+        let path_u16 = dir.path().join("phantom-u16.bvol");
+        let mut reader = MemoryReader::new(Grid::new(DIMS), &as_u16);
+        build(
+            &mut reader,
+            &path_u16,
+            &BuildOptions::default(),
+            &NoProgress,
+        )
+        .expect("build u16");
+        let store_u16 = Store::open(&path_u16).expect("open u16");
         Fixture {
             phantom,
             sparse,
             store,
+            store_u16,
             dir,
             meta: Vec::new(),
         }
@@ -93,16 +110,7 @@ impl Fixture {
 
     /// Every level-0 brick key, x fastest.
     fn level0_keys(&self) -> Vec<BrickKey> {
-        let b = self.store.level(0).bricks;
-        let mut keys = Vec::new();
-        for z in 0..b[2] {
-            for y in 0..b[1] {
-                for x in 0..b[0] {
-                    keys.push(BrickKey::new(0, [x as u32, y as u32, z as u32]));
-                }
-            }
-        }
-        keys
+        self.store.layout().bricks(0).collect()
     }
 
     /// Decodes every level-0 brick into the cache.
@@ -167,12 +175,9 @@ fn bench_codec(c: &mut Criterion, fx: &mut Fixture) {
     let key = BrickKey::new(0, [1, 1, 1]);
     assert!(!fx.store.record(key).expect("record").is_uniform());
     let brick = fx.store.decode(key).expect("decode");
-    let BrickData::Voxels(buf) = &brick.data else {
-        panic!("brick {key:?} is uniform");
-    };
-    let raw: &[u8] = buf.bytes();
+    let raw: &[u8] = brick.payload_bytes().expect("a brick with voxels");
     let size = 2;
-    let label = format!("{e}x{e}x{e}-i16", e = brick.edge);
+    let label = format!("{e}x{e}x{e}-i16", e = brick.place().edge);
     let mut g = c.benchmark_group("codec");
     g.sample_size(10)
         .warm_up_time(Duration::from_millis(500))
@@ -294,7 +299,7 @@ fn bench_decode(c: &mut Criterion, fx: &mut Fixture) {
 
 fn bench_sample(c: &mut Criterion, fx: &mut Fixture) {
     fx.warm();
-    let dims = fx.store.level(0).dims;
+    let dims = fx.store.level(0).expect("level 0").dims;
     let n = 4096;
     let mut rng = SplitMix(11);
     let random: Vec<[f64; 3]> = (0..n)
@@ -325,7 +330,7 @@ fn bench_sample(c: &mut Criterion, fx: &mut Fixture) {
     let store = &fx.store;
     for (name, points) in [("trilinear/random", &random), ("trilinear/rays", &rays)] {
         g.bench_function(BenchmarkId::new(name, SIZE), |b| {
-            let mut acc = Accessor::new(store, 0).expect("accessor");
+            let mut acc = Accessor::<i16>::new(store, 0).expect("accessor");
             b.iter(|| {
                 let mut sum = 0.0;
                 for &p in points {
@@ -336,7 +341,7 @@ fn bench_sample(c: &mut Criterion, fx: &mut Fixture) {
         });
     }
     g.bench_function(BenchmarkId::new("gradient/random", SIZE), |b| {
-        let mut acc = Accessor::new(store, 0).expect("accessor");
+        let mut acc = Accessor::<i16>::new(store, 0).expect("accessor");
         b.iter(|| {
             let mut sum = 0.0;
             for &p in &random {
@@ -369,6 +374,56 @@ fn bench_sample(c: &mut Criterion, fx: &mut Fixture) {
             unit,
             "exact (equals the unbricked level)",
             note.into(),
+        );
+    }
+}
+
+/// `BrickView::sample` along rays inside one brick's payload: the ray caster's inner loop, for
+/// i16 and u16 (converted to f32).
+fn bench_view(c: &mut Criterion, fx: &mut Fixture) {
+    let key = BrickKey::new(0, [1, 1, 1]);
+    let n = 4096;
+    let mut rng = SplitMix(13);
+    let edge = fx.store.layout().payload_edge() as f64;
+    // 16 rays at 0.5-voxel steps, each clipped to the payload [0, edge − 1]³ (local coordinates).
+    let mut rays: Vec<[f32; 3]> = Vec::with_capacity(n);
+    while rays.len() < n {
+        let o: [f64; 3] = std::array::from_fn(|_| rng.unit() * (edge - 1.0));
+        let d: [f64; 3] = std::array::from_fn(|_| rng.unit() - 0.5);
+        let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt().max(1e-9);
+        for s in 0..256 {
+            let p: [f64; 3] = std::array::from_fn(|a| o[a] + d[a] * 0.5 * s as f64 / len);
+            if rays.len() == n || p.iter().any(|&v| !(0.0..=edge - 1.0).contains(&v)) {
+                break;
+            }
+            rays.push(p.map(|v| v as f32));
+        }
+    }
+    let mut g = c.benchmark_group("sample");
+    g.sample_size(10)
+        .warm_up_time(Duration::from_millis(500))
+        .measurement_time(Duration::from_secs(2))
+        .throughput(Throughput::Elements(n as u64));
+    let b16 = fx.store.brick(key).expect("brick");
+    let bu16 = fx.store_u16.brick(key).expect("brick");
+    assert!(b16.uniform_value().is_none() && bu16.uniform_value().is_none());
+    let v16 = b16.view::<i16>().expect("i16 view");
+    let vu16 = bu16.view::<u16>().expect("u16 view");
+    g.bench_function(BenchmarkId::new("view/rays-in-brick/i16", SIZE), |b| {
+        b.iter(|| rays.iter().map(|&p| v16.sample(black_box(p))).sum::<f32>())
+    });
+    g.bench_function(BenchmarkId::new("view/rays-in-brick/u16", SIZE), |b| {
+        b.iter(|| rays.iter().map(|&p| vu16.sample(black_box(p))).sum::<f32>())
+    });
+    g.finish();
+    for t in ["i16", "u16"] {
+        fx.note(
+            format!("sample/view/rays-in-brick/{t}/{SIZE}"),
+            "samples",
+            "exact (equals the unbricked level)",
+            format!(
+                "BrickView::sample, 16 rays at 0.5-voxel steps inside brick (1,1,1), {t} → f32"
+            ),
         );
     }
 }
@@ -423,6 +478,7 @@ fn main() {
     bench_codec(&mut c, &mut fx);
     bench_decode(&mut c, &mut fx);
     bench_sample(&mut c, &mut fx);
+    bench_view(&mut c, &mut fx);
     bench_region(&mut c, &mut fx);
     c.final_summary();
 

@@ -1,129 +1,162 @@
 //! `Accessor`: a per-thread cursor for sampling one level across bricks, remembering its last brick
 //! (the OpenVDB ValueAccessor idea), so runs of samples inside a brick take no lock.
 
+use std::marker::PhantomData;
 use std::sync::Arc;
 
-use crate::error::Result;
-use crate::store::{Brick, BrickKey, Store};
+use brickvol_volume::Scalar;
 
-/// Samples level `level` of a store in that level's voxel coordinates (voxel centres at integers,
-/// clamped to `[0, dims − 1]` on every axis, i.e. edge values extend outward).
+use crate::brick::{Brick, trilinear};
+use crate::error::{Result, StoreError};
+use crate::layout::BrickKey;
+use crate::store::Store;
+
+/// Samples level `level` of a store of voxel type `T` in that level's voxel coordinates (voxel
+/// centres at integers), clamped to `[0, dims − 1]` on every axis: edge values extend outward.
 ///
-/// Results equal those computed on the unbricked level exactly: every voxel comes from a payload
-/// that holds it (the apron or, failing that, the neighbouring brick).
-pub struct Accessor<'s> {
+/// Results equal those computed on the unbricked level bit for bit: positions are clamped in level
+/// coordinates, the corners are `floor(p)` and `floor(p) + 1` (the same voxel at the last one), the
+/// weights `p − floor(p)` in f32, and the interpolation is [`crate::lerp`] along x, then y, then z.
+/// Every corner comes from a payload that holds it: the current brick's, or for a cell that
+/// straddles two bricks without an apron, each corner's own brick.
+pub struct Accessor<'s, T> {
     store: &'s Store,
     level: u32,
     dims: [usize; 3],
+    top: [f64; 3],
     brick: usize,
-    apron: usize,
     edge: usize,
-    last: Option<Arc<Brick>>,
+    /// The last brick used, with the level-coordinate box `[lo, hi]` of its payload voxels.
+    cur: Option<Arc<Brick>>,
+    lo: [i64; 3],
+    hi: [i64; 3],
+    _t: PhantomData<T>,
 }
 
-impl<'s> Accessor<'s> {
+impl<'s, T: Scalar> Accessor<'s, T> {
+    /// An accessor of `level`; fails when the level does not exist or `T` is not the store's type.
     pub fn new(store: &'s Store, level: usize) -> Result<Self> {
-        if level >= store.level_count() {
-            return Err(crate::StoreError::Invalid(format!(
-                "level {level} does not exist; this store has levels 0..={}",
-                store.level_count() - 1
-            )));
+        if T::TYPE != store.scalar() {
+            return Err(StoreError::WrongType {
+                store: store.scalar(),
+                requested: T::TYPE,
+            });
         }
+        let dims = store.level(level)?.dims;
+        let layout = store.layout();
         Ok(Accessor {
             store,
             level: level as u32,
-            dims: store.level(level).dims,
-            brick: store.brick_size(),
-            apron: store.apron(),
-            edge: store.manifest().payload_edge(),
-            last: None,
+            dims,
+            top: dims.map(|d| (d - 1) as f64),
+            brick: layout.brick(),
+            edge: layout.payload_edge(),
+            cur: None,
+            lo: [0; 3],
+            hi: [-1; 3],
+            _t: PhantomData,
         })
     }
 
+    /// Voxels of the level along x, y, z.
     pub fn dims(&self) -> [usize; 3] {
         self.dims
     }
 
-    fn brick_at(&mut self, c: [usize; 3]) -> Result<Arc<Brick>> {
-        let key = BrickKey::new(self.level, [c[0] as u32, c[1] as u32, c[2] as u32]);
-        if let Some(b) = &self.last
-            && b.key == key
-        {
-            return Ok(b.clone());
-        }
+    /// Makes the brick whose core holds level voxel `v` (inside the level) current.
+    #[cold]
+    fn load(&mut self, v: [i64; 3]) -> Result<()> {
+        let key = BrickKey::new(self.level, v.map(|x| (x as usize / self.brick) as u32));
         let b = self.store.brick(key)?;
-        self.last = Some(b.clone());
-        Ok(b)
+        let o = b.place().origin;
+        self.lo = o;
+        self.hi = o.map(|x| x + self.edge as i64 - 1);
+        self.cur = Some(b);
+        Ok(())
+    }
+
+    #[inline]
+    fn holds(&self, v: [i64; 3]) -> bool {
+        (0..3).all(|a| self.lo[a] <= v[a] && v[a] <= self.hi[a])
     }
 
     /// Voxel `(i, j, k)`, indices clamped into the level.
-    pub fn voxel(&mut self, ijk: [i64; 3]) -> Result<f64> {
-        let v: [usize; 3] =
-            std::array::from_fn(|a| ijk[a].clamp(0, self.dims[a] as i64 - 1) as usize);
-        let c = v.map(|x| x / self.brick);
-        let b = self.brick_at(c)?;
-        let p: [usize; 3] = std::array::from_fn(|a| v[a] - c[a] * self.brick + self.apron);
-        Ok(b.value(p[0], p[1], p[2]))
+    pub fn voxel(&mut self, ijk: [i64; 3]) -> Result<T> {
+        let v: [i64; 3] = std::array::from_fn(|a| ijk[a].clamp(0, self.dims[a] as i64 - 1));
+        if !self.holds(v) {
+            self.load(v)?;
+        }
+        let view = self.view();
+        let l: [usize; 3] = std::array::from_fn(|a| (v[a] - self.lo[a]) as usize);
+        Ok(view.voxel(l))
+    }
+
+    #[inline]
+    fn view(&self) -> crate::BrickView<'_, T> {
+        self.cur
+            .as_ref()
+            .expect("a brick is current")
+            .view::<T>()
+            .expect("type checked at construction")
     }
 
     /// Trilinear sample at `p` (level voxel coordinates).
-    pub fn sample(&mut self, p: [f64; 3]) -> Result<f64> {
-        let mut i0 = [0usize; 3];
-        let mut i1 = [0usize; 3];
-        let mut t = [0f64; 3];
+    #[inline]
+    pub fn sample(&mut self, p: [f64; 3]) -> Result<f32> {
+        let mut i0 = [0i64; 3];
+        let mut i1 = [0i64; 3];
+        let mut t = [0f32; 3];
         for a in 0..3 {
-            let c = if p[a].is_nan() {
-                0.0
-            } else {
-                p[a].clamp(0.0, (self.dims[a] - 1) as f64)
-            };
-            let f = c.floor();
-            i0[a] = f as usize;
-            i1[a] = (i0[a] + 1).min(self.dims[a] - 1);
-            t[a] = c - f;
+            // max/min (not clamp) so that NaN becomes 0.
+            let c = p[a].max(0.0).min(self.top[a]);
+            let f = c as i64;
+            i0[a] = f;
+            i1[a] = if (f as f64) < self.top[a] { f + 1 } else { f };
+            t[a] = (c - f as f64) as f32;
         }
-        let c = i0.map(|x| x / self.brick);
-        // All 8 corners lie in brick c's payload when the far corner is inside its apron.
-        let fits = (0..3).all(|a| i1[a] + self.apron < c[a] * self.brick + self.edge);
-        let corner = |x: [usize; 3]| -> [i64; 3] { x.map(|v| v as i64) };
-        let mut vals = [0f64; 8];
-        if fits {
-            let b = self.brick_at(c)?;
-            let o: [usize; 3] = std::array::from_fn(|a| c[a] * self.brick);
-            for (n, v) in vals.iter_mut().enumerate() {
-                let x = if n & 1 == 0 { i0[0] } else { i1[0] };
-                let y = if n & 2 == 0 { i0[1] } else { i1[1] };
-                let z = if n & 4 == 0 { i0[2] } else { i1[2] };
-                *v = b.value(
-                    x - o[0] + self.apron,
-                    y - o[1] + self.apron,
-                    z - o[2] + self.apron,
-                );
-            }
-        } else {
-            for (n, v) in vals.iter_mut().enumerate() {
-                let x = if n & 1 == 0 { i0[0] } else { i1[0] };
-                let y = if n & 2 == 0 { i0[1] } else { i1[1] };
-                let z = if n & 4 == 0 { i0[2] } else { i1[2] };
-                *v = self.voxel(corner([x, y, z]))?;
+        if !(self.holds(i0) && self.holds(i1)) {
+            self.load(i0)?;
+            if !self.holds(i1) {
+                return self.sample_corners(i0, i1, t);
             }
         }
-        let lerp = |a: f64, b: f64, t: f64| if t == 0.0 { a } else { a + (b - a) * t };
-        let x00 = lerp(vals[0], vals[1], t[0]);
-        let x10 = lerp(vals[2], vals[3], t[0]);
-        let x01 = lerp(vals[4], vals[5], t[0]);
-        let x11 = lerp(vals[6], vals[7], t[0]);
-        Ok(lerp(lerp(x00, x10, t[1]), lerp(x01, x11, t[1]), t[2]))
+        let view = self.view();
+        let Some(s) = view.voxels() else {
+            return Ok(view.uniform_value().expect("uniform").to_f32());
+        };
+        let e = self.edge;
+        let l: [usize; 3] = std::array::from_fn(|a| (i0[a] - self.lo[a]) as usize);
+        let step = [
+            (i1[0] - i0[0]) as usize,
+            (i1[1] - i0[1]) as usize * e,
+            (i1[2] - i0[2]) as usize * e * e,
+        ];
+        Ok(trilinear(s, (l[2] * e + l[1]) * e + l[0], step, t))
+    }
+
+    /// A cell whose corners lie in different payloads (apron 0): each corner from its own brick.
+    #[cold]
+    fn sample_corners(&mut self, i0: [i64; 3], i1: [i64; 3], t: [f32; 3]) -> Result<f32> {
+        let mut v = [0f32; 8];
+        for (n, out) in v.iter_mut().enumerate() {
+            let c = std::array::from_fn(|a| if n >> a & 1 == 0 { i0[a] } else { i1[a] });
+            *out = self.voxel(c)?.to_f32();
+        }
+        let lerp = crate::brick::lerp;
+        let c00 = lerp(v[0], v[1], t[0]);
+        let c10 = lerp(v[2], v[3], t[0]);
+        let c01 = lerp(v[4], v[5], t[0]);
+        let c11 = lerp(v[6], v[7], t[0]);
+        Ok(lerp(lerp(c00, c10, t[1]), lerp(c01, c11, t[1]), t[2]))
     }
 
     /// Central-difference gradient of the trilinear field at `p`, per voxel of this level:
     /// `(s(p + e_a) − s(p − e_a)) / 2` with the clamped sampling of [`Accessor::sample`]. Divide by
-    /// spacing · 2^level for world units.
-    pub fn gradient(&mut self, p: [f64; 3]) -> Result<[f64; 3]> {
-        let mut g = [0f64; 3];
+    /// the level's spacing ([`crate::Layout::level_grid`]) for world units.
+    pub fn gradient(&mut self, p: [f64; 3]) -> Result<[f32; 3]> {
+        let mut g = [0f32; 3];
         for (a, ga) in g.iter_mut().enumerate() {
-            let mut lo = p;
-            let mut hi = p;
+            let (mut lo, mut hi) = (p, p);
             lo[a] -= 1.0;
             hi[a] += 1.0;
             *ga = (self.sample(hi)? - self.sample(lo)?) * 0.5;

@@ -14,12 +14,15 @@ impl AlignedBuf {
         }
     }
 
-    pub fn len(&self) -> usize {
-        self.len
+    /// Sets the length to `len` bytes, keeping the allocation when it is large enough (new bytes
+    /// are zero).
+    pub fn resize(&mut self, len: usize) {
+        self.words.resize(len.div_ceil(8), 0);
+        self.len = len;
     }
 
-    pub fn is_empty(&self) -> bool {
-        self.len == 0
+    pub fn len(&self) -> usize {
+        self.len
     }
 
     pub fn bytes(&self) -> &[u8] {

@@ -1,33 +1,65 @@
 use std::path::PathBuf;
+use std::sync::Arc;
 
-use brickvol_volume::VolumeError;
+use brickvol_volume::{ScalarType, VolumeError};
+
+use crate::layout::BrickKey;
 
 /// Errors of building, opening and reading a store. Messages name the store, the brick or the file
 /// and say what to do.
-#[derive(Debug, thiserror::Error)]
+///
+/// Cloneable (I/O and volume errors are shared behind an `Arc`), so one failed decode can be handed
+/// to every thread that waited for it and collected by the prefetcher.
+#[derive(Clone, Debug, thiserror::Error)]
 pub enum StoreError {
+    /// Reading the input volume failed.
     #[error(transparent)]
-    Volume(#[from] VolumeError),
+    Volume(Arc<VolumeError>),
+    /// A file of the store (or of the build) could not be read or written.
     #[error("{path}: {source}")]
     Io {
+        /// The file.
         path: PathBuf,
+        /// The operating system's error.
         #[source]
-        source: std::io::Error,
+        source: Arc<std::io::Error>,
     },
     /// The store on disk is damaged or is not a store at all.
     #[error("{path}: {message}")]
-    Corrupt { path: PathBuf, message: String },
-    /// One brick's payload fails its checksum or does not decode.
-    #[error(
-        "{path}: brick level {level} ({x},{y},{z}): {message}; run `brickvol verify` and rebuild the store"
-    )]
-    BadBrick {
+    Corrupt {
+        /// The store or the file in it.
         path: PathBuf,
-        level: u32,
-        x: u32,
-        y: u32,
-        z: u32,
+        /// What is wrong.
         message: String,
+    },
+    /// One brick's payload fails its checksum or does not decode.
+    #[error("{path}: {key}: {message}; run `brickvol verify` and rebuild the store")]
+    BadBrick {
+        /// The store.
+        path: PathBuf,
+        /// The brick.
+        key: BrickKey,
+        /// What is wrong with it.
+        message: String,
+    },
+    /// A level that the store does not have.
+    #[error("level {level} does not exist; this store has levels 0..={}", levels - 1)]
+    NoSuchLevel {
+        /// The level asked for.
+        level: usize,
+        /// How many levels the store has (at least 1).
+        levels: usize,
+    },
+    /// A brick outside its level's brick grid.
+    #[error("{0} does not exist in this store")]
+    NoSuchBrick(BrickKey),
+    /// Voxels asked for as a type the store does not hold.
+    #[error("the store holds {store} voxels, not {requested}")]
+    WrongType {
+        /// The store's type.
+        store: ScalarType,
+        /// The type asked for.
+        requested: ScalarType,
     },
     /// A build option or a query that cannot be satisfied.
     #[error("{0}")]
@@ -38,13 +70,15 @@ pub enum StoreError {
 }
 
 impl StoreError {
+    /// An I/O error on `path`.
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         StoreError::Io {
             path: path.into(),
-            source,
+            source: Arc::new(source),
         }
     }
 
+    /// A damaged store or file at `path`.
     pub fn corrupt(path: impl Into<PathBuf>, message: impl Into<String>) -> Self {
         StoreError::Corrupt {
             path: path.into(),
@@ -53,4 +87,11 @@ impl StoreError {
     }
 }
 
+impl From<VolumeError> for StoreError {
+    fn from(e: VolumeError) -> Self {
+        StoreError::Volume(Arc::new(e))
+    }
+}
+
+/// `Result` with [`StoreError`].
 pub type Result<T, E = StoreError> = std::result::Result<T, E>;

@@ -1,24 +1,49 @@
 //! Store format v1: the fixed-layout index records, the JSON manifest and the brick payload codec.
 //!
+//! This module is the single owner of the byte layout: the build constructs headers, records and
+//! the manifest through it, and [`crate::Store::open`] validates them through it.
+//!
 //! A store is a directory `NAME.bvol/` with `manifest.json` (written last), `index.bin` (an
 //! [`IndexHeader`] then one [`BrickRecord`] per brick, coarsest level first, Morton order inside a
-//! level) and `data.bin` (a 16-byte header then LZ4 payloads). Every multi-byte field is
-//! little-endian. The major version changes exactly when the layout does.
+//! level) and `data.bin` (a 16-byte header — magic, major, minor — then the payloads). Every
+//! multi-byte field is little-endian. The major version changes exactly when the layout does; a
+//! minor version adds optional side tables that older readers ignore.
+//!
+//! A payload is the brick's core plus apron, `(B + 2A)³` voxels of the store's type, x fastest,
+//! optionally byte-shuffled ([`flags::SHUFFLED`]), then LZ4-compressed (lz4_flex block format) or
+//! stored as is ([`flags::STORED`]); its xxh3-64 is in the record.
+
+use std::mem::offset_of;
 
 use bytemuck::{Pod, Zeroable};
 use serde::{Deserialize, Serialize};
 
 use brickvol_volume::{Grid, ScalarType};
 
+use crate::layout::{Layout, morton3};
+
+/// The major version: changes exactly when the byte layout does.
 pub const FORMAT_MAJOR: u32 = 1;
+/// The minor version this code writes.
 pub const FORMAT_MINOR: u32 = 0;
+/// The first 8 bytes of `index.bin`.
 pub const INDEX_MAGIC: [u8; 8] = *b"BVOLIDX\0";
+/// The first 8 bytes of `data.bin`.
 pub const DATA_MAGIC: [u8; 8] = *b"BVOLDAT\0";
 /// Bytes before the first payload in `data.bin`: magic, major, minor.
 pub const DATA_HEADER_BYTES: u64 = 16;
+/// The manifest's file name.
 pub const MANIFEST_FILE: &str = "manifest.json";
+/// The index's file name.
 pub const INDEX_FILE: &str = "index.bin";
+/// The payload file's name.
 pub const DATA_FILE: &str = "data.bin";
+/// The one codec of format v1.
+pub const CODEC_LZ4: &str = "lz4";
+/// Bytes of an [`IndexHeader`].
+pub const INDEX_HEADER_BYTES: usize = 64;
+/// Bytes of a [`BrickRecord`].
+pub const RECORD_BYTES: usize = 64;
 
 /// The first 64 bytes of `index.bin`.
 #[repr(C)]
@@ -41,7 +66,17 @@ pub struct IndexHeader {
     /// 40: reserved, zero.
     pub reserved: [u64; 3],
 }
-const _: () = assert!(std::mem::size_of::<IndexHeader>() == 64);
+const _: () = {
+    assert!(std::mem::size_of::<IndexHeader>() == INDEX_HEADER_BYTES);
+    assert!(offset_of!(IndexHeader, magic) == 0);
+    assert!(offset_of!(IndexHeader, major) == 8);
+    assert!(offset_of!(IndexHeader, minor) == 12);
+    assert!(offset_of!(IndexHeader, record_size) == 16);
+    assert!(offset_of!(IndexHeader, levels) == 20);
+    assert!(offset_of!(IndexHeader, records) == 24);
+    assert!(offset_of!(IndexHeader, records_xxh3) == 32);
+    assert!(offset_of!(IndexHeader, reserved) == 40);
+};
 
 /// Flags of a [`BrickRecord`].
 pub mod flags {
@@ -58,6 +93,7 @@ pub mod flags {
     pub const SHUFFLED: u32 = 16;
     /// The payload is stored uncompressed because LZ4 did not make it smaller.
     pub const STORED: u32 = 32;
+    /// Every flag format v1 defines; a record with others is refused.
     pub const KNOWN: u32 = UNIFORM | ALL_NAN | HAS_NAN | HAS_INF | SHUFFLED | STORED;
 }
 
@@ -67,7 +103,7 @@ pub mod flags {
 /// payload (core plus apron), so culling by [min, max] at any level is conservative for every sample
 /// and marching-cubes cell the payload can serve. `error_max` bounds |T_l(p) − T_0(p)| for every
 /// point p of the payload region, where T_l is the trilinear interpolant of this level and T_0 that
-/// of level 0 (see `build.rs` for the proof sketch). f32 holds every u8/u16/i16 value exactly; bounds
+/// of level 0 (proof sketch in `build/mod.rs`). f32 holds every u8/u16/i16 value exactly; bounds
 /// are rounded up when they are converted to f32.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
@@ -86,7 +122,9 @@ pub struct BrickRecord {
     pub max: f32,
     /// 32: guaranteed upper bound of the absolute trilinear reconstruction error against level 0.
     pub error_max: f32,
-    /// 36: RMS of (level-0 voxel − the level-l voxel it was averaged into) over the footprint.
+    /// 36: root mean square of (level-0 voxel − the level-l voxel it was averaged into) over the
+    /// footprint: a nearest-voxel RMS, not the trilinear one (measured 1.1–1.6× the RMS of
+    /// |T_l − T_0| on CT data), 0 at level 0.
     pub error_rms: f32,
     /// 40: brick coordinates in this level's brick grid.
     pub coord: [u32; 3],
@@ -97,42 +135,97 @@ pub struct BrickRecord {
     /// 60: reserved, zero.
     pub reserved: u32,
 }
-const _: () = assert!(std::mem::size_of::<BrickRecord>() == 64);
+const _: () = {
+    assert!(std::mem::size_of::<BrickRecord>() == RECORD_BYTES);
+    assert!(offset_of!(BrickRecord, offset) == 0);
+    assert!(offset_of!(BrickRecord, checksum) == 8);
+    assert!(offset_of!(BrickRecord, length) == 16);
+    assert!(offset_of!(BrickRecord, flags) == 20);
+    assert!(offset_of!(BrickRecord, min) == 24);
+    assert!(offset_of!(BrickRecord, max) == 28);
+    assert!(offset_of!(BrickRecord, error_max) == 32);
+    assert!(offset_of!(BrickRecord, error_rms) == 36);
+    assert!(offset_of!(BrickRecord, coord) == 40);
+    assert!(offset_of!(BrickRecord, level) == 52);
+    assert!(offset_of!(BrickRecord, uniform_value) == 56);
+    assert!(offset_of!(BrickRecord, reserved) == 60);
+};
 
 impl BrickRecord {
+    /// A record of `level`, `coord` with every other field zero.
+    pub fn empty(level: u32, coord: [u32; 3]) -> BrickRecord {
+        BrickRecord {
+            level,
+            coord,
+            ..Zeroable::zeroed()
+        }
+    }
+
+    /// No payload stored: every voxel is `uniform_value`.
     pub fn is_uniform(&self) -> bool {
         self.flags & flags::UNIFORM != 0
     }
-}
 
-/// Interleaves the low 21 bits of x, y, z (x in bit 0).
-pub fn morton3(c: [u32; 3]) -> u64 {
-    fn spread(v: u32) -> u64 {
-        let mut x = (v as u64) & 0x1f_ffff;
-        x = (x | x << 32) & 0x1f00000000ffff;
-        x = (x | x << 16) & 0x1f0000ff0000ff;
-        x = (x | x << 8) & 0x100f00f00f00f00f;
-        x = (x | x << 4) & 0x10c30c30c30c30c3;
-        x = (x | x << 2) & 0x1249249249249249;
-        x
+    /// Every footprint voxel is NaN.
+    pub fn is_all_nan(&self) -> bool {
+        self.flags & flags::ALL_NAN != 0
     }
-    spread(c[0]) | spread(c[1]) << 1 | spread(c[2]) << 2
+
+    /// Some footprint voxel is NaN (or all are).
+    pub fn has_nan(&self) -> bool {
+        self.flags & (flags::HAS_NAN | flags::ALL_NAN) != 0
+    }
+
+    /// Some footprint voxel is ±Inf.
+    pub fn has_inf(&self) -> bool {
+        self.flags & flags::HAS_INF != 0
+    }
+
+    /// Whether some footprint voxel may equal `v`: `min ≤ v ≤ max`; a NaN `v` is in a brick that
+    /// holds NaN voxels. Conservative at every level (min/max come from level 0).
+    pub fn may_contain(&self, v: f32) -> bool {
+        if v.is_nan() {
+            return self.has_nan();
+        }
+        !self.is_all_nan() && self.min <= v && v <= self.max
+    }
+
+    /// Whether the footprint's value range meets `[lo, hi]` (NaN voxels are in no range; an empty
+    /// or NaN interval meets nothing).
+    pub fn overlaps(&self, lo: f32, hi: f32) -> bool {
+        !self.is_all_nan() && lo <= hi && self.min <= hi && lo <= self.max
+    }
+
+    /// Whether an isosurface at `iso` may cross the brick under the rule inside = value ≥ iso:
+    /// some footprint value is below `iso` and some at or above (`min < iso ≤ max`). NaN voxels
+    /// are neither; a NaN `iso` crosses nothing.
+    pub fn may_cross(&self, iso: f32) -> bool {
+        !self.is_all_nan() && self.min < iso && iso <= self.max
+    }
+
+    /// The brick's key.
+    pub fn key(&self) -> crate::BrickKey {
+        crate::BrickKey::new(self.level, self.coord)
+    }
 }
 
 /// Downsampling filter from one level to the next.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum Filter {
-    /// Box-filter mean of the 2×2×2 children (rounded to nearest for integer types).
+    /// Box-filter mean of the existing 2×2×2 children, NaN children left out (all NaN gives NaN).
+    /// Integer types round the mean to the nearest integer, ties away from zero (a mean of 2.5
+    /// gives 3, −2.5 gives −3).
     #[default]
     Mean,
-    /// Maximum of the children (for MIP: a coarse MIP never underestimates).
+    /// Maximum of the children (for MIP: a coarse MIP never underestimates), NaN left out.
     Max,
 }
 
 /// One level of the octree as the manifest records it.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LevelInfo {
+    /// The level, 0 = finest.
     pub level: u32,
     /// Voxels along x, y, z: `ceil(dims_{l-1} / 2)`.
     pub dims: [usize; 3],
@@ -140,8 +233,11 @@ pub struct LevelInfo {
     pub bricks: [usize; 3],
     /// Index of this level's first record in `index.bin`.
     pub first_record: u64,
+    /// Number of records (bricks) of the level.
     pub records: u64,
+    /// Bricks without payload (every voxel equal).
     pub uniform_bricks: u64,
+    /// Stored payload bytes of the level.
     pub payload_bytes: u64,
     /// Largest finite per-brick error bound of the level (0 at level 0).
     pub error_max: f64,
@@ -152,16 +248,21 @@ pub struct LevelInfo {
 /// Counts of level-0 values in 256 equal bins over `[min, max]`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Histogram {
+    /// Lower edge of bin 0.
     pub min: f64,
+    /// Upper edge of the last bin.
     pub max: f64,
+    /// Voxels per bin (NaN and ±Inf voxels are not counted).
     pub counts: Vec<u64>,
     /// Exact for integer types; for f32 binned through 65536 order-preserving buckets first, so a
     /// count may sit one bin off near bucket edges.
     pub exact: bool,
 }
 
+/// Size and checksum of a store file.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FileInfo {
+    /// Length in bytes.
     pub bytes: u64,
     /// xxh3-64, lower-case hex.
     pub xxh3: String,
@@ -173,29 +274,48 @@ pub struct FileInfo {
 pub struct Manifest {
     /// Always "brickvol".
     pub format: String,
+    /// [`FORMAT_MAJOR`] of the writer.
     pub format_major: u32,
+    /// [`FORMAT_MINOR`] of the writer.
     pub format_minor: u32,
+    /// Version of the tool that built the store.
     pub tool_version: String,
+    /// Voxels of level 0 along x, y, z.
     pub dims: [usize; 3],
+    /// Voxel spacing of level 0 (world units).
     pub spacing: [f64; 3],
+    /// World position of voxel (0, 0, 0).
     pub origin: [f64; 3],
+    /// The stored voxel type.
     #[serde(rename = "type")]
     pub scalar: ScalarType,
     /// The type the input held, when it was converted (e.g. "u32" read as f32).
     pub source_type: String,
+    /// The input the store was built from.
     pub source: String,
-    /// [min, max] of the finite level-0 values (null for all-NaN data).
+    /// [min, max] of the finite level-0 values (null when no voxel is finite).
     pub value_range: Option<[f64; 2]>,
+    /// Level-0 voxels that are NaN.
     pub nan_voxels: u64,
+    /// Level-0 voxels that are ±Inf.
     pub inf_voxels: u64,
+    /// Brick edge `B`.
     pub brick: usize,
+    /// Apron `A`.
     pub apron: usize,
+    /// The downsampling filter of the coarse levels.
     pub filter: Filter,
+    /// The payload codec ([`CODEC_LZ4`]).
     pub codec: String,
+    /// Whether multi-byte payloads were byte-shuffled before LZ4.
     pub shuffle: bool,
+    /// The levels, finest first.
     pub levels: Vec<LevelInfo>,
+    /// Histogram of level 0.
     pub histogram: Histogram,
+    /// `index.bin`.
     pub index: FileInfo,
+    /// `data.bin`.
     pub data: FileInfo,
     /// xxh3-64 of this manifest serialized with this field empty, so a flipped byte anywhere in
     /// the manifest is caught at open.
@@ -203,6 +323,7 @@ pub struct Manifest {
 }
 
 impl Manifest {
+    /// The level-0 grid.
     pub fn grid(&self) -> Grid {
         Grid {
             dims: self.dims,
@@ -224,42 +345,252 @@ impl Manifest {
     /// Serializes with the self-checksum filled in.
     pub fn to_json_sealed(&self) -> String {
         let mut m = self.clone();
-        m.manifest_xxh3 = String::new();
-        let body = serde_json::to_string_pretty(&m).expect("manifest serializes");
-        m.manifest_xxh3 = hex64(xxhash_rust::xxh3::xxh3_64(body.as_bytes()));
+        m.manifest_xxh3 = hex64(xxhash_rust::xxh3::xxh3_64(m.unsealed_json().as_bytes()));
         serde_json::to_string_pretty(&m).expect("manifest serializes")
     }
 
     /// Recomputes the self-checksum; true when it matches.
     pub fn seal_matches(&self) -> bool {
+        hex64(xxhash_rust::xxh3::xxh3_64(self.unsealed_json().as_bytes())) == self.manifest_xxh3
+    }
+
+    fn unsealed_json(&self) -> String {
         let mut m = self.clone();
         m.manifest_xxh3 = String::new();
-        let body = serde_json::to_string_pretty(&m).expect("manifest serializes");
-        hex64(xxhash_rust::xxh3::xxh3_64(body.as_bytes())) == self.manifest_xxh3
+        serde_json::to_string_pretty(&m).expect("manifest serializes")
+    }
+
+    /// Parses and validates a manifest: format name, major version, self-checksum, grid, brick
+    /// layout, codec and level table. Returns the manifest and its [`Layout`]; the error says what
+    /// is wrong.
+    pub fn parse(text: &str) -> Result<(Manifest, Layout), String> {
+        let m: Manifest = serde_json::from_str(text)
+            .map_err(|e| format!("{MANIFEST_FILE} is not a valid manifest: {e}"))?;
+        if m.format != "brickvol" {
+            return Err(format!(
+                "{MANIFEST_FILE} names format '{}', not 'brickvol'",
+                m.format
+            ));
+        }
+        if m.format_major != FORMAT_MAJOR {
+            return Err(format!(
+                "store format {}.{} is not readable by this version (format {FORMAT_MAJOR}); rebuild the store",
+                m.format_major, m.format_minor
+            ));
+        }
+        if !m.seal_matches() {
+            return Err(format!(
+                "{MANIFEST_FILE} fails its checksum: it was modified or damaged"
+            ));
+        }
+        m.grid()
+            .validate(MANIFEST_FILE)
+            .map_err(|e| e.to_string())?;
+        check_brick_layout(m.brick, m.apron)?;
+        if m.codec != CODEC_LZ4 {
+            return Err(format!(
+                "{MANIFEST_FILE} names codec '{}'; format {FORMAT_MAJOR} stores '{CODEC_LZ4}'",
+                m.codec
+            ));
+        }
+        let layout = Layout::new(m.grid(), m.brick, m.apron, Some(m.levels.len().max(1)));
+        if layout.level_count() != m.levels.len() {
+            return Err(format!(
+                "manifest lists {} levels; the dims give {}",
+                m.levels.len(),
+                layout.level_count()
+            ));
+        }
+        // Records are grouped by level, coarsest first.
+        let mut first = 0u64;
+        for (l, shape) in layout.levels().iter().enumerate().rev() {
+            let info = &m.levels[l];
+            let n = shape.brick_count() as u64;
+            if info.level as usize != l
+                || info.dims != shape.dims
+                || info.bricks != shape.bricks
+                || info.first_record != first
+                || info.records != n
+            {
+                return Err(format!(
+                    "level {l} in the manifest does not match its dims: {:?} voxels in {:?} bricks \
+                     from record {}, expected {:?} in {:?} from record {first}",
+                    info.dims, info.bricks, info.first_record, shape.dims, shape.bricks
+                ));
+            }
+            first += n;
+        }
+        Ok((m, layout))
     }
 }
 
+/// Checks a brick edge and apron: the edge a power of two from 4 to 256, the apron at most half of
+/// it.
+pub fn check_brick_layout(brick: usize, apron: usize) -> Result<(), String> {
+    if !(4..=256).contains(&brick) || !brick.is_power_of_two() {
+        return Err(format!(
+            "brick edge {brick}: must be a power of two from 4 to 256 (64 is a good default)"
+        ));
+    }
+    if apron > brick / 2 {
+        return Err(format!(
+            "apron {apron}: must be at most half the brick edge ({})",
+            brick / 2
+        ));
+    }
+    Ok(())
+}
+
+/// Lower-case hex of a 64-bit checksum, as the manifest writes it.
 pub fn hex64(v: u64) -> String {
     format!("{v:016x}")
 }
 
-/// Level dims and brick grids down to the first level that fits one brick (or `max_levels`).
-pub fn level_shapes(
-    dims: [usize; 3],
-    brick: usize,
-    max_levels: Option<usize>,
-) -> Vec<([usize; 3], [usize; 3])> {
-    let mut out = Vec::new();
-    let mut d = dims;
-    loop {
-        let b = d.map(|v| v.div_ceil(brick));
-        out.push((d, b));
-        if b == [1, 1, 1] || max_levels.is_some_and(|m| out.len() >= m) {
-            break;
-        }
-        d = d.map(|v| v.div_ceil(2));
-    }
+/// The 16 bytes `data.bin` starts with.
+pub fn data_header() -> [u8; DATA_HEADER_BYTES as usize] {
+    let mut h = [0u8; DATA_HEADER_BYTES as usize];
+    h[..8].copy_from_slice(&DATA_MAGIC);
+    h[8..12].copy_from_slice(&FORMAT_MAJOR.to_le_bytes());
+    h[12..16].copy_from_slice(&FORMAT_MINOR.to_le_bytes());
+    h
+}
+
+/// The bytes of `index.bin` for `records` in any order: sorted coarsest level first, Morton order
+/// inside a level, behind their header.
+pub fn index_bytes(levels: usize, mut records: Vec<BrickRecord>) -> Vec<u8> {
+    records.sort_by_key(|r| (std::cmp::Reverse(r.level), morton3(r.coord)));
+    let record_bytes: &[u8] = bytemuck::cast_slice(&records);
+    let header = IndexHeader {
+        magic: INDEX_MAGIC,
+        major: FORMAT_MAJOR,
+        minor: FORMAT_MINOR,
+        record_size: RECORD_BYTES as u32,
+        levels: levels as u32,
+        records: records.len() as u64,
+        records_xxh3: xxhash_rust::xxh3::xxh3_64(record_bytes),
+        reserved: [0; 3],
+    };
+    let mut out = Vec::with_capacity(INDEX_HEADER_BYTES + record_bytes.len());
+    out.extend_from_slice(bytemuck::bytes_of(&header));
+    out.extend_from_slice(record_bytes);
     out
+}
+
+/// Validates `index.bin` against its manifest and layout and the length of `data.bin`: size,
+/// checksums, header, and every record (level, coordinate, flags, payload inside `data.bin`, no
+/// brick twice). Returns, per level, the record index of every brick in dense order (x fastest).
+pub fn check_index(
+    index: &[u8],
+    manifest: &Manifest,
+    layout: &Layout,
+    data_len: u64,
+) -> Result<Vec<Vec<u32>>, String> {
+    if index.len() as u64 != manifest.index.bytes {
+        return Err(format!(
+            "{INDEX_FILE} has {} bytes, the manifest says {}: truncated or replaced",
+            index.len(),
+            manifest.index.bytes
+        ));
+    }
+    if hex64(xxhash_rust::xxh3::xxh3_64(index)) != manifest.index.xxh3 {
+        return Err(format!(
+            "{INDEX_FILE} fails its checksum: the index is damaged; rebuild the store"
+        ));
+    }
+    if index.len() < INDEX_HEADER_BYTES {
+        return Err(format!("{INDEX_FILE} is shorter than its header"));
+    }
+    let header: IndexHeader = bytemuck::pod_read_unaligned(&index[..INDEX_HEADER_BYTES]);
+    if header.magic != INDEX_MAGIC || header.major != FORMAT_MAJOR {
+        return Err(format!("{INDEX_FILE} has a wrong magic or version"));
+    }
+    if header.record_size as usize != RECORD_BYTES {
+        return Err(format!(
+            "{INDEX_FILE} records are {} bytes, expected {RECORD_BYTES}",
+            header.record_size
+        ));
+    }
+    let expected: u64 = layout.levels().iter().map(|s| s.brick_count() as u64).sum();
+    if header.records != expected
+        || header.levels as usize != layout.level_count()
+        || index.len() as u64 != INDEX_HEADER_BYTES as u64 + expected * RECORD_BYTES as u64
+    {
+        return Err(format!(
+            "{INDEX_FILE} holds {} records of {} levels; the dims give {expected} of {}",
+            header.records,
+            header.levels,
+            layout.level_count()
+        ));
+    }
+    let body = &index[INDEX_HEADER_BYTES..];
+    if xxhash_rust::xxh3::xxh3_64(body) != header.records_xxh3 {
+        return Err(format!("{INDEX_FILE} records fail the header's checksum"));
+    }
+    let records: &[BrickRecord] = bytemuck::try_cast_slice(body)
+        .map_err(|e| format!("{INDEX_FILE} records are misaligned: {e}"))?;
+    let mut tables = Vec::with_capacity(layout.level_count());
+    for (l, shape) in layout.levels().iter().enumerate() {
+        let info = &manifest.levels[l];
+        let mut table = vec![u32::MAX; shape.brick_count()];
+        for ri in info.first_record..info.first_record + info.records {
+            let r = &records[ri as usize];
+            let where_ = || format!("index record {ri} (level {}, brick {:?})", r.level, r.coord);
+            let slot = match shape.dense_index(r.coord) {
+                Some(i) if r.level as usize == l => i,
+                _ => return Err(format!("{} does not belong to level {l}", where_())),
+            };
+            if r.flags & !flags::KNOWN != 0 {
+                return Err(format!("{} has unknown flags {:#x}", where_(), r.flags));
+            }
+            if r.is_uniform() != (r.length == 0) {
+                return Err(format!(
+                    "{}: uniform flag and payload length disagree",
+                    where_()
+                ));
+            }
+            if !r.is_uniform() {
+                let end = r.offset.checked_add(r.length as u64);
+                if r.offset < DATA_HEADER_BYTES || end.is_none_or(|e| e > data_len) {
+                    return Err(format!(
+                        "{}: payload {}+{} lies outside {DATA_FILE}",
+                        where_(),
+                        r.offset,
+                        r.length
+                    ));
+                }
+                if r.flags & flags::SHUFFLED != 0 && !manifest.shuffle {
+                    return Err(format!(
+                        "{}: shuffled payload in a store built without shuffle",
+                        where_()
+                    ));
+                }
+            }
+            if table[slot] != u32::MAX {
+                return Err(format!("{} appears twice", where_()));
+            }
+            table[slot] = ri as u32;
+        }
+        tables.push(table);
+    }
+    Ok(tables)
+}
+
+/// Checks the 16-byte header of `data.bin`.
+pub fn check_data_header(data: &[u8], manifest: &Manifest) -> Result<(), String> {
+    if data.len() as u64 != manifest.data.bytes {
+        return Err(format!(
+            "{DATA_FILE} has {} bytes, the manifest says {}: truncated or replaced",
+            data.len(),
+            manifest.data.bytes
+        ));
+    }
+    if data.len() < DATA_HEADER_BYTES as usize
+        || data[..8] != DATA_MAGIC
+        || u32::from_le_bytes(data[8..12].try_into().expect("4 bytes")) != FORMAT_MAJOR
+    {
+        return Err(format!("{DATA_FILE} has a wrong magic or version"));
+    }
+    Ok(())
 }
 
 /// Payload codec: optional byte shuffle, then LZ4 block compression; stored raw when LZ4 does not
@@ -311,6 +642,7 @@ pub mod codec {
         (x | (x >> 16)) & 0xFFFF_FFFF
     }
 
+    /// Reverses [`shuffle`].
     pub fn unshuffle(src: &[u8], size: usize, dst: &mut [u8]) {
         let n = src.len() / size;
         if size == 2 {
@@ -418,25 +750,6 @@ pub mod codec {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn morton_interleaves() {
-        assert_eq!(morton3([1, 0, 0]), 1);
-        assert_eq!(morton3([0, 1, 0]), 2);
-        assert_eq!(morton3([0, 0, 1]), 4);
-        assert_eq!(morton3([3, 3, 3]), 63);
-        assert!(morton3([0, 0, 2]) > morton3([1, 1, 1]));
-    }
-
-    #[test]
-    fn level_shapes_end_at_one_brick() {
-        let s = level_shapes([512, 512, 1871], 64, None);
-        assert_eq!(s[0], ([512, 512, 1871], [8, 8, 30]));
-        assert_eq!(s.last().unwrap().1, [1, 1, 1]);
-        assert_eq!(s.len(), 6); // 1871 → 936 → 468 → 234 → 117 → 59
-        assert_eq!(level_shapes([1, 1, 1], 64, None).len(), 1);
-        assert_eq!(level_shapes([512, 512, 512], 64, Some(2)).len(), 2);
-    }
 
     #[test]
     fn shuffle_writes_byte_planes() {

@@ -1,16 +1,24 @@
-//! Bricked multiresolution store: streaming build, memory-mapped format, brick cache and sampling.
+//! Bricked multiresolution store: streaming build, memory-mapped format, brick cache, typed brick
+//! views, octree cuts, prioritized streaming and sampling.
 //!
 //! - [`build`] streams a [`brickvol_volume::VolumeReader`] once into `NAME.bvol/`: bricks of
 //!   `B³` voxels plus an apron, LOD levels down to one brick, per-brick footprint min/max and a
 //!   guaranteed error bound ([`BrickRecord`]), LZ4 payloads, a fixed-layout index and a sealed
-//!   JSON [`Manifest`] written last (format v1 in [`format`]).
-//! - [`Store`] opens and validates a store, maps it read-only and decodes bricks ([`Brick`],
-//!   keyed by [`BrickKey`]) through a concurrent [`BrickCache`] with a byte budget.
-//! - [`Accessor`] is the per-thread cursor for trilinear samples and gradients across bricks;
-//!   [`Prefetcher`] fills the cache from decode threads; [`verify`] is the validator.
+//!   JSON [`Manifest`] written last (format v1, specified in [`format`]).
+//! - [`Store`] opens and validates a store and maps it read-only. [`Layout`] owns its geometry:
+//!   level ↔ level-0 ↔ world transforms, the core and payload of a brick ([`BrickKey`]), parents,
+//!   children and neighbours. [`Store::brick`] decodes through a concurrent [`BrickCache`] with a
+//!   strict byte budget; [`Store::decode_into`] into a caller's buffer.
+//! - [`Brick::view`] gives a typed [`BrickView`] for kernels: infallible f32 trilinear samples,
+//!   gradients and marching-cubes cells inside one payload. [`Accessor`] is the per-thread cursor
+//!   that samples a whole level across bricks, equal to the unbricked level bit for bit.
+//! - [`Store::cut`] finds the working set of a query from the index alone (a [`Visit`] predicate
+//!   over records: skip, accept, descend); [`Store::level_table`] is a level's dense record table;
+//!   [`Prefetcher`] serves prioritized, frame-stamped brick requests on decode threads.
+//! - [`verify`] is the validator behind `brickvol verify`.
 //!
 //! ```
-//! use brickvol_store::{Accessor, BuildOptions, NoProgress, Store, build};
+//! use brickvol_store::{Accessor, BuildOptions, NoProgress, Store, Visit, build};
 //! use brickvol_volume::{Grid, MemoryReader, Region};
 //! # let dir = tempfile::tempdir().unwrap();
 //! let values: Vec<u16> = (0..20 * 20 * 20).map(|i| (i % 20) as u16 * 100).collect(); // 100·x
@@ -20,30 +28,48 @@
 //! assert_eq!(summary.levels.len(), 3); // 20³ → 10³ → 5³ voxels: 3×3×3, 2×2×2, 1 brick
 //!
 //! let store = Store::open(&out).unwrap();
-//! let mut acc = Accessor::new(&store, 0).unwrap();
+//! let mut acc = Accessor::<u16>::new(&store, 0).unwrap();
 //! assert_eq!(acc.sample([7.5, 3.0, 11.0]).unwrap(), 750.0); // across a brick face
 //! let level1: Vec<u16> = store.read_region(1, Region::whole([10, 10, 10])).unwrap();
 //! assert_eq!(level1[3], 650); // mean of x = 6 and 7
+//!
+//! // The level-0 bricks an isosurface at 1234.5 can cross, from the index alone.
+//! let cut = store.cut(|key, rec| {
+//!     if !rec.may_cross(1234.5) { Visit::Skip } else if key.level > 0 { Visit::Descend } else { Visit::Accept }
+//! });
+//! assert_eq!(cut.bricks.len(), 9); // the x = 12..15 column of bricks (with apron: x = 7..16)
+//! let brick = store.brick(cut.bricks[0]).unwrap();
+//! let view = brick.view::<u16>().unwrap();
+//! assert_eq!(view.sample([1.0, 1.0, 1.0]), 800.0); // payload-local: level x = 8 − apron + 1
 //! ```
+#![warn(missing_docs)]
 
-pub mod accessor;
+mod accessor;
+mod brick;
 mod buf;
-pub mod build;
-pub mod cache;
-pub mod error;
+mod build;
+mod cache;
+mod cut;
+mod error;
 pub mod format;
+mod layout;
 mod mmap;
-pub mod prefetch;
+mod prefetch;
 mod sink;
-pub mod store;
-pub mod verify;
+mod store;
+mod verify;
 
 pub use accessor::Accessor;
-pub use buf::AlignedBuf;
-pub use build::{BuildOptions, BuildSummary, NoProgress, Progress, build};
+pub use brick::{Brick, BrickPlace, BrickView, lerp};
+pub use build::{
+    BuildOptions, BuildSummary, LevelSummary, NoProgress, Phases, Progress, build, estimate_memory,
+    partial_path,
+};
 pub use cache::{BrickCache, CacheStats};
+pub use cut::{Cut, Visit};
 pub use error::{Result, StoreError};
-pub use format::{BrickRecord, Filter, LevelInfo, Manifest};
+pub use format::{BrickRecord, Filter, Histogram, LevelInfo, Manifest};
+pub use layout::{BrickKey, Layout, LevelShape};
 pub use prefetch::Prefetcher;
-pub use store::{Brick, BrickData, BrickKey, Store, StoreOptions};
+pub use store::{LevelTable, Store, StoreOptions};
 pub use verify::{Problem, VerifyReport, verify};

@@ -1,104 +1,226 @@
-//! `Prefetcher`: a queue of brick requests served by decode threads that fill the store's cache.
+//! `Prefetcher`: prioritized brick requests served by decode threads that fill the store's cache.
 //!
-//! Callers enqueue in the order they will need bricks (front to back, coarse first); the queue is
-//! FIFO, requests for resident or already queued bricks are dropped, and errors are collected for
-//! the caller instead of being lost in a thread.
+//! A renderer drives it frame by frame: [`Prefetcher::begin_frame`] drops the requests of the
+//! previous frame that no thread has started, [`Prefetcher::request`] queues this frame's bricks
+//! with a priority (smaller first: e.g. coarse levels, then distance from the eye, front to back),
+//! and [`Prefetcher::completed`] reports the bricks that became resident since the last call, so
+//! the next frame can refine. A brick is never decoded twice at once (the cache makes concurrent
+//! misses of one brick wait for one decode); errors are collected as typed values.
 
-use std::collections::HashSet;
-use std::sync::{Arc, Condvar, Mutex};
+use std::cmp::Ordering;
+use std::collections::{BinaryHeap, HashMap};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 
-use crossbeam_channel::{Sender, unbounded};
+use crate::error::StoreError;
+use crate::layout::BrickKey;
+use crate::store::Store;
 
-use crate::store::{BrickKey, Store};
-
-struct Shared {
-    pending: Mutex<HashSet<BrickKey>>,
-    idle: Condvar,
-    errors: Mutex<Vec<String>>,
+/// One queued request; the heap pops the smallest priority, then the oldest.
+struct Queued {
+    priority: f32,
+    seq: u64,
+    key: BrickKey,
 }
 
-pub struct Prefetcher {
-    tx: Option<Sender<BrickKey>>,
-    threads: Vec<JoinHandle<()>>,
-    shared: Arc<Shared>,
+impl PartialEq for Queued {
+    fn eq(&self, other: &Self) -> bool {
+        self.cmp(other) == Ordering::Equal
+    }
+}
+impl Eq for Queued {}
+impl PartialOrd for Queued {
+    fn partial_cmp(&self, other: &Self) -> Option<Ordering> {
+        Some(self.cmp(other))
+    }
+}
+impl Ord for Queued {
+    fn cmp(&self, other: &Self) -> Ordering {
+        // Reversed: BinaryHeap is a max-heap.
+        other
+            .priority
+            .total_cmp(&self.priority)
+            .then(other.seq.cmp(&self.seq))
+    }
+}
+
+#[derive(Default)]
+struct State {
+    heap: BinaryHeap<Queued>,
+    /// The live entry (seq, priority) of every queued brick; heap entries with another seq are
+    /// stale.
+    queued: HashMap<BrickKey, (u64, f32)>,
+    seq: u64,
+    epoch: u64,
+    in_flight: usize,
+    completed: Vec<BrickKey>,
+    errors: Vec<(BrickKey, StoreError)>,
+    shutdown: bool,
+}
+
+struct Shared {
     store: Arc<Store>,
+    state: Mutex<State>,
+    work: Condvar,
+    idle: Condvar,
+}
+
+impl Shared {
+    fn lock(&self) -> MutexGuard<'_, State> {
+        self.state.lock().unwrap_or_else(|p| p.into_inner())
+    }
+}
+
+/// Decode threads serving prioritized brick requests into a store's cache.
+pub struct Prefetcher {
+    shared: Arc<Shared>,
+    threads: Vec<JoinHandle<()>>,
 }
 
 impl Prefetcher {
     /// Starts `threads` decode threads (at least one).
     pub fn new(store: Arc<Store>, threads: usize) -> Self {
-        let (tx, rx) = unbounded::<BrickKey>();
         let shared = Arc::new(Shared {
-            pending: Mutex::new(HashSet::new()),
+            store,
+            state: Mutex::new(State::default()),
+            work: Condvar::new(),
             idle: Condvar::new(),
-            errors: Mutex::new(Vec::new()),
         });
         let threads = (0..threads.max(1))
             .map(|i| {
-                let rx = rx.clone();
-                let store = store.clone();
                 let shared = shared.clone();
                 std::thread::Builder::new()
                     .name(format!("brickvol-prefetch-{i}"))
-                    .spawn(move || {
-                        for key in rx {
-                            if !store.cache().contains(&key)
-                                && let Err(e) = store.brick(key)
-                            {
-                                shared.errors.lock().unwrap().push(e.to_string());
-                            }
-                            let mut p = shared.pending.lock().unwrap();
-                            p.remove(&key);
-                            if p.is_empty() {
-                                shared.idle.notify_all();
-                            }
-                        }
-                    })
+                    .spawn(move || serve(&shared))
                     .expect("spawn prefetch thread")
             })
             .collect();
-        Prefetcher {
-            tx: Some(tx),
-            threads,
-            shared,
-            store,
-        }
+        Prefetcher { shared, threads }
     }
 
-    /// Queues a brick unless it is resident or already queued. Returns whether it was queued.
-    pub fn request(&self, key: BrickKey) -> bool {
-        if self.store.cache().contains(&key) {
-            return false;
+    /// Starts a new frame: requests not yet started are dropped (decodes in progress finish).
+    /// Returns the new frame's epoch.
+    pub fn begin_frame(&self) -> u64 {
+        let mut s = self.shared.lock();
+        s.heap.clear();
+        s.queued.clear();
+        s.epoch += 1;
+        if s.in_flight == 0 {
+            self.shared.idle.notify_all();
         }
-        if !self.shared.pending.lock().unwrap().insert(key) {
-            return false;
-        }
-        self.tx.as_ref().expect("open").send(key).is_ok()
+        s.epoch
     }
 
-    /// Number of requests not yet served.
+    /// The current frame's epoch (0 before the first [`Prefetcher::begin_frame`]).
+    pub fn epoch(&self) -> u64 {
+        self.shared.lock().epoch
+    }
+
+    /// Queues a brick with `priority` (smaller is served sooner) unless it is resident; a brick
+    /// already queued keeps the smaller of its priorities. Returns whether it is queued now. A
+    /// brick the store does not have is reported through [`Prefetcher::take_errors`].
+    pub fn request(&self, key: BrickKey, priority: f32) -> bool {
+        self.request_batch([(key, priority)]) == 1
+    }
+
+    /// Queues a batch of `(brick, priority)` requests (see [`Prefetcher::request`]) under one lock.
+    /// Returns how many are queued.
+    pub fn request_batch(&self, batch: impl IntoIterator<Item = (BrickKey, f32)>) -> usize {
+        let store = &self.shared.store;
+        let mut s = self.shared.lock();
+        let mut n = 0;
+        for (key, priority) in batch {
+            if !store.layout().contains(key) {
+                s.errors.push((key, StoreError::NoSuchBrick(key)));
+                continue;
+            }
+            if store.cache().contains(&key) {
+                continue;
+            }
+            // NaN sorts last.
+            let priority = if priority.is_nan() {
+                f32::INFINITY
+            } else {
+                priority
+            };
+            s.seq += 1;
+            let seq = s.seq;
+            // Keep an earlier entry unless this one is served sooner.
+            if s.queued.get(&key).is_some_and(|&(_, p)| p <= priority) {
+                n += 1;
+                continue;
+            }
+            s.queued.insert(key, (seq, priority));
+            s.heap.push(Queued { priority, seq, key });
+            n += 1;
+        }
+        drop(s);
+        self.shared.work.notify_all();
+        n
+    }
+
+    /// Requests queued or being decoded.
     pub fn pending(&self) -> usize {
-        self.shared.pending.lock().unwrap().len()
+        let s = self.shared.lock();
+        s.queued.len() + s.in_flight
     }
 
-    /// Blocks until every queued request has been served.
+    /// Blocks until no request is queued or being decoded.
     pub fn wait_idle(&self) {
-        let mut p = self.shared.pending.lock().unwrap();
-        while !p.is_empty() {
-            p = self.shared.idle.wait(p).unwrap();
+        let mut s = self.shared.lock();
+        while !s.queued.is_empty() || s.in_flight > 0 {
+            s = self.shared.idle.wait(s).unwrap_or_else(|p| p.into_inner());
         }
     }
 
-    /// Errors met while decoding requested bricks, drained.
-    pub fn take_errors(&self) -> Vec<String> {
-        std::mem::take(&mut *self.shared.errors.lock().unwrap())
+    /// The requested bricks that became (or were found) resident since the last call, in the order
+    /// they completed. Drain it every frame.
+    pub fn completed(&self) -> Vec<BrickKey> {
+        std::mem::take(&mut self.shared.lock().completed)
+    }
+
+    /// Errors met while serving requests since the last call, with their bricks.
+    pub fn take_errors(&self) -> Vec<(BrickKey, StoreError)> {
+        std::mem::take(&mut self.shared.lock().errors)
+    }
+}
+
+fn serve(shared: &Shared) {
+    loop {
+        let key = {
+            let mut s = shared.lock();
+            loop {
+                if s.shutdown {
+                    return;
+                }
+                match s.heap.pop() {
+                    Some(q) if s.queued.get(&q.key).is_some_and(|e| e.0 == q.seq) => {
+                        s.queued.remove(&q.key);
+                        s.in_flight += 1;
+                        break q.key;
+                    }
+                    Some(_) => continue, // superseded by a better entry
+                    None => s = shared.work.wait(s).unwrap_or_else(|p| p.into_inner()),
+                }
+            }
+        };
+        let result = shared.store.brick(key).map(|_| ());
+        let mut s = shared.lock();
+        s.in_flight -= 1;
+        match result {
+            Ok(()) => s.completed.push(key),
+            Err(e) => s.errors.push((key, e)),
+        }
+        if s.queued.is_empty() && s.in_flight == 0 {
+            shared.idle.notify_all();
+        }
     }
 }
 
 impl Drop for Prefetcher {
     fn drop(&mut self) {
-        self.tx = None;
+        self.shared.lock().shutdown = true;
+        self.shared.work.notify_all();
         for t in self.threads.drain(..) {
             let _ = t.join();
         }

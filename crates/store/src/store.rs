@@ -7,100 +7,15 @@ use std::sync::Arc;
 use brickvol_volume::{Region, Scalar, ScalarType, with_scalar};
 use memmap2::Mmap;
 
+use crate::brick::{Brick, BrickData, BrickPlace, uniform_voxel};
 use crate::buf::AlignedBuf;
 use crate::cache::BrickCache;
 use crate::error::{Result, StoreError};
 use crate::format::{
-    BrickRecord, DATA_FILE, DATA_HEADER_BYTES, DATA_MAGIC, FORMAT_MAJOR, INDEX_FILE, INDEX_MAGIC,
-    IndexHeader, LevelInfo, MANIFEST_FILE, Manifest, codec, flags, hex64, level_shapes,
+    self, BrickRecord, DATA_FILE, INDEX_FILE, INDEX_HEADER_BYTES, LevelInfo, MANIFEST_FILE,
+    Manifest, codec, flags,
 };
-
-/// A brick's identity: level and brick coordinate in that level's brick grid.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
-pub struct BrickKey {
-    pub level: u32,
-    pub coord: [u32; 3],
-}
-
-impl BrickKey {
-    pub fn new(level: u32, coord: [u32; 3]) -> Self {
-        BrickKey { level, coord }
-    }
-
-    /// The 8 (or fewer at the border) children one level finer.
-    pub fn children(&self, finer_bricks: [usize; 3]) -> Vec<BrickKey> {
-        let mut out = Vec::with_capacity(8);
-        if self.level == 0 {
-            return out;
-        }
-        for dz in 0..2 {
-            for dy in 0..2 {
-                for dx in 0..2 {
-                    let c = [
-                        2 * self.coord[0] + dx,
-                        2 * self.coord[1] + dy,
-                        2 * self.coord[2] + dz,
-                    ];
-                    if (0..3).all(|a| (c[a] as usize) < finer_bricks[a]) {
-                        out.push(BrickKey::new(self.level - 1, c));
-                    }
-                }
-            }
-        }
-        out
-    }
-}
-
-/// The voxels of one decoded brick payload: `(B + 2A)³` values, x fastest, in the store's type.
-#[derive(Debug)]
-pub enum BrickData {
-    /// Every voxel has this value (no payload stored). An f32 holds every u8/u16/i16 value exactly
-    /// and, for f32 stores, the voxel's exact bits (signalling NaNs included), so it is never
-    /// converted through f64 on the way to a region.
-    Uniform(f32),
-    Voxels(AlignedBuf),
-}
-
-/// A decoded brick, shared through the cache.
-#[derive(Debug)]
-pub struct Brick {
-    pub key: BrickKey,
-    pub scalar: ScalarType,
-    /// Voxels per payload edge, `B + 2A`.
-    pub edge: usize,
-    pub data: BrickData,
-}
-
-impl Brick {
-    /// Bytes this brick keeps resident.
-    pub fn bytes(&self) -> usize {
-        match &self.data {
-            BrickData::Uniform(_) => 64,
-            BrickData::Voxels(b) => b.len() + 64,
-        }
-    }
-
-    /// The payload as `T`; `None` for a uniform brick. Panics if `T` is not the store's type.
-    pub fn voxels<T: Scalar>(&self) -> Option<&[T]> {
-        assert_eq!(T::TYPE, self.scalar, "brick holds {} voxels", self.scalar);
-        match &self.data {
-            BrickData::Uniform(_) => None,
-            BrickData::Voxels(b) => Some(b.cast()),
-        }
-    }
-
-    /// Payload voxel `(i, j, k)` (payload coordinates, 0..edge) as f64.
-    #[inline]
-    pub fn value(&self, i: usize, j: usize, k: usize) -> f64 {
-        match &self.data {
-            BrickData::Uniform(v) => *v as f64,
-            BrickData::Voxels(b) => {
-                let idx = (k * self.edge + j) * self.edge + i;
-                with_scalar!(self.scalar, T => b.cast::<T>()[idx].to_f64())
-            }
-        }
-    }
-}
+use crate::layout::{BrickKey, Layout, LevelShape};
 
 /// Options for [`Store::open_with`].
 #[derive(Clone, Debug)]
@@ -117,19 +32,15 @@ impl Default for StoreOptions {
     }
 }
 
-struct LevelLookup {
-    info: LevelInfo,
-    /// Record index (into the whole index) for each brick, x fastest.
-    table: Vec<u32>,
-}
-
 /// A store opened read-only. Shareable across threads (`Arc<Store>`).
 pub struct Store {
     path: PathBuf,
     manifest: Manifest,
+    layout: Layout,
     index: Mmap,
     data: Mmap,
-    levels: Vec<LevelLookup>,
+    /// Per level, the record index of every brick in dense order (x fastest).
+    tables: Vec<Vec<u32>>,
     cache: BrickCache,
 }
 
@@ -143,14 +54,49 @@ impl std::fmt::Debug for Store {
 
 const MAX_MANIFEST_BYTES: u64 = 64 << 20;
 
+/// The records of one level as a dense table in brick-grid order (x fastest): what a GPU page
+/// table is built from. Read in place from the index map.
+#[derive(Clone, Copy, Debug)]
+pub struct LevelTable<'s> {
+    level: u32,
+    shape: LevelShape,
+    table: &'s [u32],
+    records: &'s [BrickRecord],
+}
+
+impl<'s> LevelTable<'s> {
+    /// The level.
+    pub fn level(&self) -> u32 {
+        self.level
+    }
+
+    /// Voxel and brick counts of the level.
+    pub fn shape(&self) -> &LevelShape {
+        &self.shape
+    }
+
+    /// The record of the brick at `coord`, if it exists.
+    pub fn get(&self, coord: [u32; 3]) -> Option<&'s BrickRecord> {
+        let i = self.shape.dense_index(coord)?;
+        Some(&self.records[self.table[i] as usize])
+    }
+
+    /// Every record of the level in dense order (x fastest, then y, then z).
+    pub fn iter(&self) -> impl ExactSizeIterator<Item = &'s BrickRecord> + 's {
+        let records = self.records;
+        self.table.iter().map(move |&i| &records[i as usize])
+    }
+}
+
 impl Store {
+    /// Opens a store with the default options.
     pub fn open(path: &Path) -> Result<Store> {
         Store::open_with(path, &StoreOptions::default())
     }
 
-    /// Opens and validates a store: manifest (format, version, self-checksum, level shapes), index
-    /// (size, checksum, header, every record's position, flags and payload bounds) and data size.
-    /// Payload checksums are checked when a brick is first decoded.
+    /// Opens and validates a store: manifest (format, version, self-checksum, level shapes, codec),
+    /// index (size, checksums, header, every record's position, flags and payload bounds) and data
+    /// size. Payload checksums are checked when a brick is first decoded.
     pub fn open_with(path: &Path, options: &StoreOptions) -> Result<Store> {
         let corrupt = |m: String| StoreError::corrupt(path, m);
         if path
@@ -180,297 +126,188 @@ impl Store {
             )));
         }
         let text = std::fs::read_to_string(&mpath).map_err(|e| StoreError::io(&mpath, e))?;
-        let manifest: Manifest = serde_json::from_str(&text)
-            .map_err(|e| corrupt(format!("{MANIFEST_FILE} is not a valid manifest: {e}")))?;
-        if manifest.format != "brickvol" {
-            return Err(corrupt(format!(
-                "{MANIFEST_FILE} names format '{}', not 'brickvol'",
-                manifest.format
-            )));
-        }
-        if manifest.format_major != FORMAT_MAJOR {
-            return Err(corrupt(format!(
-                "store format {}.{} is not readable by this version (format {FORMAT_MAJOR}); rebuild the store",
-                manifest.format_major, manifest.format_minor
-            )));
-        }
-        if !manifest.seal_matches() {
-            return Err(corrupt(format!(
-                "{MANIFEST_FILE} fails its checksum: it was modified or damaged"
-            )));
-        }
-        manifest.grid().validate(&mpath.display().to_string())?;
-        let b = manifest.brick;
-        if !(4..=256).contains(&b) || !b.is_power_of_two() || manifest.apron > b / 2 {
-            return Err(corrupt(format!(
-                "brick {b} / apron {} is not a valid layout",
-                manifest.apron
-            )));
-        }
-        let shapes = level_shapes(manifest.dims, b, Some(manifest.levels.len().max(1)));
-        if shapes.len() != manifest.levels.len() {
-            return Err(corrupt(format!(
-                "manifest lists {} levels; the dims give {}",
-                manifest.levels.len(),
-                shapes.len()
-            )));
-        }
+        let (manifest, layout) = Manifest::parse(&text).map_err(corrupt)?;
 
-        let index_path = path.join(INDEX_FILE);
-        let index = map_file(&index_path)?;
-        if index.len() as u64 != manifest.index.bytes {
-            return Err(corrupt(format!(
-                "{INDEX_FILE} has {} bytes, the manifest says {}: truncated or replaced",
-                index.len(),
-                manifest.index.bytes
-            )));
-        }
-        if hex64(xxhash_rust::xxh3::xxh3_64(&index)) != manifest.index.xxh3 {
-            return Err(corrupt(format!(
-                "{INDEX_FILE} fails its checksum: the index is damaged; rebuild the store"
-            )));
-        }
-        if index.len() < 64 {
-            return Err(corrupt(format!("{INDEX_FILE} is shorter than its header")));
-        }
-        let header: IndexHeader = bytemuck::pod_read_unaligned(&index[..64]);
-        if header.magic != INDEX_MAGIC || header.major != FORMAT_MAJOR {
-            return Err(corrupt(format!(
-                "{INDEX_FILE} has a wrong magic or version"
-            )));
-        }
-        if header.record_size as usize != std::mem::size_of::<BrickRecord>() {
-            return Err(corrupt(format!(
-                "{INDEX_FILE} records are {} bytes, expected 64",
-                header.record_size
-            )));
-        }
-        let expected_records: u64 = shapes
-            .iter()
-            .map(|(_, b)| (b[0] * b[1] * b[2]) as u64)
-            .sum();
-        if header.records != expected_records || index.len() as u64 != 64 + expected_records * 64 {
-            return Err(corrupt(format!(
-                "{INDEX_FILE} holds {} records; the dims give {expected_records}",
-                header.records
-            )));
-        }
-
-        let data_path = path.join(DATA_FILE);
-        let data = map_file(&data_path)?;
-        if data.len() as u64 != manifest.data.bytes {
-            return Err(corrupt(format!(
-                "{DATA_FILE} has {} bytes, the manifest says {}: truncated or replaced",
-                data.len(),
-                manifest.data.bytes
-            )));
-        }
-        if data.len() < DATA_HEADER_BYTES as usize || data[..8] != DATA_MAGIC {
-            return Err(corrupt(format!("{DATA_FILE} has a wrong magic")));
-        }
-
-        let records: &[BrickRecord] = bytemuck::try_cast_slice(&index[64..])
-            .map_err(|e| corrupt(format!("{INDEX_FILE} records are misaligned: {e}")))?;
-        let mut levels = Vec::with_capacity(shapes.len());
-        let mut first = 0u64;
-        for (l, ((dims, bricks), info)) in shapes.iter().zip(&manifest.levels).enumerate().rev() {
-            let _ = l;
-            if info.dims != *dims || info.bricks != *bricks || info.first_record != first {
-                return Err(corrupt(format!(
-                    "level {} shape in the manifest does not match its dims",
-                    info.level
-                )));
-            }
-            let n = (bricks[0] * bricks[1] * bricks[2]) as u64;
-            if info.records != n {
-                return Err(corrupt(format!(
-                    "level {} lists {} records for {n} bricks",
-                    info.level, info.records
-                )));
-            }
-            let mut table = vec![u32::MAX; n as usize];
-            for ri in first..first + n {
-                let r = &records[ri as usize];
-                let where_ =
-                    || format!("index record {ri} (level {}, brick {:?})", r.level, r.coord);
-                if r.level as usize != info.level as usize
-                    || (0..3).any(|a| r.coord[a] as usize >= bricks[a])
-                {
-                    return Err(corrupt(format!(
-                        "{} does not belong to level {}",
-                        where_(),
-                        info.level
-                    )));
-                }
-                if r.flags & !flags::KNOWN != 0 {
-                    return Err(corrupt(format!(
-                        "{} has unknown flags {:#x}",
-                        where_(),
-                        r.flags
-                    )));
-                }
-                let uniform = r.flags & flags::UNIFORM != 0;
-                if uniform != (r.length == 0) {
-                    return Err(corrupt(format!(
-                        "{}: uniform flag and payload length disagree",
-                        where_()
-                    )));
-                }
-                if !uniform {
-                    let end = r.offset.checked_add(r.length as u64);
-                    if r.offset < DATA_HEADER_BYTES || end.is_none_or(|e| e > data.len() as u64) {
-                        return Err(corrupt(format!(
-                            "{}: payload {}+{} lies outside {DATA_FILE}",
-                            where_(),
-                            r.offset,
-                            r.length
-                        )));
-                    }
-                }
-                let slot = &mut table[(r.coord[2] as usize * bricks[1] + r.coord[1] as usize)
-                    * bricks[0]
-                    + r.coord[0] as usize];
-                if *slot != u32::MAX {
-                    return Err(corrupt(format!("{} appears twice", where_())));
-                }
-                *slot = ri as u32;
-            }
-            levels.push(LevelLookup {
-                info: info.clone(),
-                table,
-            });
-            first += n;
-        }
-        levels.sort_by_key(|l| l.info.level);
+        let index = map_file(&path.join(INDEX_FILE))?;
+        let data = map_file(&path.join(DATA_FILE))?;
+        format::check_data_header(&data, &manifest).map_err(corrupt)?;
+        let tables =
+            format::check_index(&index, &manifest, &layout, data.len() as u64).map_err(corrupt)?;
+        let brick_bytes = manifest.payload_bytes() as u64;
         Ok(Store {
             path: path.to_path_buf(),
             manifest,
+            layout,
             index,
             data,
-            levels,
-            cache: BrickCache::new(options.cache_bytes),
+            tables,
+            cache: BrickCache::new(options.cache_bytes, brick_bytes),
         })
     }
 
+    /// The store's directory.
     pub fn path(&self) -> &Path {
         &self.path
     }
 
+    /// The validated manifest.
     pub fn manifest(&self) -> &Manifest {
         &self.manifest
     }
 
+    /// Level, brick and world geometry.
+    pub fn layout(&self) -> &Layout {
+        &self.layout
+    }
+
+    /// The stored voxel type.
     pub fn scalar(&self) -> ScalarType {
         self.manifest.scalar
     }
 
-    pub fn brick_size(&self) -> usize {
-        self.manifest.brick
-    }
-
-    pub fn apron(&self) -> usize {
-        self.manifest.apron
-    }
-
+    /// Number of levels (at least 1).
     pub fn level_count(&self) -> usize {
-        self.levels.len()
+        self.layout.level_count()
     }
 
-    /// Level `l`'s shape; panics when out of range (see [`Store::level_count`]).
-    pub fn level(&self, l: usize) -> &LevelInfo {
-        &self.levels[l].info
+    /// Level `l` as the manifest records it.
+    pub fn level(&self, l: usize) -> Result<&LevelInfo> {
+        self.manifest.levels.get(l).ok_or(StoreError::NoSuchLevel {
+            level: l,
+            levels: self.level_count(),
+        })
     }
 
-    fn check_level(&self, l: usize) -> Result<&LevelLookup> {
-        self.levels.get(l).ok_or_else(|| {
-            StoreError::Invalid(format!(
-                "level {l} does not exist; this store has levels 0..={}",
-                self.levels.len() - 1
-            ))
+    /// Level `l`'s records as a dense table.
+    pub fn level_table(&self, l: usize) -> Result<LevelTable<'_>> {
+        let shape = *self.layout.level(l).ok_or(StoreError::NoSuchLevel {
+            level: l,
+            levels: self.level_count(),
+        })?;
+        Ok(LevelTable {
+            level: l as u32,
+            shape,
+            table: &self.tables[l],
+            records: self.records(),
         })
     }
 
     /// All records, in file order (coarsest level first, Morton order inside a level).
     pub fn records(&self) -> &[BrickRecord] {
-        bytemuck::cast_slice(&self.index[64..])
+        bytemuck::cast_slice(&self.index[INDEX_HEADER_BYTES..])
     }
 
     /// The record of a brick, if it exists.
     pub fn record(&self, key: BrickKey) -> Option<&BrickRecord> {
-        let lv = self.levels.get(key.level as usize)?;
-        let b = lv.info.bricks;
-        if (0..3).any(|a| key.coord[a] as usize >= b[a]) {
-            return None;
-        }
-        let i = lv.table
-            [(key.coord[2] as usize * b[1] + key.coord[1] as usize) * b[0] + key.coord[0] as usize];
-        self.records().get(i as usize)
+        let shape = self.layout.level(key.level as usize)?;
+        let i = shape.dense_index(key.coord)?;
+        self.records()
+            .get(self.tables[key.level as usize][i] as usize)
     }
 
+    fn record_or_err(&self, key: BrickKey) -> Result<&BrickRecord> {
+        self.record(key).ok_or(StoreError::NoSuchBrick(key))
+    }
+
+    /// The brick cache.
     pub fn cache(&self) -> &BrickCache {
         &self.cache
     }
 
-    /// The stored payload bytes of a brick (empty for uniform bricks); bounds were checked at open.
-    pub fn payload_bytes(&self, rec: &BrickRecord) -> &[u8] {
-        &self.data[rec.offset as usize..rec.offset as usize + rec.length as usize]
+    /// The stored (encoded) payload bytes of a brick; empty for a uniform brick. Bounds were
+    /// checked at open.
+    pub fn stored_payload(&self, key: BrickKey) -> Result<&[u8]> {
+        let rec = self.record_or_err(key)?;
+        Ok(&self.data[rec.offset as usize..rec.offset as usize + rec.length as usize])
     }
 
-    /// Decodes a brick without the cache, verifying its checksum.
-    pub fn decode(&self, key: BrickKey) -> Result<Brick> {
-        let rec = *self.record(key).ok_or_else(|| {
-            StoreError::Invalid(format!(
-                "brick {:?} at level {} does not exist",
-                key.coord, key.level
-            ))
-        })?;
-        let edge = self.manifest.payload_edge();
-        let bad = |message: String| StoreError::BadBrick {
+    fn place(&self, key: BrickKey) -> Result<BrickPlace> {
+        BrickPlace::new(&self.layout, key).ok_or(StoreError::NoSuchBrick(key))
+    }
+
+    fn bad_brick(&self, key: BrickKey, message: String) -> StoreError {
+        StoreError::BadBrick {
             path: self.path.clone(),
-            level: key.level,
-            x: key.coord[0],
-            y: key.coord[1],
-            z: key.coord[2],
+            key,
             message,
-        };
+        }
+    }
+
+    /// Decodes a brick's payload into a caller-owned buffer of exactly
+    /// [`Manifest::payload_bytes`] bytes (native order, x fastest; a uniform brick fills it with its
+    /// value), verifying the checksum. `scratch` is reused across calls, so a loop over bricks
+    /// allocates nothing once it has grown (GPU staging and full scans).
+    pub fn decode_into(&self, key: BrickKey, dst: &mut [u8], scratch: &mut Vec<u8>) -> Result<()> {
+        let rec = *self.record_or_err(key)?;
+        if dst.len() != self.manifest.payload_bytes() {
+            return Err(StoreError::Invalid(format!(
+                "decode_into: the buffer has {} bytes, a payload {}",
+                dst.len(),
+                self.manifest.payload_bytes()
+            )));
+        }
         if rec.is_uniform() {
-            return Ok(Brick {
-                key,
-                scalar: self.scalar(),
-                edge,
-                data: BrickData::Uniform(rec.uniform_value),
+            with_scalar!(self.scalar(), T => {
+                let v = uniform_voxel::<T>(rec.uniform_value);
+                for o in dst.chunks_exact_mut(std::mem::size_of::<T>()) {
+                    o.copy_from_slice(bytemuck::bytes_of(&v));
+                }
             });
+            return Ok(());
         }
-        let stored = self.payload_bytes(&rec);
+        let stored = self.stored_payload(key)?;
         if xxhash_rust::xxh3::xxh3_64(stored) != rec.checksum {
-            return Err(bad("payload fails its checksum".into()));
+            return Err(self.bad_brick(key, "payload fails its checksum".into()));
         }
-        let mut buf = AlignedBuf::zeroed(self.manifest.payload_bytes());
-        let mut scratch = Vec::new();
         codec::decode(
             stored,
             self.scalar().size(),
             rec.flags & flags::SHUFFLED != 0,
             rec.flags & flags::STORED == 0,
-            &mut scratch,
-            buf.bytes_mut(),
+            scratch,
+            dst,
         )
-        .map_err(bad)?;
-        Ok(Brick {
-            key,
-            scalar: self.scalar(),
-            edge,
-            data: BrickData::Voxels(buf),
-        })
+        .map_err(|m| self.bad_brick(key, m))
     }
 
-    /// A brick through the cache: resident, or decoded and inserted.
-    pub fn brick(&self, key: BrickKey) -> Result<Arc<Brick>> {
-        if let Some(b) = self.cache.get(&key) {
-            return Ok(b);
+    /// Decodes a brick without the cache, verifying its checksum.
+    pub fn decode(&self, key: BrickKey) -> Result<Brick> {
+        let rec = *self.record_or_err(key)?;
+        let place = self.place(key)?;
+        if rec.is_uniform() {
+            return Ok(Brick::new(
+                place,
+                self.scalar(),
+                BrickData::Uniform(rec.uniform_value),
+            ));
         }
-        let b = Arc::new(self.decode(key)?);
-        Ok(self.cache.insert(key, b))
+        let mut buf = AlignedBuf::zeroed(self.manifest.payload_bytes());
+        self.decode_into(key, buf.bytes_mut(), &mut Vec::new())?;
+        Ok(Brick::new(place, self.scalar(), BrickData::Voxels(buf)))
+    }
+
+    /// A brick through the cache: resident, or decoded (once, however many threads ask at the
+    /// same time) and inserted.
+    pub fn brick(&self, key: BrickKey) -> Result<Arc<Brick>> {
+        self.cache.get_or_load(key, || self.decode(key))
+    }
+
+    /// The brick if it is resident; never decodes or blocks on a decode (counts a hit or miss).
+    pub fn try_brick(&self, key: BrickKey) -> Option<Arc<Brick>> {
+        self.cache.get(&key)
+    }
+
+    /// The brick if resident, else its nearest resident ancestor (what a renderer draws while the
+    /// finer brick loads); `None` when neither it nor any ancestor is resident. Does not count
+    /// hits or misses.
+    pub fn resident_or_ancestor(&self, key: BrickKey) -> Option<Arc<Brick>> {
+        let mut k = Some(key).filter(|k| self.layout.contains(*k))?;
+        loop {
+            if let Some(b) = self.cache.peek(&k) {
+                return Some(b);
+            }
+            k = self.layout.parent(k)?;
+        }
     }
 
     /// Reads `region` of level `level` into `dst` (stored type, native order, x fastest).
@@ -482,8 +319,11 @@ impl Store {
         dst: &mut [u8],
         use_cache: bool,
     ) -> Result<()> {
-        let lv = self.check_level(level)?;
-        region.validate_within(lv.info.dims)?;
+        let shape = *self.layout.level(level).ok_or(StoreError::NoSuchLevel {
+            level,
+            levels: self.level_count(),
+        })?;
+        region.validate_within(shape.dims)?;
         let size = self.scalar().size();
         let rd = region.dims();
         let need = rd[0]
@@ -498,25 +338,43 @@ impl Store {
                 dst.len()
             )));
         }
-        let (b, a, edge) = (
-            self.brick_size(),
-            self.apron(),
-            self.manifest.payload_edge(),
-        );
-        let blo = region.lo.map(|v| v / b);
-        let bhi = region.hi.map(|v| (v - 1) / b);
-        for bz in blo[2]..=bhi[2] {
-            for by in blo[1]..=bhi[1] {
-                for bx in blo[0]..=bhi[0] {
-                    let key = BrickKey::new(level as u32, [bx as u32, by as u32, bz as u32]);
-                    let brick = if use_cache {
-                        self.brick(key)?
+        let edge = self.layout.payload_edge();
+        let first = self
+            .layout
+            .brick_of(level, region.lo)
+            .expect("validated region");
+        let last = self
+            .layout
+            .brick_of(level, region.hi.map(|v| v - 1))
+            .expect("validated region");
+        let mut scratch = Vec::new();
+        let mut buf = AlignedBuf::default();
+        for bz in first.coord[2]..=last.coord[2] {
+            for by in first.coord[1]..=last.coord[1] {
+                for bx in first.coord[0]..=last.coord[0] {
+                    let key = BrickKey::new(level as u32, [bx, by, bz]);
+                    let cached;
+                    let bytes: &[u8] = if use_cache {
+                        cached = self.brick(key)?;
+                        match cached.payload_bytes() {
+                            Some(b) => b,
+                            None => &[],
+                        }
                     } else {
-                        Arc::new(self.decode(key)?)
+                        let rec = self.record_or_err(key)?;
+                        if rec.is_uniform() {
+                            &[]
+                        } else {
+                            buf.resize(self.manifest.payload_bytes());
+                            self.decode_into(key, buf.bytes_mut(), &mut scratch)?;
+                            buf.bytes()
+                        }
                     };
-                    let c = [bx, by, bz];
-                    let lo: [usize; 3] = std::array::from_fn(|i| region.lo[i].max(c[i] * b));
-                    let hi: [usize; 3] = std::array::from_fn(|i| region.hi[i].min((c[i] + 1) * b));
+                    let uniform = self.record_or_err(key)?.uniform_value;
+                    let core = self.layout.core(key);
+                    let origin = self.layout.payload_origin(key);
+                    let lo: [usize; 3] = std::array::from_fn(|i| region.lo[i].max(core.lo[i]));
+                    let hi: [usize; 3] = std::array::from_fn(|i| region.hi[i].min(core.hi[i]));
                     let run = (hi[0] - lo[0]) * size;
                     for z in lo[2]..hi[2] {
                         for y in lo[1]..hi[1] {
@@ -524,19 +382,20 @@ impl Store {
                                 + (lo[0] - region.lo[0]))
                                 * size;
                             let out = &mut dst[d..d + run];
-                            match &brick.data {
-                                BrickData::Uniform(v) => with_scalar!(self.scalar(), T => {
-                                    let t = uniform_voxel::<T>(*v);
+                            if bytes.is_empty() {
+                                with_scalar!(self.scalar(), T => {
+                                    let t = uniform_voxel::<T>(uniform);
                                     for o in out.chunks_exact_mut(size) {
                                         o.copy_from_slice(bytemuck::bytes_of(&t));
                                     }
-                                }),
-                                BrickData::Voxels(buf) => {
-                                    let (pk, pj, pi) =
-                                        (z - c[2] * b + a, y - c[1] * b + a, lo[0] - c[0] * b + a);
-                                    let s = ((pk * edge + pj) * edge + pi) * size;
-                                    out.copy_from_slice(&buf.bytes()[s..s + run]);
-                                }
+                                });
+                            } else {
+                                // Payload-local position of level voxel (lo.x, y, z).
+                                let p = [lo[0], y, z].map(|v| v as i64);
+                                let [pi, pj, pk] =
+                                    std::array::from_fn(|i| (p[i] - origin[i]) as usize);
+                                let s = ((pk * edge + pj) * edge + pi) * size;
+                                out.copy_from_slice(&bytes[s..s + run]);
                             }
                         }
                     }
@@ -549,13 +408,12 @@ impl Store {
     /// Reads a region as `T` (which must be the store's type).
     pub fn read_region<T: Scalar>(&self, level: usize, region: Region) -> Result<Vec<T>> {
         if T::TYPE != self.scalar() {
-            return Err(StoreError::Invalid(format!(
-                "store holds {}, not {}",
-                self.scalar(),
-                T::TYPE
-            )));
+            return Err(StoreError::WrongType {
+                store: self.scalar(),
+                requested: T::TYPE,
+            });
         }
-        region.validate_within(self.check_level(level)?.info.dims)?;
+        region.validate_within(self.level(level)?.dims)?;
         let n = region.dims().iter().product::<usize>();
         let mut out = vec![T::from_f64(0.0); n];
         self.read_region_into(level, region, bytemuck::cast_slice_mut(&mut out), true)?;
@@ -570,9 +428,8 @@ impl Store {
         region: Region,
         mut sink: impl FnMut(usize, &[u8]) -> Result<()>,
     ) -> Result<()> {
-        let lv = self.check_level(level)?;
-        region.validate_within(lv.info.dims)?;
-        let b = self.brick_size();
+        region.validate_within(self.level(level)?.dims)?;
+        let b = self.layout.brick();
         let rd = region.dims();
         let slice_bytes = rd[0] * rd[1] * self.scalar().size();
         let mut buf = Vec::new();
@@ -589,16 +446,6 @@ impl Store {
             z = z1;
         }
         Ok(())
-    }
-}
-
-/// The voxel of a uniform brick in the store's type: the f32 bits themselves for f32 stores, the
-/// (exactly representable) integer otherwise.
-fn uniform_voxel<T: Scalar>(v: f32) -> T {
-    if T::TYPE == ScalarType::F32 {
-        bytemuck::cast_slice::<f32, T>(std::slice::from_ref(&v))[0]
-    } else {
-        T::from_f64(v as f64)
     }
 }
 

@@ -7,13 +7,17 @@ use brickvol_volume::{Scalar, with_scalar};
 use rayon::prelude::*;
 
 use crate::format::{DATA_FILE, hex64};
-use crate::store::{BrickData, BrickKey, Store};
+use crate::layout::BrickKey;
+use crate::store::Store;
 
 /// One problem found by [`verify`].
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct Problem {
+    /// The brick's level, for a problem of one brick.
     pub level: Option<u32>,
+    /// The brick's coordinates, for a problem of one brick.
     pub brick: Option<[u32; 3]>,
+    /// What is wrong.
     pub message: String,
 }
 
@@ -30,15 +34,21 @@ impl std::fmt::Display for Problem {
     }
 }
 
+/// What [`verify`] checked and found.
 #[derive(Clone, Debug, Default, serde::Serialize)]
 pub struct VerifyReport {
+    /// Bricks in the index.
     pub bricks: u64,
+    /// Payloads whose checksum and decoding were checked.
     pub payloads_checked: u64,
+    /// Bricks whose min/max were checked against their payload.
     pub minmax_checked: u64,
+    /// Everything found wrong.
     pub problems: Vec<Problem>,
 }
 
 impl VerifyReport {
+    /// No problem found.
     pub fn ok(&self) -> bool {
         self.problems.is_empty()
     }
@@ -92,20 +102,24 @@ pub fn verify(
                 return (!rec.is_uniform(), false, None);
             }
             let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
-            match &brick.data {
-                BrickData::Uniform(v) => {
-                    lo = *v as f64;
-                    hi = *v as f64;
-                }
-                BrickData::Voxels(buf) => with_scalar!(store.scalar(), T => {
-                    for &v in buf.cast::<T>() {
-                        if !v.is_nan() {
-                            lo = lo.min(v.to_f64());
-                            hi = hi.max(v.to_f64());
+            with_scalar!(store.scalar(), T => {
+                let view = brick.view::<T>().expect("the store's type");
+                match view.voxels() {
+                    None => {
+                        let v = view.uniform_value().expect("uniform").to_f64();
+                        lo = v;
+                        hi = v;
+                    }
+                    Some(voxels) => {
+                        for &v in voxels {
+                            if !v.is_nan() {
+                                lo = lo.min(v.to_f64());
+                                hi = hi.max(v.to_f64());
+                            }
                         }
                     }
-                }),
-            }
+                }
+            });
             let (rmin, rmax) = (rec.min as f64, rec.max as f64);
             // Level 0: the payload is the footprint, so min/max match exactly. Coarser: every
             // payload value is a mean (or max) of footprint values, so it lies within them.

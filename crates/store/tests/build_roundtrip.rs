@@ -84,7 +84,7 @@ fn check_store<T: Scalar>(
     let levels = store.level_count();
     let reference = reference_pyramid(dims, values, levels);
     for (l, (d, v)) in reference.iter().enumerate() {
-        assert_eq!(store.level(l).dims, *d);
+        assert_eq!(store.level(l).unwrap().dims, *d);
         let got: Vec<T> = store.read_region(l, Region::whole(*d)).unwrap();
         let same = got
             .iter()
@@ -105,7 +105,7 @@ fn check_store<T: Scalar>(
         (rng >> 11) as f64 / (1u64 << 53) as f64
     };
     for (l, (dl, vl)) in reference.iter().enumerate() {
-        let info = store.level(l).clone();
+        let info = store.level(l).unwrap().clone();
         let f = (1usize << l) as f64;
         for bz in 0..info.bricks[2] {
             for by in 0..info.bricks[1] {
@@ -121,10 +121,13 @@ fn check_store<T: Scalar>(
                         ((((c[a] + 1) * brick + apron).min(dl[a])) << l).min(d0[a])
                     });
                     let (mut mn, mut mx) = (f64::INFINITY, f64::NEG_INFINITY);
+                    let (mut nan, mut inf) = (false, false);
                     for z in lo[2]..hi[2] {
                         for y in lo[1]..hi[1] {
                             for x in lo[0]..hi[0] {
                                 let val = v0[(z * d0[1] + y) * d0[0] + x].to_f64();
+                                nan |= val.is_nan();
+                                inf |= val.is_infinite();
                                 if !val.is_nan() {
                                     mn = mn.min(val);
                                     mx = mx.max(val);
@@ -132,6 +135,12 @@ fn check_store<T: Scalar>(
                             }
                         }
                     }
+                    assert_eq!(
+                        (rec.has_nan(), rec.has_inf(), rec.is_all_nan()),
+                        (nan, inf, mn > mx),
+                        "NaN/Inf flags of level {l} brick {c:?} ({:#x})",
+                        rec.flags
+                    );
                     if mn > mx {
                         // Every voxel of the footprint is NaN.
                         assert!(
@@ -362,7 +371,7 @@ fn uniform_bricks_have_no_payload() {
             ..Default::default()
         },
     );
-    let l0 = store.level(0);
+    let l0 = store.level(0).unwrap();
     // Only the bricks whose payload (core ± 1) touches voxel 0 hold data.
     assert_eq!(l0.records - l0.uniform_bricks, 1);
     let back: Vec<u8> = store.read_region(0, Region::whole(dims)).unwrap();

@@ -2,7 +2,7 @@
 //! 1-thick, odd dims) builds, verifies, and reads back bit for bit at level 0, with footprint min/max
 //! that bound every level-0 voxel.
 
-use brickvol_store::{BrickKey, BuildOptions, NoProgress, Store, build, verify};
+use brickvol_store::{BuildOptions, NoProgress, Store, build, verify};
 use brickvol_volume::{Region, read_all};
 
 /// Small dims for each dataset: its default when small, else a size that still spans several bricks.
@@ -48,7 +48,6 @@ fn every_dataset_builds_verifies_and_round_trips() {
             assert!(got == want, "{full}: level 0 differs from the generator");
             // Every finite level-0 voxel lies within its level-0 brick's [min, max].
             let size = scalar.size();
-            let b = store.brick_size();
             for z in 0..dims[2] {
                 for y in 0..dims[1] {
                     for x in 0..dims[0] {
@@ -59,12 +58,8 @@ fn every_dataset_builds_verifies_and_round_trips() {
                         if v.is_nan() {
                             continue;
                         }
-                        let rec = store
-                            .record(BrickKey::new(
-                                0,
-                                [(x / b) as u32, (y / b) as u32, (z / b) as u32],
-                            ))
-                            .unwrap();
+                        let key = store.layout().brick_of(0, [x, y, z]).unwrap();
+                        let rec = store.record(key).unwrap();
                         assert!(
                             rec.min as f64 <= v && v <= rec.max as f64,
                             "{full}: voxel ({x},{y},{z}) = {v} outside [{}, {}]",

@@ -181,6 +181,8 @@ pub trait Scalar:
 {
     const TYPE: ScalarType;
     fn to_f64(self) -> f64;
+    /// The value as f32: exact for u8, u16 and i16 (and f32 itself), the one conversion kernels use.
+    fn to_f32(self) -> f32;
     /// Nearest value of this type (rounding half away from zero, clamped to the type's range; NaN
     /// becomes 0 for integer types).
     fn from_f64(v: f64) -> Self;
@@ -198,6 +200,10 @@ macro_rules! int_scalar {
             #[inline]
             fn to_f64(self) -> f64 {
                 self as f64
+            }
+            #[inline]
+            fn to_f32(self) -> f32 {
+                self as f32
             }
             #[inline]
             fn from_f64(v: f64) -> Self {
@@ -229,6 +235,10 @@ impl Scalar for f32 {
     #[inline]
     fn to_f64(self) -> f64 {
         self as f64
+    }
+    #[inline]
+    fn to_f32(self) -> f32 {
+        self
     }
     #[inline]
     fn from_f64(v: f64) -> Self {

@@ -7,7 +7,7 @@ use std::process::Command;
 use crate::common::*;
 
 fn assert_no_store(out: &Path) {
-    let partial = brickvol_store::build::partial_path(out);
+    let partial = brickvol_store::partial_path(out);
     assert!(!partial.exists(), "{} was left behind", partial.display());
     if out.exists() {
         assert!(
@@ -73,7 +73,7 @@ fn reader_failing_midway_leaves_nothing() {
     );
     assert_eq!(std::fs::read(good.join("manifest.json")).unwrap(), before);
     assert_eq!(run(&["verify", s(&good)]).code, Some(0));
-    assert!(!brickvol_store::build::partial_path(&good).exists());
+    assert!(!brickvol_store::partial_path(&good).exists());
 }
 
 /// Unmounts on drop, so a failing assertion does not leave the tmpfs mounted.

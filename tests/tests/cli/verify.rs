@@ -100,7 +100,7 @@ fn flipped_payload_byte_names_the_brick() {
     let out = dir.path().join("out.raw");
     let e = fails(
         &["extract", s(&store), "--level", "0", "-o", s(&out)],
-        &["checksum", "brickvol verify", &name.replace(" brick", "")],
+        &["checksum", "brickvol verify", &name],
     );
     assert!(!e.stderr.contains("wrote"), "{e}");
     // ... and leaves no partial output behind that could pass for a result.

@@ -328,21 +328,14 @@ fn bench_access(path: &Path) -> Result<((f64, f64), Latency, Latency)> {
             cache_bytes: 1 << 30,
         },
     )?);
-    let l0 = store.level(0).clone();
-    let keys: Vec<BrickKey> = (0..l0.bricks[2])
-        .flat_map(|z| {
-            (0..l0.bricks[1]).flat_map(move |y| {
-                (0..l0.bricks[0]).map(move |x| BrickKey::new(0, [x as u32, y as u32, z as u32]))
-            })
-        })
-        .collect();
+    let keys: Vec<BrickKey> = store.layout().bricks(0).collect();
     // Decode every level-0 brick twice: first from disk (the build wrote data.bin with O_DIRECT,
     // so none of it is in the page cache), then from the page cache.
     let decode_all = || -> Result<f64> {
         let t = Instant::now();
         let bytes: usize = keys
             .par_iter()
-            .map(|k| store.decode(*k).map(|b| b.bytes()))
+            .map(|k| store.decode(*k).map(|b| b.resident_bytes()))
             .collect::<Result<Vec<_>, _>>()?
             .iter()
             .sum();

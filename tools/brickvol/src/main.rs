@@ -632,7 +632,7 @@ fn extract(path: &Path, level: usize, region: Option<&str>, output: &Path) -> Re
             store.level_count() - 1
         );
     }
-    let dims = store.level(level).dims;
+    let dims = store.level(level)?.dims;
     let region = match region {
         Some(r) => {
             let r = Region::parse(r)?;
@@ -688,7 +688,7 @@ fn slice_png(
             store.level_count() - 1
         );
     }
-    let d = store.level(level).dims;
+    let d = store.level(level)?.dims;
     let a = match axis {
         Axis::X => 0,
         Axis::Y => 1,

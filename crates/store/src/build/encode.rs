@@ -6,7 +6,6 @@ use super::*;
 /// Gathers, encodes and writes brick row `lv.next_row`.
 pub(super) fn emit_row<T: Scalar>(lv: &mut Level<T>, ctx: &mut Ctx) -> Result<()> {
     let t0 = Instant::now();
-    let (brick, apron) = (ctx.opts.brick, ctx.opts.apron);
     let r = lv.next_row;
     let [nbx, nby, _] = lv.bricks;
     let accs: Option<Vec<Acc>> = if lv.l > 0 {
@@ -22,12 +21,17 @@ pub(super) fn emit_row<T: Scalar>(lv: &mut Level<T>, ctx: &mut Ctx) -> Result<()
     let level = lv.l;
     let mut summary = lv.summary.clone();
     let pool = &ctx.pool;
-    let [dx, dy, dz] = lv.dims;
+    let [dx, _, _] = lv.dims;
     let per_chunk = CHUNK_BRICKS * rayon::current_num_threads();
     // A spilled level reads each strip of one brick row in y back from its scratch file, then
     // encodes it; an in-memory level reads its ring directly and encodes the whole row as one
     // strip (fewer, larger parallel batches).
-    let (z0, z1) = payload_range(r, brick, apron, dz);
+    let lay = &ctx.layout;
+    let row_key = |by: usize| BrickKey::new(lv.l, [0, by as u32, r as u32]);
+    let (z0, z1) = {
+        let p = lay.payload(row_key(0));
+        (p.lo[2], p.hi[2])
+    };
     let mut bufs = std::mem::take(&mut ctx.gather);
     let mut words = lv
         .spill
@@ -41,8 +45,8 @@ pub(super) fn emit_row<T: Scalar>(lv: &mut Level<T>, ctx: &mut Ctx) -> Result<()
     };
     for (by0, by1) in strips {
         let (y0, y1) = (
-            payload_range(by0, brick, apron, dy).0,
-            payload_range(by1 - 1, brick, apron, dy).1,
+            lay.payload(row_key(by0)).lo[1],
+            lay.payload(row_key(by1 - 1)).hi[1],
         );
         let row_len = dx;
         let strip_len = if lv.spill.is_some() {
@@ -76,8 +80,10 @@ pub(super) fn emit_row<T: Scalar>(lv: &mut Level<T>, ctx: &mut Ctx) -> Result<()
         let mut start = first;
         while start < last {
             let end = (start + per_chunk).min(last);
-            let coords: Vec<[usize; 3]> = (start..end).map(|bi| [bi % nbx, bi / nbx, r]).collect();
-            gather_payloads(lv.dims, &rows, &coords, brick, apron, &mut bufs);
+            let keys: Vec<BrickKey> = (start..end)
+                .map(|bi| BrickKey::new(level, [(bi % nbx) as u32, (bi / nbx) as u32, r as u32]))
+                .collect();
+            gather_payloads(lay, &rows, &keys, &mut bufs);
             let bufs = &bufs;
             let encoded: Vec<(BrickRecord, Vec<u8>)> = (start..end)
                 .into_par_iter()
@@ -85,9 +91,9 @@ pub(super) fn emit_row<T: Scalar>(lv: &mut Level<T>, ctx: &mut Ctx) -> Result<()
                     let i = bi - start;
                     encode_payload::<T>(
                         &bufs[i],
-                        coords[i],
+                        keys[i],
                         accs.as_ref().map(|a| a[bi]),
-                        brick + 2 * apron,
+                        lay.payload_edge(),
                         shuffle,
                         pool,
                     )
@@ -152,15 +158,20 @@ thread_local! {
 /// segments of all bricks that share a source row one after the other: the source is read in
 /// order, which the hardware prefetches, instead of in short rows brick by brick.
 pub(super) fn gather_payloads<'r, T: Scalar>(
-    dims: [usize; 3],
+    layout: &Layout,
     rows: &(dyn Fn(usize, usize) -> &'r [T] + Sync + 'r),
-    coords: &[[usize; 3]],
-    brick: usize,
-    apron: usize,
+    keys: &[BrickKey],
     bufs: &mut Vec<Vec<u64>>,
 ) {
-    let pe = brick + 2 * apron;
-    let [dx, dy, dz] = dims;
+    let pe = layout.payload_edge();
+    let Some(&first) = keys.first() else {
+        return;
+    };
+    let [dx, dy, dz] = layout
+        .level(first.level as usize)
+        .expect("level exists")
+        .dims;
+    let coords: Vec<[i64; 3]> = keys.iter().map(|&k| layout.payload_origin(k)).collect();
     let words = (pe * pe * pe * std::mem::size_of::<T>()).div_ceil(8);
     if bufs.len() < coords.len() {
         bufs.resize_with(coords.len(), Vec::new);
@@ -174,17 +185,16 @@ pub(super) fn gather_payloads<'r, T: Scalar>(
             planes[k].push(plane);
         }
     }
-    let clamp = |v: isize, d: usize| v.clamp(0, d as isize - 1) as usize;
-    let org = |b: usize| b as isize * brick as isize - apron as isize;
+    let clamp = |v: i64, d: usize| v.clamp(0, d as i64 - 1) as usize;
     planes.into_par_iter().enumerate().for_each(|(k, mut ps)| {
         for j in 0..pe {
-            for (plane, c) in ps.iter_mut().zip(coords) {
-                let z = clamp(org(c[2]) + k as isize, dz);
-                let y = clamp(org(c[1]) + j as isize, dy);
+            for (plane, o) in ps.iter_mut().zip(&coords) {
+                let z = clamp(o[2] + k as i64, dz);
+                let y = clamp(o[1] + j as i64, dy);
                 let row = rows(z, y);
                 let dst = &mut plane[j * pe..(j + 1) * pe];
                 // Voxels before x = 0 and from x = dx on repeat the edge; the rest is one copy.
-                let ox = org(c[0]);
+                let ox = o[0];
                 let left = ((-ox).max(0) as usize).min(pe);
                 let x0 = ox.max(0) as usize;
                 let mid = dx.saturating_sub(x0).min(pe - left);
@@ -199,7 +209,7 @@ pub(super) fn gather_payloads<'r, T: Scalar>(
 /// Range, flags, error statistics and the encoded payload of one gathered brick (`pe`³ voxels).
 pub(super) fn encode_payload<T: Scalar>(
     words: &[u64],
-    b: [usize; 3],
+    key: BrickKey,
     acc: Option<Acc>,
     pe: usize,
     shuffle: bool,
@@ -210,10 +220,7 @@ pub(super) fn encode_payload<T: Scalar>(
         let size = std::mem::size_of::<T>();
         let raw: &[u8] = &bytemuck::cast_slice::<u64, u8>(words)[..pe * pe * pe * size];
         let payload: &[T] = bytemuck::cast_slice(raw);
-        let mut rec = BrickRecord {
-            coord: [b[0] as u32, b[1] as u32, b[2] as u32],
-            ..BrickRecord::zeroed_record()
-        };
+        let mut rec = BrickRecord::empty(key.level, key.coord);
         // One typed pass over the payload: its range (NaN skipped) and whether it holds NaN.
         let (prange, pnan) = typed_range(payload);
         // Footprint statistics: the payload itself at level 0, the accumulators above.
@@ -232,13 +239,14 @@ pub(super) fn encode_payload<T: Scalar>(
                 (
                     a.min,
                     a.max,
-                    pnan || a.min > a.max,
+                    pnan || a.nan || a.min > a.max,
                     if inf { f64::INFINITY } else { a.err },
                     rms,
                 )
             }
         };
-        let inf = lo.is_infinite() || hi.is_infinite();
+        // An all-NaN footprint has the empty range (+inf, −inf), which is no infinite voxel.
+        let inf = lo <= hi && (lo.is_infinite() || hi.is_infinite());
         if lo > hi {
             rec.flags |= flags::ALL_NAN;
             rec.min = f32::NAN;
@@ -319,10 +327,4 @@ pub(super) fn typed_range<T: Scalar>(v: &[T]) -> (Option<(T, T)>, bool) {
         (if x < lo { x } else { lo }, if x > hi { x } else { hi })
     });
     (Some((lo, hi)), nan)
-}
-
-impl BrickRecord {
-    fn zeroed_record() -> BrickRecord {
-        bytemuck::Zeroable::zeroed()
-    }
 }

@@ -43,6 +43,8 @@ pub(super) struct Acc {
     pub(super) err: f64,
     pub(super) sq: f64,
     pub(super) count: f64,
+    /// Some level-0 voxel of the footprint is NaN.
+    pub(super) nan: bool,
 }
 
 impl Acc {
@@ -52,6 +54,7 @@ impl Acc {
         self.err = self.err.max(o.err);
         self.sq += o.sq;
         self.count += o.count;
+        self.nan |= o.nan;
     }
 }
 
@@ -63,6 +66,7 @@ impl Default for Acc {
             err: 0.0,
             sq: 0.0,
             count: 0.0,
+            nan: false,
         }
     }
 }
@@ -99,26 +103,6 @@ pub(super) fn rows_containing(
     let lo = (z / b).saturating_sub(1);
     let hi = (z / b + 1).min(rows.saturating_sub(1));
     (lo..=hi).filter(move |&r| r * b <= z + a && z < (r + 1) * b + a)
-}
-
-/// Payload range `[bB − A, (b+1)B + A) ∩ [0, d)` along one axis.
-pub(super) fn payload_range(b: usize, brick: usize, apron: usize, d: usize) -> (usize, usize) {
-    (
-        (b * brick).saturating_sub(apron),
-        ((b + 1) * brick + apron).min(d),
-    )
-}
-
-/// Cells (by lower corner) along one axis that brick `b`'s error bound covers: those of its
-/// payload, and always those of its core, so with apron 0 also the cell that reaches into the next
-/// brick. A one-voxel axis has one degenerate cell.
-pub(super) fn cell_range(b: usize, brick: usize, apron: usize, d: usize) -> (usize, usize) {
-    let (lo, hi) = payload_range(b, brick, apron, d);
-    let n = d.max(2) - 1;
-    let hi = hi
-        .saturating_sub(1)
-        .max(((b + 1) * brick).min(d.saturating_sub(1)));
-    (lo.min(n - 1), hi.max(lo + 1).min(n))
 }
 
 /// Feeds slice `z` of level `li` through stats, downsampling and row emission.

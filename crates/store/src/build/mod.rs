@@ -40,10 +40,11 @@ use stats::*;
 
 use crate::error::{Result, StoreError};
 use crate::format::{
-    self, BrickRecord, DATA_FILE, DATA_HEADER_BYTES, DATA_MAGIC, FORMAT_MAJOR, FORMAT_MINOR,
-    FileInfo, Filter, Histogram, INDEX_FILE, INDEX_MAGIC, IndexHeader, LevelInfo, MANIFEST_FILE,
-    Manifest, codec, flags, hex64,
+    self, BrickRecord, CODEC_LZ4, DATA_FILE, DATA_HEADER_BYTES, FORMAT_MAJOR, FORMAT_MINOR,
+    FileInfo, Filter, Histogram, INDEX_FILE, LevelInfo, MANIFEST_FILE, Manifest, codec, flags,
+    hex64,
 };
+use crate::layout::{BrickKey, Layout, LevelShape, cell_range, payload_range};
 
 /// Options of [`build`]. `Default` gives the documented defaults.
 #[derive(Clone, Debug)]
@@ -60,6 +61,7 @@ pub struct BuildOptions {
     pub memory: u64,
     /// Worker threads (default: all cores).
     pub threads: Option<usize>,
+    /// How a coarse voxel is made from its 2×2×2 children. Default [`Filter::Mean`].
     pub filter: Filter,
     /// Byte-shuffle payloads of multi-byte types before LZ4 (default on).
     pub shuffle: bool,
@@ -102,23 +104,33 @@ pub trait Progress: Sync {
 pub struct NoProgress;
 impl Progress for NoProgress {}
 
+/// One level of a finished build.
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct LevelSummary {
+    /// The level, 0 = finest.
     pub level: u32,
+    /// Voxels along x, y, z.
     pub dims: [usize; 3],
+    /// Bricks of the level.
     pub bricks: u64,
+    /// Bricks without payload (every voxel equal).
     pub uniform_bricks: u64,
+    /// Stored payload bytes.
     pub payload_bytes: u64,
     /// Time spent gathering and encoding this level's bricks (summed over rows, wall clock).
     pub encode_seconds: f64,
+    /// Largest finite per-brick error bound.
     pub error_max: f64,
+    /// Bricks whose bound is infinite (±Inf voxels in the footprint).
     pub unbounded_bricks: u64,
 }
 
 /// What [`build`] reports at the end.
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct BuildSummary {
+    /// The store built.
     pub path: PathBuf,
+    /// Wall time of the whole build.
     pub seconds: f64,
     /// Bytes of the input in its stored type (dims · type size).
     pub input_bytes: u64,
@@ -126,21 +138,25 @@ pub struct BuildSummary {
     pub store_bytes: u64,
     /// input_bytes / data payload bytes of level 0.
     pub level0_ratio: f64,
+    /// Per level, finest first.
     pub levels: Vec<LevelSummary>,
     /// Estimated peak of the build's own buffers.
     pub estimated_buffer_bytes: u64,
+    /// Where the time went.
     pub phases: Phases,
+    /// What the reader warned about (e.g. values rounded converting u32 to f32).
     pub warnings: Vec<String>,
 }
 
 impl BuildSummary {
+    /// Input throughput, MB (10⁶ bytes) per second.
     pub fn mb_per_s(&self) -> f64 {
         self.input_bytes as f64 / 1e6 / self.seconds.max(1e-9)
     }
 }
 
 /// Validates options against a volume's dims; returns the level shapes.
-fn check_options(opts: &BuildOptions, dims: [usize; 3]) -> Result<Vec<([usize; 3], [usize; 3])>> {
+fn check_options(opts: &BuildOptions, dims: [usize; 3]) -> Result<Vec<LevelShape>> {
     let b = opts.brick;
     if !(4..=256).contains(&b) || !b.is_power_of_two() {
         return Err(StoreError::Invalid(format!(
@@ -164,7 +180,7 @@ fn check_options(opts: &BuildOptions, dims: [usize; 3]) -> Result<Vec<([usize; 3
             "--threads 0: use at least one thread".into(),
         ));
     }
-    Ok(format::level_shapes(dims, b, opts.max_levels))
+    Ok(crate::layout::level_shapes(dims, b, opts.max_levels))
 }
 
 /// Estimates the bytes of the build's buffers: each level's slice ring and aux slices, plus the
@@ -175,9 +191,9 @@ pub fn estimate_memory(dims: [usize; 3], scalar: ScalarType, opts: &BuildOptions
     let pe = (opts.brick + 2 * opts.apron) as u64;
     let ring = pe + 2;
     let mut total = 0u64;
-    for (l, (d, _)) in shapes.iter().enumerate() {
+    for (l, d) in shapes.iter().map(|s| s.dims).enumerate() {
         let sv = d[0] as u64 * d[1] as u64;
-        if spills(*d, scalar, opts) {
+        if spills(d, scalar, opts) {
             // The two newest slices, one being produced, and one brick-row strip.
             total += 3 * sv * size + pe * pe * d[0] as u64 * size;
         } else {
@@ -279,6 +295,7 @@ pub fn build(
     }
 }
 
+/// The working directory of a build of `out`: `out` + `.partial`.
 pub fn partial_path(out: &Path) -> PathBuf {
     let mut p = out.as_os_str().to_owned();
     p.push(".partial");
@@ -317,6 +334,8 @@ fn finish_rename(partial: &Path, out: &Path, overwrite: bool) -> Result<()> {
 /// Shared build state: options, records, writer channel, level-0 facts.
 struct Ctx<'a> {
     opts: &'a BuildOptions,
+    /// The store's geometry.
+    layout: Layout,
     records: Vec<BrickRecord>,
     data_offset: u64,
     tx: Option<crossbeam_channel::Sender<Vec<u8>>>,
@@ -330,11 +349,17 @@ struct Ctx<'a> {
 /// thread, which overlaps them (as does the writer).
 #[derive(Clone, Copy, Debug, Default, serde::Serialize)]
 pub struct Phases {
+    /// Waiting for the reader thread's next slice.
     pub wait_input: f64,
+    /// Level-0 histogram and value range (on the reader thread).
     pub level0_stats: f64,
+    /// Averaging slices into the next level.
     pub downsample: f64,
+    /// Footprint statistics and error bounds of the coarse levels.
     pub coarse_stats: f64,
+    /// Gathering and encoding brick rows.
     pub encode: f64,
+    /// Index, manifest, syncs and the rename.
     pub finish: f64,
 }
 
@@ -342,7 +367,7 @@ fn build_typed<T: Scalar>(
     reader: &mut dyn VolumeReader,
     dir: &Path,
     opts: &BuildOptions,
-    shapes: &[([usize; 3], [usize; 3])],
+    shapes: &[LevelShape],
     progress: &dyn Progress,
     estimate: u64,
 ) -> Result<BuildSummary> {
@@ -364,10 +389,7 @@ fn build_typed<T: Scalar>(
     let (pool_tx, pool_rx) = crossbeam_channel::unbounded::<Vec<u8>>();
     let writer = std::thread::spawn(move || -> Result<(u64, u64)> {
         let mut hasher = xxhash_rust::xxh3::Xxh3::new();
-        let mut header = [0u8; DATA_HEADER_BYTES as usize];
-        header[..8].copy_from_slice(&DATA_MAGIC);
-        header[8..12].copy_from_slice(&FORMAT_MAJOR.to_le_bytes());
-        header[12..16].copy_from_slice(&FORMAT_MINOR.to_le_bytes());
+        let header = format::data_header();
         let mut bytes = 0u64;
         let mut put = |buf: &[u8], w: &mut crate::sink::DataSink| -> Result<()> {
             hasher.update(buf);
@@ -386,6 +408,7 @@ fn build_typed<T: Scalar>(
 
     let mut ctx = Ctx {
         opts,
+        layout: Layout::new(info.grid, opts.brick, opts.apron, Some(shapes.len())),
         records: Vec::new(),
         data_offset: DATA_HEADER_BYTES,
         tx: Some(tx),
@@ -396,7 +419,7 @@ fn build_typed<T: Scalar>(
     let mut levels: Vec<Level<T>> = shapes
         .iter()
         .enumerate()
-        .map(|(l, &(dims, bricks))| Level {
+        .map(|(l, &LevelShape { dims, bricks })| Level {
             l: l as u32,
             dims,
             bricks,
@@ -406,9 +429,8 @@ fn build_typed<T: Scalar>(
             aux_prev: None,
             acc: VecDeque::new(),
             foot: std::array::from_fn(|a| {
-                let f = 1usize << l;
                 (0..dims[a])
-                    .map(|j| (dims0[a] - (j * f).min(dims0[a])).min(f) as f64)
+                    .map(|j| ctx.layout.footprint_count(l, a, j) as f64)
                     .collect()
             }),
             free: Vec::new(),
@@ -528,9 +550,7 @@ fn build_typed<T: Scalar>(
         std::fs::remove_file(&sp.path).map_err(|e| StoreError::io(&sp.path, e))?;
     }
 
-    // Index: coarsest level first, Morton order inside a level.
-    let mut records = std::mem::take(&mut ctx.records);
-    records.sort_by_key(|r| (std::cmp::Reverse(r.level), format::morton3(r.coord)));
+    let records = std::mem::take(&mut ctx.records);
     let mut level_infos: Vec<LevelInfo> = Vec::new();
     let mut first = 0u64;
     for lv in levels.iter().rev() {
@@ -555,21 +575,9 @@ fn build_typed<T: Scalar>(
             records.len()
         )));
     }
-    let record_bytes: &[u8] = bytemuck::cast_slice(&records);
-    let header = IndexHeader {
-        magic: INDEX_MAGIC,
-        major: FORMAT_MAJOR,
-        minor: FORMAT_MINOR,
-        record_size: std::mem::size_of::<BrickRecord>() as u32,
-        levels: levels.len() as u32,
-        records: records.len() as u64,
-        records_xxh3: xxhash_rust::xxh3::xxh3_64(record_bytes),
-        reserved: [0; 3],
-    };
+    // Index: coarsest level first, Morton order inside a level.
     let index_path = dir.join(INDEX_FILE);
-    let mut index_bytes = Vec::with_capacity(64 + record_bytes.len());
-    index_bytes.extend_from_slice(bytemuck::bytes_of(&header));
-    index_bytes.extend_from_slice(record_bytes);
+    let index_bytes = format::index_bytes(levels.len(), records);
     write_synced(&index_path, &index_bytes)?;
 
     let hist = stats0.histogram();
@@ -604,7 +612,7 @@ fn build_typed<T: Scalar>(
         brick: opts.brick,
         apron: opts.apron,
         filter: opts.filter,
-        codec: "lz4".into(),
+        codec: CODEC_LZ4.into(),
         shuffle: opts.shuffle,
         levels: level_infos,
         histogram,

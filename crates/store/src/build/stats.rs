@@ -347,12 +347,19 @@ fn node_run<T: Scalar>(c: &[T], m: &[T], mm: &[T], [s0, s1, s2]: [&[f64]; 3], co
             t.max(0.0)
         };
     }
+    // The footprint holds NaN where fewer of its level-0 voxels are numbers than it has.
+    let numbers: f64 = if T::TYPE == ScalarType::F32 {
+        s0.iter().sum()
+    } else {
+        count
+    };
     Acc {
         min: lo.to_f64(),
         max: hi.to_f64(),
         err,
         sq: (sq[0] + sq[1]) + (sq[2] + sq[3]),
         count,
+        nan: numbers < count,
     }
 }
 

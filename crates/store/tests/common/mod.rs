@@ -42,6 +42,37 @@ pub fn trilinear<T: Scalar>(d: [usize; 3], v: &[T], p: [f64; 3]) -> f64 {
     acc
 }
 
+/// The unbricked trilinear sample of the documented accessor arithmetic: clamp in level
+/// coordinates (NaN → 0), corners floor(p) and floor(p) + 1 (the same at the last voxel), weights
+/// in f32, `a + (b − a)·t` along x, then y, then z.
+pub fn trilinear_f32<T: Scalar>(d: [usize; 3], v: &[T], p: [f64; 3]) -> f32 {
+    let mut i0 = [0usize; 3];
+    let mut i1 = [0usize; 3];
+    let mut t = [0f32; 3];
+    for a in 0..3 {
+        let top = (d[a] - 1) as f64;
+        let c = if p[a].is_nan() {
+            0.0
+        } else {
+            p[a].clamp(0.0, top)
+        };
+        let f = c.floor();
+        i0[a] = f as usize;
+        i1[a] = if f < top { i0[a] + 1 } else { i0[a] };
+        t[a] = (c - f) as f32;
+    }
+    let at = |x: usize, y: usize, z: usize| v[(z * d[1] + y) * d[0] + x].to_f32();
+    let lerp = |a: f32, b: f32, t: f32| a + (b - a) * t;
+    let x = |y: usize, z: usize| lerp(at(i0[0], y, z), at(i1[0], y, z), t[0]);
+    let y = |z: usize| lerp(x(i0[1], z), x(i1[1], z), t[1]);
+    lerp(y(i0[2]), y(i1[2]), t[2])
+}
+
+/// Bitwise equality of f32 results, with every NaN equal to every NaN.
+pub fn same_f32(a: f32, b: f32) -> bool {
+    a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan())
+}
+
 /// A smooth field plus hashed noise, so bricks are neither uniform nor random.
 pub fn field(dims: [usize; 3], seed: u64, amp: f64) -> Vec<f64> {
     let mut out = Vec::with_capacity(dims.iter().product());

@@ -1,0 +1,462 @@
+//! Level geometry: the one owner of level, brick and apron arithmetic.
+//!
+//! Three coordinate spaces meet here:
+//! - **level-l voxel coordinates**: voxel centres of level `l` at integers `0..dims_l`;
+//! - **level-0 voxel coordinates**: level-l voxel `i` covers level-0 voxels `2^l·i .. 2^l·(i+1)` and
+//!   sits at their centre, `2^l·i + (2^l − 1)/2` (the box filter's centre of mass for a full block;
+//!   a truncated block at an odd border keeps the same formula, so the transform is affine);
+//! - **world coordinates**: `origin + spacing · p0` for a level-0 coordinate `p0` (voxel centres, as
+//!   [`brickvol_volume::Grid::world`]).
+//!
+//! A brick `(l, x, y, z)` has its *core* `[B·c, B·(c+1)) ∩ [0, dims_l)` per axis and its *payload*
+//! the core widened by the apron `A` on every side, `B·c − A .. B·(c+1) + A`: always `(B + 2A)³`
+//! voxels in the file, where positions outside the level repeat the nearest edge voxel (clamped).
+//! Payload voxel `(0, 0, 0)` is level voxel [`Layout::payload_origin`] (negative at the low border).
+//! The octree is implicit: the parent of `(l, c)` is `(l + 1, c / 2)`.
+
+use brickvol_volume::{Grid, Region};
+use serde::Serialize;
+
+/// A brick's identity: level and brick coordinate in that level's brick grid.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
+pub struct BrickKey {
+    /// The level, 0 = finest.
+    pub level: u32,
+    /// Brick coordinates in the level's brick grid.
+    pub coord: [u32; 3],
+}
+
+impl BrickKey {
+    /// The brick at `coord` of `level`.
+    pub fn new(level: u32, coord: [u32; 3]) -> Self {
+        BrickKey { level, coord }
+    }
+
+    /// The brick one level coarser whose core covers this one's (it exists when level + 1 does:
+    /// see [`Layout::parent`]).
+    pub fn parent(&self) -> BrickKey {
+        BrickKey::new(self.level + 1, self.coord.map(|c| c / 2))
+    }
+}
+
+impl std::fmt::Display for BrickKey {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let [x, y, z] = self.coord;
+        write!(f, "level {} brick ({x},{y},{z})", self.level)
+    }
+}
+
+/// Voxel and brick counts of one level.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct LevelShape {
+    /// Voxels along x, y, z: `ceil(dims_{l−1} / 2)`.
+    pub dims: [usize; 3],
+    /// Bricks along x, y, z: `ceil(dims / B)`.
+    pub bricks: [usize; 3],
+}
+
+impl LevelShape {
+    /// Number of bricks of the level.
+    pub fn brick_count(&self) -> usize {
+        self.bricks.iter().product()
+    }
+
+    /// Position of brick `coord` in the level's dense table (x fastest), if it exists.
+    pub fn dense_index(&self, coord: [u32; 3]) -> Option<usize> {
+        let c = coord.map(|v| v as usize);
+        (0..3)
+            .all(|a| c[a] < self.bricks[a])
+            .then(|| (c[2] * self.bricks[1] + c[1]) * self.bricks[0] + c[0])
+    }
+
+    /// Brick coordinate of dense index `i` (inverse of [`LevelShape::dense_index`]).
+    pub fn coord_of(&self, i: usize) -> [u32; 3] {
+        let [bx, by, _] = self.bricks;
+        [
+            (i % bx) as u32,
+            (i / bx % by) as u32,
+            (i / (bx * by)) as u32,
+        ]
+    }
+}
+
+/// Level dims and brick grids, from the finest level down to the first that fits one brick (or
+/// `max_levels` levels).
+pub fn level_shapes(dims: [usize; 3], brick: usize, max_levels: Option<usize>) -> Vec<LevelShape> {
+    let mut out = Vec::new();
+    let mut d = dims;
+    loop {
+        let bricks = d.map(|v| v.div_ceil(brick.max(1)));
+        out.push(LevelShape { dims: d, bricks });
+        if bricks == [1, 1, 1] || max_levels.is_some_and(|m| out.len() >= m) {
+            break;
+        }
+        d = d.map(|v| v.div_ceil(2));
+    }
+    out
+}
+
+/// The geometry of a store: the level-0 grid, brick edge `B`, apron `A` and the level shapes.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Layout {
+    grid: Grid,
+    brick: usize,
+    apron: usize,
+    levels: Vec<LevelShape>,
+}
+
+impl Layout {
+    /// The layout of `grid` (level 0) in bricks of `brick` voxels with `apron`, down to one brick
+    /// or `max_levels` levels. The caller validates `brick` and `apron` (see
+    /// [`crate::format::check_brick_layout`]).
+    pub fn new(grid: Grid, brick: usize, apron: usize, max_levels: Option<usize>) -> Layout {
+        Layout {
+            grid,
+            brick,
+            apron,
+            levels: level_shapes(grid.dims, brick, max_levels),
+        }
+    }
+
+    /// The level-0 grid (dims, spacing, origin).
+    pub fn grid(&self) -> &Grid {
+        &self.grid
+    }
+
+    /// Brick edge `B` in voxels.
+    pub fn brick(&self) -> usize {
+        self.brick
+    }
+
+    /// Apron `A`: voxels of the neighbours on every side of a payload.
+    pub fn apron(&self) -> usize {
+        self.apron
+    }
+
+    /// Voxels per payload edge, `B + 2A`.
+    pub fn payload_edge(&self) -> usize {
+        self.brick + 2 * self.apron
+    }
+
+    /// Voxels of one payload, `(B + 2A)³`.
+    pub fn payload_voxels(&self) -> usize {
+        self.payload_edge().pow(3)
+    }
+
+    /// Number of levels.
+    pub fn level_count(&self) -> usize {
+        self.levels.len()
+    }
+
+    /// All level shapes, finest first.
+    pub fn levels(&self) -> &[LevelShape] {
+        &self.levels
+    }
+
+    /// Level `l`'s shape, if it exists.
+    pub fn level(&self, l: usize) -> Option<&LevelShape> {
+        self.levels.get(l)
+    }
+
+    /// Whether the brick exists in this layout.
+    pub fn contains(&self, key: BrickKey) -> bool {
+        self.level(key.level as usize)
+            .is_some_and(|s| s.dense_index(key.coord).is_some())
+    }
+
+    /// `2^l`: level-0 voxels per level-l voxel along each axis.
+    pub fn scale(l: usize) -> f64 {
+        (l as f64).exp2()
+    }
+
+    /// A level-l voxel coordinate as a level-0 voxel coordinate: `2^l·p + (2^l − 1)/2`.
+    pub fn level_to_level0(l: usize, p: [f64; 3]) -> [f64; 3] {
+        let s = Self::scale(l);
+        p.map(|v| v * s + (s - 1.0) * 0.5)
+    }
+
+    /// A level-0 voxel coordinate as a level-l voxel coordinate (inverse of
+    /// [`Layout::level_to_level0`]).
+    pub fn level0_to_level(l: usize, p: [f64; 3]) -> [f64; 3] {
+        let s = Self::scale(l);
+        p.map(|v| (v - (s - 1.0) * 0.5) / s)
+    }
+
+    /// World position of a level-0 voxel coordinate.
+    pub fn level0_to_world(&self, p: [f64; 3]) -> [f64; 3] {
+        self.grid.world(p)
+    }
+
+    /// Level-0 voxel coordinate of a world position.
+    pub fn world_to_level0(&self, w: [f64; 3]) -> [f64; 3] {
+        std::array::from_fn(|a| (w[a] - self.grid.origin[a]) / self.grid.spacing[a])
+    }
+
+    /// World position of a level-l voxel coordinate.
+    pub fn level_to_world(&self, l: usize, p: [f64; 3]) -> [f64; 3] {
+        self.level0_to_world(Self::level_to_level0(l, p))
+    }
+
+    /// Level-l voxel coordinate of a world position.
+    pub fn world_to_level(&self, l: usize, w: [f64; 3]) -> [f64; 3] {
+        Self::level0_to_level(l, self.world_to_level0(w))
+    }
+
+    /// The grid of level `l` in world units: its dims, `spacing · 2^l`, and the world position of
+    /// its voxel (0, 0, 0). `None` when the level does not exist.
+    pub fn level_grid(&self, l: usize) -> Option<Grid> {
+        let shape = self.level(l)?;
+        let s = Self::scale(l);
+        Some(Grid {
+            dims: shape.dims,
+            spacing: self.grid.spacing.map(|v| v * s),
+            origin: self.level_to_world(l, [0.0; 3]),
+        })
+    }
+
+    /// The world grid of `region` of level `l` (what an extracted sub-volume holds).
+    pub fn region_grid(&self, l: usize, region: Region) -> Option<Grid> {
+        let g = self.level_grid(l)?;
+        let lo = region.lo.map(|v| v as f64);
+        Some(Grid {
+            dims: region.dims(),
+            spacing: g.spacing,
+            origin: self.level_to_world(l, lo),
+        })
+    }
+
+    /// The brick whose core holds level-l voxel `v`, if the voxel is inside the level.
+    pub fn brick_of(&self, l: usize, v: [usize; 3]) -> Option<BrickKey> {
+        let shape = self.level(l)?;
+        (0..3)
+            .all(|a| v[a] < shape.dims[a])
+            .then(|| BrickKey::new(l as u32, v.map(|x| (x / self.brick) as u32)))
+    }
+
+    /// The level voxels a brick's core covers (its share of a partition of the level).
+    pub fn core(&self, key: BrickKey) -> Region {
+        let d = self.dims_of(key);
+        let b = self.brick;
+        Region::new(
+            std::array::from_fn(|a| (key.coord[a] as usize * b).min(d[a])),
+            std::array::from_fn(|a| ((key.coord[a] as usize + 1) * b).min(d[a])),
+        )
+    }
+
+    /// The level voxels a brick's payload holds: the core widened by the apron, clamped to the level.
+    pub fn payload(&self, key: BrickKey) -> Region {
+        let d = self.dims_of(key);
+        let r: [(usize, usize); 3] = std::array::from_fn(|a| {
+            payload_range(key.coord[a] as usize, self.brick, self.apron, d[a])
+        });
+        Region::new(r.map(|v| v.0), r.map(|v| v.1))
+    }
+
+    /// The level voxel coordinate of payload voxel (0, 0, 0): `B·c − A` (negative at the low border,
+    /// where the payload repeats the edge voxel).
+    pub fn payload_origin(&self, key: BrickKey) -> [i64; 3] {
+        key.coord
+            .map(|c| c as i64 * self.brick as i64 - self.apron as i64)
+    }
+
+    /// Level-0 voxels under a level-l region.
+    pub fn footprint(&self, l: usize, region: Region) -> Region {
+        let d0 = self.grid.dims;
+        Region::new(
+            std::array::from_fn(|a| (region.lo[a] << l).min(d0[a])),
+            std::array::from_fn(|a| (region.hi[a] << l).min(d0[a])),
+        )
+    }
+
+    /// The parent brick one level coarser, if that level exists.
+    pub fn parent(&self, key: BrickKey) -> Option<BrickKey> {
+        let p = key.parent();
+        self.contains(p).then_some(p)
+    }
+
+    /// The (up to 8) bricks one level finer whose cores partition this brick's core; empty at
+    /// level 0.
+    pub fn children(&self, key: BrickKey) -> impl Iterator<Item = BrickKey> + '_ {
+        let finer = key.level.checked_sub(1);
+        (0..8u32).filter_map(move |n| {
+            let l = finer?;
+            let c = std::array::from_fn(|a| 2 * key.coord[a] + (n >> a & 1));
+            let k = BrickKey::new(l, c);
+            self.contains(k).then_some(k)
+        })
+    }
+
+    /// The face neighbour along `axis` (0, 1, 2) in direction `step` (−1 or +1), if it exists.
+    pub fn neighbor(&self, key: BrickKey, axis: usize, step: i32) -> Option<BrickKey> {
+        let mut c = key.coord;
+        c[axis] = c[axis].checked_add_signed(step)?;
+        let k = BrickKey::new(key.level, c);
+        self.contains(k).then_some(k)
+    }
+
+    /// Every brick of level `l` in dense order (x fastest); empty when the level does not exist.
+    pub fn bricks(&self, l: usize) -> impl Iterator<Item = BrickKey> + '_ {
+        let shape = self.level(l).copied();
+        let n = shape.map_or(0, |s| s.brick_count());
+        (0..n).map(move |i| BrickKey::new(l as u32, shape.expect("level exists").coord_of(i)))
+    }
+
+    /// Level-0 voxels under level-l voxel `j` along `axis` (`2^l`, fewer at the far border).
+    pub(crate) fn footprint_count(&self, l: usize, axis: usize, j: usize) -> usize {
+        let d0 = self.grid.dims[axis];
+        (d0 - (j << l).min(d0)).min(1 << l)
+    }
+
+    fn dims_of(&self, key: BrickKey) -> [usize; 3] {
+        self.level(key.level as usize).map_or([0; 3], |s| s.dims)
+    }
+}
+
+/// Interleaves the low 21 bits of x, y, z (x in bit 0): the order of records inside a level.
+pub fn morton3(c: [u32; 3]) -> u64 {
+    fn spread(v: u32) -> u64 {
+        let mut x = (v as u64) & 0x1f_ffff;
+        x = (x | x << 32) & 0x1f00000000ffff;
+        x = (x | x << 16) & 0x1f0000ff0000ff;
+        x = (x | x << 8) & 0x100f00f00f00f00f;
+        x = (x | x << 4) & 0x10c30c30c30c30c3;
+        x = (x | x << 2) & 0x1249249249249249;
+        x
+    }
+    spread(c[0]) | spread(c[1]) << 1 | spread(c[2]) << 2
+}
+
+/// Payload range `[b·B − A, (b+1)·B + A) ∩ [0, d)` along one axis (the build streams axis by axis).
+pub(crate) fn payload_range(b: usize, brick: usize, apron: usize, d: usize) -> (usize, usize) {
+    (
+        (b * brick).saturating_sub(apron).min(d),
+        ((b + 1) * brick + apron).min(d),
+    )
+}
+
+/// Cells (by lower corner) along one axis that brick `b`'s error bound covers: those of its
+/// payload, and always those of its core, so with apron 0 also the cell that reaches into the next
+/// brick. A one-voxel axis has one degenerate cell.
+pub(crate) fn cell_range(b: usize, brick: usize, apron: usize, d: usize) -> (usize, usize) {
+    let (lo, hi) = payload_range(b, brick, apron, d);
+    let n = d.max(2) - 1;
+    let hi = hi
+        .saturating_sub(1)
+        .max(((b + 1) * brick).min(d.saturating_sub(1)));
+    (lo.min(n - 1), hi.max(lo + 1).min(n))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn layout() -> Layout {
+        // 20×13×9 in 8³ bricks, apron 1: levels 20×13×9 (3×2×2), 10×7×5 (2×1×1), 5×4×3 (1×1×1).
+        Layout::new(
+            Grid::new([20, 13, 9]).with_spacing([0.5, 1.0, 2.0]),
+            8,
+            1,
+            None,
+        )
+    }
+
+    #[test]
+    fn level_shapes_end_at_one_brick() {
+        let s = level_shapes([512, 512, 1871], 64, None);
+        assert_eq!(s[0].dims, [512, 512, 1871]);
+        assert_eq!(s[0].bricks, [8, 8, 30]);
+        assert_eq!(s.last().unwrap().bricks, [1, 1, 1]);
+        assert_eq!(s.len(), 6); // 1871 → 936 → 468 → 234 → 117 → 59
+        assert_eq!(level_shapes([1, 1, 1], 64, None).len(), 1);
+        assert_eq!(level_shapes([512, 512, 512], 64, Some(2)).len(), 2);
+    }
+
+    #[test]
+    fn transforms_invert_and_put_coarse_voxels_at_block_centres() {
+        let lay = layout();
+        // Level-2 voxel 0 covers level-0 voxels 0..4: its centre is 1.5.
+        assert_eq!(Layout::level_to_level0(2, [0.0, 1.0, 2.0]), [1.5, 5.5, 9.5]);
+        for l in 0..3 {
+            let p = [3.25, -1.0, 7.5];
+            let back = Layout::level0_to_level(l, Layout::level_to_level0(l, p));
+            assert!((0..3).all(|a| (back[a] - p[a]).abs() < 1e-12));
+            let w = lay.level_to_world(l, p);
+            let back = lay.world_to_level(l, w);
+            assert!((0..3).all(|a| (back[a] - p[a]).abs() < 1e-12));
+        }
+        let g = lay.level_grid(1).unwrap();
+        assert_eq!(g.dims, [10, 7, 5]);
+        assert_eq!(g.spacing, [1.0, 2.0, 4.0]);
+        assert_eq!(g.origin, [0.25, 0.5, 1.0]);
+        assert!(lay.level_grid(3).is_none());
+        let r = lay
+            .region_grid(1, Region::new([2, 0, 1], [4, 7, 5]))
+            .unwrap();
+        assert_eq!(r.dims, [2, 7, 4]);
+        assert_eq!(r.origin, [0.25 + 2.0, 0.5, 1.0 + 4.0]);
+    }
+
+    #[test]
+    fn regions_of_a_brick() {
+        let lay = layout();
+        let k = BrickKey::new(0, [2, 1, 0]);
+        assert_eq!(lay.core(k), Region::new([16, 8, 0], [20, 13, 8]));
+        assert_eq!(lay.payload(k), Region::new([15, 7, 0], [20, 13, 9]));
+        assert_eq!(lay.payload_origin(k), [15, 7, -1]);
+        assert_eq!(
+            lay.brick_of(0, [19, 12, 8]),
+            Some(BrickKey::new(0, [2, 1, 1]))
+        );
+        assert_eq!(lay.brick_of(0, [20, 0, 0]), None);
+        // Level 1 brick (1,0,0): voxels 8..10 of 10 → level-0 voxels 16..20.
+        let k1 = BrickKey::new(1, [1, 0, 0]);
+        assert_eq!(
+            lay.footprint(1, lay.core(k1)),
+            Region::new([16, 0, 0], [20, 13, 9])
+        );
+    }
+
+    #[test]
+    fn octree_links() {
+        let lay = layout();
+        let k = BrickKey::new(0, [2, 1, 1]);
+        assert_eq!(lay.parent(k), Some(BrickKey::new(1, [1, 0, 0])));
+        assert_eq!(lay.parent(BrickKey::new(2, [0, 0, 0])), None);
+        let kids: Vec<_> = lay.children(BrickKey::new(1, [1, 0, 0])).collect();
+        // x: 2 only (3 bricks), y: 0, 1, z: 0, 1.
+        assert_eq!(kids.len(), 4);
+        assert!(
+            kids.iter()
+                .all(|c| lay.parent(*c) == Some(BrickKey::new(1, [1, 0, 0])))
+        );
+        assert_eq!(lay.children(BrickKey::new(0, [0, 0, 0])).count(), 0);
+        // Every level-0 brick is the child of exactly its parent.
+        let all: usize = lay.bricks(1).map(|p| lay.children(p).count()).sum();
+        assert_eq!(all, lay.level(0).unwrap().brick_count());
+        assert_eq!(lay.neighbor(k, 0, -1), Some(BrickKey::new(0, [1, 1, 1])));
+        assert_eq!(lay.neighbor(k, 0, 1), None);
+        assert_eq!(lay.neighbor(BrickKey::new(0, [0, 0, 0]), 2, -1), None);
+        for (i, key) in lay.bricks(0).enumerate() {
+            assert_eq!(lay.level(0).unwrap().dense_index(key.coord), Some(i));
+        }
+    }
+
+    #[test]
+    fn morton_interleaves() {
+        assert_eq!(morton3([1, 0, 0]), 1);
+        assert_eq!(morton3([0, 1, 0]), 2);
+        assert_eq!(morton3([0, 0, 1]), 4);
+        assert_eq!(morton3([3, 3, 3]), 63);
+        assert!(morton3([0, 0, 2]) > morton3([1, 1, 1]));
+    }
+
+    #[test]
+    fn axis_ranges() {
+        assert_eq!(payload_range(0, 8, 1, 20), (0, 9));
+        assert_eq!(payload_range(2, 8, 1, 20), (15, 20));
+        // Apron 0: the cell from voxel 7 to 8 belongs to brick 0.
+        assert_eq!(cell_range(0, 8, 0, 20), (0, 8));
+        assert_eq!(cell_range(0, 8, 1, 20), (0, 8));
+        assert_eq!(cell_range(0, 8, 0, 1), (0, 1));
+    }
+}
