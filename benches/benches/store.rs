@@ -410,10 +410,20 @@ fn bench_view(c: &mut Criterion, fx: &mut Fixture) {
     let v16 = b16.view::<i16>().expect("i16 view");
     let vu16 = bu16.view::<u16>().expect("u16 view");
     g.bench_function(BenchmarkId::new("view/rays-in-brick/i16", SIZE), |b| {
-        b.iter(|| rays.iter().map(|&p| v16.sample(black_box(p))).sum::<f32>())
+        b.iter(|| {
+            black_box(&rays[..])
+                .iter()
+                .map(|&p| v16.sample(p))
+                .sum::<f32>()
+        })
     });
     g.bench_function(BenchmarkId::new("view/rays-in-brick/u16", SIZE), |b| {
-        b.iter(|| rays.iter().map(|&p| vu16.sample(black_box(p))).sum::<f32>())
+        b.iter(|| {
+            black_box(&rays[..])
+                .iter()
+                .map(|&p| vu16.sample(p))
+                .sum::<f32>()
+        })
     });
     g.finish();
     for t in ["i16", "u16"] {

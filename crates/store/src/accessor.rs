@@ -6,8 +6,9 @@ use std::sync::Arc;
 
 use brickvol_volume::Scalar;
 
-use crate::brick::{Brick, trilinear};
+use crate::brick::Brick;
 use crate::error::{Result, StoreError};
+use crate::kernel::{interp, lerp};
 use crate::layout::BrickKey;
 use crate::store::Store;
 
@@ -131,7 +132,7 @@ impl<'s, T: Scalar> Accessor<'s, T> {
             (i1[1] - i0[1]) as usize * e,
             (i1[2] - i0[2]) as usize * e * e,
         ];
-        Ok(trilinear(s, (l[2] * e + l[1]) * e + l[0], step, t))
+        Ok(interp(s, (l[2] * e + l[1]) * e + l[0], step, t))
     }
 
     /// A cell whose corners lie in different payloads (apron 0): each corner from its own brick.
@@ -142,7 +143,6 @@ impl<'s, T: Scalar> Accessor<'s, T> {
             let c = std::array::from_fn(|a| if n >> a & 1 == 0 { i0[a] } else { i1[a] });
             *out = self.voxel(c)?.to_f32();
         }
-        let lerp = crate::brick::lerp;
         let c00 = lerp(v[0], v[1], t[0]);
         let c10 = lerp(v[2], v[3], t[0]);
         let c01 = lerp(v[4], v[5], t[0]);

@@ -9,6 +9,7 @@
 use brickvol_volume::{Scalar, ScalarType};
 
 use crate::buf::AlignedBuf;
+use crate::kernel;
 use crate::layout::{BrickKey, Layout};
 
 /// The voxels of a decoded brick.
@@ -140,6 +141,7 @@ impl Brick {
         Some(BrickView {
             voxels,
             place: self.place,
+            top: (self.place.edge - 1) as f32,
         })
     }
 }
@@ -170,6 +172,8 @@ enum Voxels<'a, T> {
 pub struct BrickView<'a, T> {
     voxels: Voxels<'a, T>,
     place: BrickPlace,
+    /// `edge − 1` as f32, the clamp of [`BrickView::sample`].
+    top: f32,
 }
 
 impl<'a, T: Scalar> BrickView<'a, T> {
@@ -183,6 +187,7 @@ impl<'a, T: Scalar> BrickView<'a, T> {
         );
         BrickView {
             voxels: Voxels::Slice(voxels),
+            top: (place.edge - 1) as f32,
             place,
         }
     }
@@ -191,6 +196,7 @@ impl<'a, T: Scalar> BrickView<'a, T> {
     pub fn uniform(v: T, place: BrickPlace) -> Self {
         BrickView {
             voxels: Voxels::Uniform(v),
+            top: (place.edge - 1) as f32,
             place,
         }
     }
@@ -249,30 +255,14 @@ impl<'a, T: Scalar> BrickView<'a, T> {
     /// Trilinear sample at payload-local `p`, clamped into `[0, edge − 1]` per axis (NaN → 0).
     ///
     /// The 8 corners are `floor(p)` and `floor(p) + 1` (the same index at the last voxel), and the
-    /// value is `lerp_z(lerp_y(lerp_x(..)))` with `lerp(a, b, t) = a + (b − a)·t` in f32: the same
-    /// arithmetic as [`crate::Accessor::sample`], so the two agree bit for bit.
+    /// value is `lerp_z(lerp_y(lerp_x(..)))` with [`crate::lerp`] in f32, the interpolation of
+    /// [`crate::Accessor::sample`] too.
     #[inline]
     pub fn sample(&self, p: [f32; 3]) -> f32 {
-        let s = match self.voxels {
-            Voxels::Uniform(v) => return v.to_f32(),
-            Voxels::Slice(s) => s,
-        };
-        let e = self.place.edge;
-        let top = (e - 1) as f32;
-        let mut i = [0usize; 3];
-        let mut t = [0f32; 3];
-        let mut step = [0usize; 3];
-        let stride = [1, e, e * e];
-        for a in 0..3 {
-            // max/min (not clamp) so that NaN becomes 0.
-            let c = p[a].max(0.0).min(top);
-            let f = c as usize;
-            i[a] = f;
-            t[a] = c - f as f32;
-            step[a] = if f + 1 < e { stride[a] } else { 0 };
+        match self.voxels {
+            Voxels::Uniform(v) => v.to_f32(),
+            Voxels::Slice(s) => kernel::sample(s, self.place.edge, self.top, p),
         }
-        let base = (i[2] * e + i[1]) * e + i[0];
-        trilinear(s, base, step, t)
     }
 
     /// Central-difference gradient of the trilinear field at payload-local `p`, per voxel of this
@@ -335,23 +325,4 @@ impl<'a, T: Scalar> BrickView<'a, T> {
             }
         }
     }
-}
-
-/// Trilinear interpolation of the cell at `base` with per-axis strides `step` (0 on a clamped
-/// axis) and weights `t`: the one formula every sampler of the store uses.
-#[inline(always)]
-pub(crate) fn trilinear<T: Scalar>(s: &[T], base: usize, step: [usize; 3], t: [f32; 3]) -> f32 {
-    let (dx, dy, dz) = (step[0], step[1], step[2]);
-    let v = |o: usize| s[base + o].to_f32();
-    let c00 = lerp(v(0), v(dx), t[0]);
-    let c10 = lerp(v(dy), v(dy + dx), t[0]);
-    let c01 = lerp(v(dz), v(dz + dx), t[0]);
-    let c11 = lerp(v(dz + dy), v(dz + dy + dx), t[0]);
-    lerp(lerp(c00, c10, t[1]), lerp(c01, c11, t[1]), t[2])
-}
-
-/// `a + (b − a)·t`: exact at `t = 0` for finite values and wherever `a == b`.
-#[inline(always)]
-pub fn lerp(a: f32, b: f32, t: f32) -> f32 {
-    a + (b - a) * t
 }

@@ -52,6 +52,7 @@ mod cache;
 mod cut;
 mod error;
 pub mod format;
+mod kernel;
 mod layout;
 mod mmap;
 mod prefetch;
@@ -60,7 +61,7 @@ mod store;
 mod verify;
 
 pub use accessor::Accessor;
-pub use brick::{Brick, BrickPlace, BrickView, lerp};
+pub use brick::{Brick, BrickPlace, BrickView};
 pub use build::{
     BuildOptions, BuildSummary, LevelSummary, NoProgress, Phases, Progress, build, estimate_memory,
     partial_path,
@@ -69,6 +70,7 @@ pub use cache::{BrickCache, CacheStats};
 pub use cut::{Cut, Visit};
 pub use error::{Result, StoreError};
 pub use format::{BrickRecord, Filter, Histogram, LevelInfo, Manifest};
+pub use kernel::lerp;
 pub use layout::{BrickKey, Layout, LevelShape};
 pub use prefetch::Prefetcher;
 pub use store::{LevelTable, Store, StoreOptions};
