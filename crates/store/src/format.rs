@@ -24,8 +24,9 @@ use crate::layout::{Layout, morton3};
 
 /// The major version: changes exactly when the byte layout does.
 pub const FORMAT_MAJOR: u32 = 1;
-/// The minor version this code writes.
-pub const FORMAT_MINOR: u32 = 0;
+/// The minor version this code writes. 1.1 adds `histograms.bin`; 1.0 stores (without it) stay
+/// readable, and 1.0 readers ignore the file.
+pub const FORMAT_MINOR: u32 = 1;
 /// The first 8 bytes of `index.bin`.
 pub const INDEX_MAGIC: [u8; 8] = *b"BVOLIDX\0";
 /// The first 8 bytes of `data.bin`.
@@ -38,6 +39,12 @@ pub const MANIFEST_FILE: &str = "manifest.json";
 pub const INDEX_FILE: &str = "index.bin";
 /// The payload file's name.
 pub const DATA_FILE: &str = "data.bin";
+/// The per-brick histogram table's name (format 1.1).
+pub const HIST_FILE: &str = "histograms.bin";
+/// The first 8 bytes of `histograms.bin`.
+pub const HIST_MAGIC: [u8; 8] = *b"BVOLHST\0";
+/// Bins of a brick's value histogram.
+pub const HIST_BINS: usize = 64;
 /// The one codec of format v1.
 pub const CODEC_LZ4: &str = "lz4";
 /// Bytes of an [`IndexHeader`].
@@ -77,6 +84,107 @@ const _: () = {
     assert!(offset_of!(IndexHeader, records_xxh3) == 32);
     assert!(offset_of!(IndexHeader, reserved) == 40);
 };
+
+/// The first 64 bytes of `histograms.bin` (format 1.1), followed by one row of [`HIST_BINS`] f32
+/// counts per record of `index.bin`, in index order.
+///
+/// Row `i` counts the level-0 voxels under the *core* of record `i`'s brick (so a coarse brick's row
+/// is the sum of its children's) in [`HIST_BINS`] equal bins over `[lo, hi]`, the volume's finite
+/// value range: value `v` is in bin `floor((v − lo) / (hi − lo) · bins)`, the last bin closed. NaN
+/// and ±Inf voxels are not counted. Level-0 rows are exact where an integer brick spans fewer than
+/// 256 values and otherwise split fine bins of its own range in proportion; f32 counts are exact
+/// below 2^24 per bin.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+pub struct HistHeader {
+    /// 0: [`HIST_MAGIC`].
+    pub magic: [u8; 8],
+    /// 8: [`FORMAT_MAJOR`].
+    pub major: u32,
+    /// 12: the minor version that wrote it.
+    pub minor: u32,
+    /// 16: bins per row ([`HIST_BINS`]).
+    pub bins: u32,
+    /// 20: reserved, zero.
+    pub reserved: u32,
+    /// 24: rows (= records of `index.bin`).
+    pub records: u64,
+    /// 32: xxh3-64 of the whole `index.bin` this table belongs to.
+    pub index_xxh3: u64,
+    /// 40: xxh3-64 of the rows.
+    pub body_xxh3: u64,
+    /// 48: lower edge of bin 0.
+    pub lo: f64,
+    /// 56: upper edge of the last bin.
+    pub hi: f64,
+}
+const _: () = {
+    assert!(std::mem::size_of::<HistHeader>() == 64);
+    assert!(offset_of!(HistHeader, magic) == 0);
+    assert!(offset_of!(HistHeader, major) == 8);
+    assert!(offset_of!(HistHeader, minor) == 12);
+    assert!(offset_of!(HistHeader, bins) == 16);
+    assert!(offset_of!(HistHeader, reserved) == 20);
+    assert!(offset_of!(HistHeader, records) == 24);
+    assert!(offset_of!(HistHeader, index_xxh3) == 32);
+    assert!(offset_of!(HistHeader, body_xxh3) == 40);
+    assert!(offset_of!(HistHeader, lo) == 48);
+    assert!(offset_of!(HistHeader, hi) == 56);
+};
+
+impl HistHeader {
+    /// The header of a table of `records` rows over `[lo, hi]`.
+    pub fn new(records: u64, index_xxh3: u64, body_xxh3: u64, [lo, hi]: [f64; 2]) -> HistHeader {
+        HistHeader {
+            magic: HIST_MAGIC,
+            major: FORMAT_MAJOR,
+            minor: FORMAT_MINOR,
+            bins: HIST_BINS as u32,
+            reserved: 0,
+            records,
+            index_xxh3,
+            body_xxh3,
+            lo,
+            hi,
+        }
+    }
+}
+
+/// Validates `histograms.bin` against the manifest: magic, version, bins, one row per record,
+/// bound to this store's index, body checksum. Returns the header.
+pub fn check_histograms(bytes: &[u8], manifest: &Manifest) -> Result<HistHeader, String> {
+    if bytes.len() < 64 {
+        return Err(format!("{HIST_FILE} is shorter than its header"));
+    }
+    let h: HistHeader = bytemuck::pod_read_unaligned(&bytes[..64]);
+    if h.magic != HIST_MAGIC || h.major != FORMAT_MAJOR || h.bins as usize != HIST_BINS {
+        return Err(format!(
+            "{HIST_FILE} has a wrong magic, version or bin count"
+        ));
+    }
+    let records = (manifest
+        .index
+        .bytes
+        .saturating_sub(INDEX_HEADER_BYTES as u64))
+        / RECORD_BYTES as u64;
+    let want = records
+        .checked_mul(HIST_BINS as u64 * 4)
+        .and_then(|b| b.checked_add(64));
+    if h.records != records || want != Some(bytes.len() as u64) {
+        return Err(format!(
+            "{HIST_FILE} has {} bytes for {} rows; the index has {records} records",
+            bytes.len(),
+            h.records
+        ));
+    }
+    if hex64(h.index_xxh3) != manifest.index.xxh3 {
+        return Err(format!("{HIST_FILE} belongs to another index"));
+    }
+    if xxhash_rust::xxh3::xxh3_64(&bytes[64..]) != h.body_xxh3 {
+        return Err(format!("{HIST_FILE} fails its checksum: rebuild the store"));
+    }
+    Ok(h)
+}
 
 /// Flags of a [`BrickRecord`].
 pub mod flags {

@@ -73,5 +73,5 @@ pub use format::{BrickRecord, Filter, Histogram, LevelInfo, Manifest};
 pub use kernel::lerp;
 pub use layout::{BrickKey, Layout, LevelShape};
 pub use prefetch::Prefetcher;
-pub use store::{LevelTable, Store, StoreOptions};
+pub use store::{BrickHistograms, LevelTable, Store, StoreOptions};
 pub use verify::{Problem, VerifyReport, verify};

@@ -12,8 +12,8 @@ use crate::buf::AlignedBuf;
 use crate::cache::BrickCache;
 use crate::error::{Result, StoreError};
 use crate::format::{
-    self, BrickRecord, DATA_FILE, INDEX_FILE, INDEX_HEADER_BYTES, LevelInfo, MANIFEST_FILE,
-    Manifest, codec, flags,
+    self, BrickRecord, DATA_FILE, HIST_FILE, HistHeader, INDEX_FILE, INDEX_HEADER_BYTES, LevelInfo,
+    MANIFEST_FILE, Manifest, codec, flags,
 };
 use crate::layout::{BrickKey, Layout, LevelShape};
 
@@ -41,7 +41,59 @@ pub struct Store {
     data: Mmap,
     /// Per level, the record index of every brick in dense order (x fastest).
     tables: Vec<Vec<u32>>,
+    /// `histograms.bin` (format ≥ 1.1) and its validated header.
+    hists: Option<(Mmap, HistHeader)>,
     cache: BrickCache,
+}
+
+/// The per-brick value histograms of a store (format 1.1, `histograms.bin`): for every brick, the
+/// level-0 voxels under its core counted in equal bins over the volume's finite value range (see
+/// [`HistHeader`]). Read in place from the map. Transfer-function-space level of detail (Ljung,
+/// Lundström, Ynnerman 2004) estimates a coarse brick's classified error from them.
+#[derive(Clone, Copy, Debug)]
+pub struct BrickHistograms<'s> {
+    header: HistHeader,
+    rows: &'s [f32],
+}
+
+impl<'s> BrickHistograms<'s> {
+    /// Bins per brick.
+    pub fn bins(&self) -> usize {
+        self.header.bins as usize
+    }
+
+    /// `[lo, hi]`: the lower edge of bin 0 and the upper edge of the last bin.
+    pub fn range(&self) -> [f64; 2] {
+        [self.header.lo, self.header.hi]
+    }
+
+    /// The bin a finite value falls in (values outside the range go to the first or last bin);
+    /// `None` for NaN and ±Inf.
+    pub fn bin_of(&self, v: f64) -> Option<usize> {
+        if !v.is_finite() {
+            return None;
+        }
+        let [lo, hi] = self.range();
+        let n = self.bins();
+        Some(if hi > lo {
+            (((v - lo) / (hi - lo) * n as f64).floor().max(0.0) as usize).min(n - 1)
+        } else {
+            0
+        })
+    }
+
+    /// The value interval `[lower, upper)` of bin `j` (the last bin is closed).
+    pub fn bin_edges(&self, j: usize) -> (f64, f64) {
+        let [lo, hi] = self.range();
+        let w = (hi - lo) / self.bins() as f64;
+        (lo + j as f64 * w, lo + (j + 1) as f64 * w)
+    }
+
+    /// The row of record `i` of the index (see [`Store::records`]).
+    pub fn row(&self, i: usize) -> Option<&'s [f32]> {
+        let n = self.bins();
+        self.rows.get(i * n..(i + 1) * n)
+    }
 }
 
 impl std::fmt::Debug for Store {
@@ -133,6 +185,13 @@ impl Store {
         format::check_data_header(&data, &manifest).map_err(corrupt)?;
         let tables =
             format::check_index(&index, &manifest, &layout, data.len() as u64).map_err(corrupt)?;
+        let hists = if manifest.format_minor >= 1 {
+            let map = map_file(&path.join(HIST_FILE))?;
+            let header = format::check_histograms(&map, &manifest).map_err(corrupt)?;
+            Some((map, header))
+        } else {
+            None
+        };
         let brick_bytes = manifest.payload_bytes() as u64;
         Ok(Store {
             path: path.to_path_buf(),
@@ -141,6 +200,7 @@ impl Store {
             index,
             data,
             tables,
+            hists,
             cache: BrickCache::new(options.cache_bytes, brick_bytes),
         })
     }
@@ -203,6 +263,22 @@ impl Store {
         let i = shape.dense_index(key.coord)?;
         self.records()
             .get(self.tables[key.level as usize][i] as usize)
+    }
+
+    /// The per-brick histograms; `None` for a format-1.0 store, which has none.
+    pub fn brick_histograms(&self) -> Option<BrickHistograms<'_>> {
+        let (map, header) = self.hists.as_ref()?;
+        Some(BrickHistograms {
+            header: *header,
+            rows: bytemuck::cast_slice(&map[64..]),
+        })
+    }
+
+    /// The value histogram of a brick's core footprint (see [`BrickHistograms`]).
+    pub fn histogram(&self, key: BrickKey) -> Option<&[f32]> {
+        let shape = self.layout.level(key.level as usize)?;
+        let i = self.tables[key.level as usize][shape.dense_index(key.coord)?];
+        self.brick_histograms()?.row(i as usize)
     }
 
     fn record_or_err(&self, key: BrickKey) -> Result<&BrickRecord> {

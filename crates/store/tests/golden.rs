@@ -1,7 +1,8 @@
 //! Committed stores of format 1.0 (`tests/golden/`, a few KB each) open and read back exactly, so
 //! every later version of the code keeps reading format v1 written by the first one.
 //!
-//! They were built from analytic volumes with the format-1.0 build:
+//! They were built from analytic volumes with the format-1.0 build (and `u16-v1.1` with the 1.1
+//! build, which adds `histograms.bin`):
 //! - `u16-v1.0`: 11×9×7 u16, `1000 + 37x + 101y + 523z + (xyz mod 17)`, spacing 0.5×0.75×2,
 //!   brick 4, apron 1 (18 + 4 + 1 bricks);
 //! - `f32-v1.0`: 7×5×3 f32, `x − 2y + z/2` with NaN at (1,1,1), +Inf at (6,4,2), −Inf at (0,4,0),
@@ -111,4 +112,34 @@ fn f32_store_of_format_1_0_keeps_nan_and_inf() {
     assert!(top.error_max.is_infinite() && top.has_inf());
     assert_eq!(store.level(1).unwrap().unbounded_bricks, 1);
     assert!(verify(&path, 1, &|_, _| {}).ok());
+}
+
+/// Format 1.1 (the same volume as `u16-v1.0`, with `histograms.bin`) reads back, histograms
+/// included.
+#[test]
+fn u16_store_of_format_1_1_has_brick_histograms() {
+    let store = Store::open(&golden("u16-v1.1")).unwrap();
+    assert_eq!(store.manifest().format_minor, 1);
+    let v: Vec<u16> = store.read_region(0, Region::whole([11, 9, 7])).unwrap();
+    assert!(
+        v.iter()
+            .enumerate()
+            .all(|(i, &x)| x == u16_value(i % 11, i / 11 % 9, i / 99))
+    );
+    let h = store.brick_histograms().unwrap();
+    assert_eq!((h.bins(), h.range()), (64, [1000.0, 5320.0]));
+    let top = store.histogram(BrickKey::new(2, [0, 0, 0])).unwrap();
+    assert_eq!(top.iter().sum::<f32>(), (11 * 9 * 7) as f32);
+    // Brick (0,0,0) holds the minimum 1000 (bin 0); its 4³ core voxels are all counted.
+    let first = store.histogram(BrickKey::new(0, [0, 0, 0])).unwrap();
+    assert!(first[0] >= 1.0);
+    assert_eq!(first.iter().sum::<f32>(), 64.0);
+    assert!(verify(&golden("u16-v1.1"), 1, &|_, _| {}).ok());
+    // Format 1.0 has none.
+    assert!(
+        Store::open(&golden("u16-v1.0"))
+            .unwrap()
+            .brick_histograms()
+            .is_none()
+    );
 }

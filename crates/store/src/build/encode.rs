@@ -85,22 +85,32 @@ pub(super) fn emit_row<T: Scalar>(lv: &mut Level<T>, ctx: &mut Ctx) -> Result<()
                 .collect();
             gather_payloads(lay, &rows, &keys, &mut bufs);
             let bufs = &bufs;
-            let encoded: Vec<(BrickRecord, Vec<u8>)> = (start..end)
+            let encoded: Vec<(BrickRecord, Vec<u8>, Option<LocalHist>)> = (start..end)
                 .into_par_iter()
                 .map(|bi| {
                     let i = bi - start;
+                    let core = (level == 0).then(|| {
+                        let p = BrickPlace::new(lay, keys[i]).expect("brick of the layout");
+                        (p.core_lo, p.core_hi)
+                    });
                     encode_payload::<T>(
                         &bufs[i],
                         keys[i],
                         accs.as_ref().map(|a| a[bi]),
+                        core,
                         lay.payload_edge(),
                         shuffle,
                         pool,
                     )
                 })
                 .collect();
-            for (mut rec, payload) in encoded {
+            for (mut rec, payload, hist) in encoded {
                 rec.level = level;
+                if let Some(h) = hist {
+                    let dense = lay.level(0).and_then(|s| s.dense_index(rec.coord));
+                    let hists = ctx.hists.as_ref().expect("open during the build");
+                    hists.put(dense.expect("level-0 brick"), &h)?;
+                }
                 if rec.length > 0 {
                     rec.offset = ctx.data_offset;
                     ctx.data_offset += payload.len() as u64;
@@ -211,10 +221,11 @@ pub(super) fn encode_payload<T: Scalar>(
     words: &[u64],
     key: BrickKey,
     acc: Option<Acc>,
+    core: Option<([usize; 3], [usize; 3])>,
     pe: usize,
     shuffle: bool,
     pool: &crossbeam_channel::Receiver<Vec<u8>>,
-) -> (BrickRecord, Vec<u8>) {
+) -> (BrickRecord, Vec<u8>, Option<LocalHist>) {
     SCRATCH.with(|s| {
         let shuf = &mut *s.borrow_mut();
         let size = std::mem::size_of::<T>();
@@ -223,6 +234,14 @@ pub(super) fn encode_payload<T: Scalar>(
         let mut rec = BrickRecord::empty(key.level, key.coord);
         // One typed pass over the payload: its range (NaN skipped) and whether it holds NaN.
         let (prange, pnan) = typed_range(payload);
+        // Level 0: the core's fine histogram (see `hist`); coarse levels sum them at the end.
+        let hist = core.map(|c| {
+            let n: usize = (0..3).map(|a| c.1[a] - c.0[a]).product();
+            match prange {
+                Some((a, b)) if a == b && !pnan => LocalHist::uniform(a.to_f64(), n as u32),
+                _ => LocalHist::count(payload, pe, c, prange),
+            }
+        });
         // Footprint statistics: the payload itself at level 0, the accumulators above.
         let (lo, hi, nan, err, rms) = match acc {
             None => match prange {
@@ -281,7 +300,7 @@ pub(super) fn encode_payload<T: Scalar>(
             } else {
                 payload[0].to_f64() as f32
             };
-            return (rec, Vec::new());
+            return (rec, Vec::new(), hist);
         }
         // Encode straight into a buffer the writer handed back: no copy of the payload.
         let mut payload = pool.try_recv().unwrap_or_default();
@@ -294,7 +313,7 @@ pub(super) fn encode_payload<T: Scalar>(
         }
         rec.length = payload.len() as u32;
         rec.checksum = xxhash_rust::xxh3::xxh3_64(&payload);
-        (rec, payload)
+        (rec, payload, hist)
     })
 }
 

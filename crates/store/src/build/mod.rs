@@ -31,13 +31,16 @@ use brickvol_volume::{Scalar, ScalarType, VolumeReader, with_scalar};
 use rayon::prelude::*;
 
 mod encode;
+mod hist;
 mod level;
 mod stats;
 
 use encode::*;
+use hist::*;
 use level::*;
 use stats::*;
 
+use crate::brick::BrickPlace;
 use crate::error::{Result, StoreError};
 use crate::format::{
     self, BrickRecord, CODEC_LZ4, DATA_FILE, DATA_HEADER_BYTES, FORMAT_MAJOR, FORMAT_MINOR,
@@ -45,6 +48,7 @@ use crate::format::{
     hex64,
 };
 use crate::layout::{BrickKey, Layout, LevelShape, cell_range, payload_range};
+use bytemuck::{Pod, Zeroable};
 
 /// Options of [`build`]. `Default` gives the documented defaults.
 #[derive(Clone, Debug)]
@@ -343,6 +347,8 @@ struct Ctx<'a> {
     phases: Phases,
     /// Payload buffers of the bricks being gathered (u64-backed, to view as any scalar type).
     gather: Vec<Vec<u64>>,
+    /// Level-0 fine histograms, in a scratch file until the value range is known.
+    hists: Option<LocalHists>,
 }
 
 /// Wall time of the build's phases on the main thread; `level0_stats` is counted on the reader
@@ -415,6 +421,7 @@ fn build_typed<T: Scalar>(
         pool: pool_rx,
         phases: Phases::default(),
         gather: Vec::new(),
+        hists: Some(LocalHists::create(dir)?),
     };
     let mut levels: Vec<Level<T>> = shapes
         .iter()
@@ -594,6 +601,14 @@ fn build_typed<T: Scalar>(
     }
     let value_range = (vmin <= vmax).then_some([vmin, vmax]);
     let histogram = rebin_histogram::<T>(&hist, vmin, vmax);
+    let hists = ctx.hists.take().expect("histograms are written once");
+    hists.finish(
+        dir,
+        &ctx.layout,
+        &index_bytes,
+        T::TYPE != ScalarType::F32,
+        value_range,
+    )?;
     let warnings = reader.warnings();
     let manifest = Manifest {
         format: "brickvol".into(),
