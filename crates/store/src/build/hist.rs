@@ -88,11 +88,45 @@ impl LocalHist {
             .unwrap_or(32);
         h.lo = mn as f64;
         h.width = (1u64 << shift) as f64;
-        for (j, k) in rows {
-            for &v in &payload[(k * pe + j) * pe + lo[0]..(k * pe + j) * pe + hi[0]] {
-                let b = ((v.to_f64() as i64 - mn) as u64 >> shift) as usize;
-                h.counts[b] += 1;
+        // In integer lanes (every 8- and 16-bit value and difference fits an i32, and the shift
+        // of a 16-bit span is at most 8), four tables so that runs of equal values do not wait on
+        // one counter; counted per row, summed at the end.
+        fn run<I: Copy + Into<i32> + bytemuck::Pod>(
+            row: &[I],
+            mn: i32,
+            shift: u32,
+            t: &mut [[u32; LOCAL_BINS]; 4],
+        ) {
+            // The payload's range covers the core, so every bin is below LOCAL_BINS.
+            let bin = |v: I| {
+                let b = ((v.into() - mn) as u32 >> shift) as usize;
+                debug_assert!(b < LOCAL_BINS);
+                b & (LOCAL_BINS - 1)
+            };
+            let mut quads = row.chunks_exact(4);
+            for q in &mut quads {
+                t[0][bin(q[0])] += 1;
+                t[1][bin(q[1])] += 1;
+                t[2][bin(q[2])] += 1;
+                t[3][bin(q[3])] += 1;
             }
+            for &v in quads.remainder() {
+                t[0][bin(v)] += 1;
+            }
+        }
+        let mut t = [[0u32; LOCAL_BINS]; 4];
+        let (mn, shift) = (mn as i32, shift.min(31));
+        for (j, k) in rows {
+            let row = &payload[(k * pe + j) * pe + lo[0]..(k * pe + j) * pe + hi[0]];
+            match T::TYPE {
+                ScalarType::U8 => run::<u8>(bytemuck::cast_slice(row), mn, shift, &mut t),
+                ScalarType::U16 => run::<u16>(bytemuck::cast_slice(row), mn, shift, &mut t),
+                ScalarType::I16 => run::<i16>(bytemuck::cast_slice(row), mn, shift, &mut t),
+                ScalarType::F32 => unreachable!("f32 returned above"),
+            }
+        }
+        for (b, c) in h.counts.iter_mut().enumerate() {
+            *c = t[0][b] + t[1][b] + t[2][b] + t[3][b];
         }
         h
     }
