@@ -255,38 +255,38 @@ pub(super) fn downsample<T: Scalar>(
                 let rows = &rows[..nr];
                 // Fast path, an integer type with all 8 children present: the four input rows
                 // (values at level 0, values and footprint statistics above) are combined per x,
-                // then x pairs; exact in f64, so the order does not matter.
+                // then x pairs. Values, their sums and squares in integer lanes (exact, so the
+                // f64 planes get the very numbers the f64 sums gave); footprint sums above level 1
+                // in f64 in the same order as ever.
                 let mut start_ox = 0;
                 if nr == 4 && mean && !is_float && aux_planes.len() != 1 {
-                    if aux_planes.is_empty() {
-                        fast.combine_rows(std::array::from_fn(|k| {
-                            &planes[rows[k].0][rows[k].1..rows[k].1 + dx]
-                        }));
-                    } else {
-                        let pick = |k: usize| (rows[k].1, aux_planes[rows[k].0], planes[rows[k].0]);
-                        fast.combine_aux_rows(std::array::from_fn(pick), dx);
-                    }
                     let full = dx / 2;
-                    let f = &*fast;
-                    // At level 0 the children's values are their footprint sums, and each output
-                    // covers 8 level-0 voxels.
-                    let (vsum, counts) = if aux_planes.is_empty() {
+                    let r: [&[T]; 4] =
+                        std::array::from_fn(|k| &planes[rows[k].0][rows[k].1..rows[k].1 + dx]);
+                    if aux_planes.is_empty() {
+                        // At level 0 the children's values are their footprint: each output
+                        // covers 8 level-0 voxels.
+                        int_rows::level0::<T>(
+                            r,
+                            [&mut row[..full], &mut fmin[..full], &mut fmax[..full]],
+                            &mut s1[..full],
+                            &mut s2[..full],
+                            (&mut fast.isum, &mut fast.isq),
+                            [&mut fast.min, &mut fast.max],
+                        );
                         s0[..full].fill(8.0);
-                        (&f.sum, None)
                     } else {
-                        (&f.vsum, Some(&f.count))
-                    };
-                    for ox in 0..full {
-                        let (i, j) = (2 * ox, 2 * ox + 1);
-                        row[ox] = T::from_f64((vsum[i] + vsum[j]) * 0.125);
-                        fmin[ox] = f.min[i].min_num(f.min[j]);
-                        fmax[ox] = f.max[i].max_num(f.max[j]);
-                        s1[ox] = f.sum[i] + f.sum[j];
-                        s2[ox] = f.sq[i] + f.sq[j];
-                    }
-                    if let Some(c) = counts {
-                        for (ox, o) in s0[..full].iter_mut().enumerate() {
-                            *o = c[2 * ox] + c[2 * ox + 1];
+                        let pick = |k: usize| (rows[k].1, aux_planes[rows[k].0]);
+                        fast.combine_aux_rows(std::array::from_fn(pick), dx);
+                        int_rows::means::<T>(r, &mut row[..full], &mut fast.isum);
+                        let f = &*fast;
+                        for ox in 0..full {
+                            let (i, j) = (2 * ox, 2 * ox + 1);
+                            fmin[ox] = f.min[i].min_num(f.min[j]);
+                            fmax[ox] = f.max[i].max_num(f.max[j]);
+                            s0[ox] = f.count[i] + f.count[j];
+                            s1[ox] = f.sum[i] + f.sum[j];
+                            s2[ox] = f.sq[i] + f.sq[j];
                         }
                     }
                     start_ox = full;
@@ -389,58 +389,39 @@ pub(super) fn downsample<T: Scalar>(
     (out, oa)
 }
 
-/// Per-thread rows of the integer fast path of [`downsample`]: four input rows combined per x
-/// (level-0 count, sum, sum of squares, min and max of their footprints).
+/// Per-thread rows of the integer fast path of [`downsample`]: four input rows combined per x.
 pub(super) struct Fast<T> {
-    /// Levels ≥ 1 only: the sum of the children's values, and the level-0 count under them.
-    vsum: Vec<f64>,
+    /// Levels ≥ 1: the level-0 count, sum and sum of squares under the children (f64, summed in
+    /// a fixed order), and the min and max of their footprints.
     count: Vec<f64>,
     sum: Vec<f64>,
     sq: Vec<f64>,
     min: Vec<T>,
     max: Vec<T>,
+    /// Sums of the children's values (and at level 0 of their squares) in integer lanes.
+    isum: Vec<i32>,
+    isq: Vec<u64>,
 }
 
 impl<T> Default for Fast<T> {
     fn default() -> Self {
         Fast {
-            vsum: Vec::new(),
             count: Vec::new(),
             sum: Vec::new(),
             sq: Vec::new(),
             min: Vec::new(),
             max: Vec::new(),
+            isum: Vec::new(),
+            isq: Vec::new(),
         }
     }
 }
 
 impl<T: Scalar> Fast<T> {
-    /// Four level-0 rows combined per x.
-    fn combine_rows(&mut self, r: [&[T]; 4]) {
-        let n = r[0].len();
+    /// Four rows (offset, aux plane) of a level ≥ 1 combined per x.
+    fn combine_aux_rows(&mut self, r: [(usize, &Aux<T>); 4], n: usize) {
         let zero = T::from_f64(0.0);
-        self.sum.resize(n, 0.0);
-        self.sq.resize(n, 0.0);
-        self.min.resize(n, zero);
-        self.max.resize(n, zero);
-        let quads = r[0].iter().zip(r[1]).zip(r[2]).zip(r[3]);
-        for ((((((a, b), c), d), s), q), (lo, hi)) in quads
-            .zip(&mut self.sum)
-            .zip(&mut self.sq)
-            .zip(self.min.iter_mut().zip(&mut self.max))
-        {
-            let f = [a.to_f64(), b.to_f64(), c.to_f64(), d.to_f64()];
-            *s = (f[0] + f[1]) + (f[2] + f[3]);
-            *q = (f[0] * f[0] + f[1] * f[1]) + (f[2] * f[2] + f[3] * f[3]);
-            *lo = a.min_num(*b).min_num(c.min_num(*d));
-            *hi = a.max_num(*b).max_num(c.max_num(*d));
-        }
-    }
-
-    /// Four rows (offset, aux plane, value plane) of a level ≥ 1 combined per x.
-    fn combine_aux_rows(&mut self, r: [(usize, &Aux<T>, &[T]); 4], n: usize) {
-        let zero = T::from_f64(0.0);
-        for v in [&mut self.vsum, &mut self.count, &mut self.sum, &mut self.sq] {
+        for v in [&mut self.count, &mut self.sum, &mut self.sq] {
             v.resize(n, 0.0);
         }
         self.min.resize(n, zero);
@@ -451,14 +432,10 @@ impl<T: Scalar> Fast<T> {
                 *o = if k == 0 { v } else { *o + v };
             }
         };
-        for k in 0..4 {
-            let (_, a, vals) = r[k];
+        for (k, &(_, a)) in r.iter().enumerate() {
             add(&mut self.count, k, &a.s0);
             add(&mut self.sum, k, &a.s1);
             add(&mut self.sq, k, &a.s2);
-            for (o, &v) in self.vsum.iter_mut().zip(&vals[rows(k)]) {
-                *o = if k == 0 { v.to_f64() } else { *o + v.to_f64() };
-            }
             for ((lo, hi), (&m, &mm)) in self
                 .min
                 .iter_mut()
@@ -470,6 +447,415 @@ impl<T: Scalar> Fast<T> {
                 } else {
                     (lo.min_num(m), hi.max_num(mm))
                 };
+            }
+        }
+    }
+}
+
+/// The mean filter of the integer types in integer lanes: plain loops over arrays that LLVM
+/// vectorizes on baseline x86-64 (SSE2). A sum of 8 values of 8 or 16 bits fits an i32, a sum of 8
+/// squares a u64; the mean rounds half away from zero, as [`Scalar::from_f64`] does on the exact
+/// f64 quotient.
+pub(super) mod int_rows {
+    use brickvol_volume::{Scalar, ScalarType};
+
+    /// An 8- or 16-bit integer voxel.
+    pub(super) trait Lane: bytemuck::Pod + Ord {
+        fn wide(self) -> i32;
+        /// `v` is in the type's range (a mean of its values).
+        fn narrow(v: i32) -> Self;
+        fn square(self) -> u64;
+    }
+    impl Lane for u8 {
+        #[inline(always)]
+        fn wide(self) -> i32 {
+            self as i32
+        }
+        #[inline(always)]
+        fn narrow(v: i32) -> Self {
+            v as u8
+        }
+        #[inline(always)]
+        fn square(self) -> u64 {
+            (self as u32 * self as u32) as u64
+        }
+    }
+    impl Lane for u16 {
+        #[inline(always)]
+        fn wide(self) -> i32 {
+            self as i32
+        }
+        #[inline(always)]
+        fn narrow(v: i32) -> Self {
+            v as u16
+        }
+        #[inline(always)]
+        fn square(self) -> u64 {
+            (self as u32 * self as u32) as u64
+        }
+    }
+    impl Lane for i16 {
+        #[inline(always)]
+        fn wide(self) -> i32 {
+            self as i32
+        }
+        #[inline(always)]
+        fn narrow(v: i32) -> Self {
+            v as i16
+        }
+        #[inline(always)]
+        fn square(self) -> u64 {
+            // At most 2^30: exact in i32, never negative.
+            (self as i32 * self as i32) as u32 as u64
+        }
+    }
+
+    /// `round(s / 8)`, halves away from zero: the value `from_f64(s · 0.125)` gives.
+    #[inline(always)]
+    fn mean8(s: i32) -> i32 {
+        let sign = s >> 31;
+        let a = (s ^ sign) - sign;
+        (((a + 4) >> 3) ^ sign) - sign
+    }
+
+    /// Level 0 → 1: from the four input rows `r` (2·out.len() voxels used of each), the mean,
+    /// min and max of every 2×2×2 block into `out = [value, min, max]`, the sum and the sum of
+    /// squares into `s1`, `s2`.
+    pub(super) fn level0<T: Scalar>(
+        r: [&[T]; 4],
+        out: [&mut [T]; 3],
+        s1: &mut [f64],
+        s2: &mut [f64],
+        sums: (&mut Vec<i32>, &mut Vec<u64>),
+        extremes: [&mut Vec<T>; 2],
+    ) {
+        level0_with(r, out, s1, s2, sums, extremes, true)
+    }
+
+    /// [`level0`], with or without the SIMD path (the tests compare the two).
+    pub(super) fn level0_with<T: Scalar>(
+        r: [&[T]; 4],
+        out: [&mut [T]; 3],
+        s1: &mut [f64],
+        s2: &mut [f64],
+        (sum, sq): (&mut Vec<i32>, &mut Vec<u64>),
+        [mn, mx]: [&mut Vec<T>; 2],
+        simd: bool,
+    ) {
+        #[allow(clippy::too_many_arguments)]
+        fn go<I: Lane>(
+            r: [&[I]; 4],
+            [val, lo, hi]: [&mut [I]; 3],
+            s1: &mut [f64],
+            s2: &mut [f64],
+            sum: &mut Vec<i32>,
+            sq: &mut Vec<u64>,
+            mn: &mut [I],
+            mx: &mut [I],
+        ) {
+            let n = 2 * val.len();
+            let [r0, r1, r2, r3] = r.map(|row| &row[..n]);
+            sum.resize(n, 0);
+            sq.resize(n, 0);
+            // Down the four rows per x (no index arithmetic, so the loops vectorize) …
+            let quads = r0.iter().zip(r1).zip(r2.iter().zip(r3));
+            for (((&a, &b), (&c, &d)), (s, q)) in
+                quads.clone().zip(sum.iter_mut().zip(sq.iter_mut()))
+            {
+                *s = (a.wide() + b.wide()) + (c.wide() + d.wide());
+                *q = (a.square() + b.square()) + (c.square() + d.square());
+            }
+            for (((&a, &b), (&c, &d)), (lo, hi)) in quads.zip(mn.iter_mut().zip(mx.iter_mut())) {
+                *lo = a.min(b).min(c.min(d));
+                *hi = a.max(b).max(c.max(d));
+            }
+            // … then across x pairs.
+            let pairs = sum.chunks_exact(2).zip(sq.chunks_exact(2));
+            for (((v, s1), s2), (s, q)) in val.iter_mut().zip(s1).zip(s2).zip(pairs) {
+                let s = s[0] + s[1];
+                *v = I::narrow(mean8(s));
+                *s1 = s as f64;
+                *s2 = (q[0] + q[1]) as i64 as f64;
+            }
+            let pairs = mn.chunks_exact(2).zip(mx.chunks_exact(2));
+            for ((lo, hi), (m, mm)) in lo.iter_mut().zip(hi.iter_mut()).zip(pairs) {
+                *lo = m[0].min(m[1]);
+                *hi = mm[0].max(mm[1]);
+            }
+        }
+        let [mut v, mut lo, mut hi] = out;
+        let (mut s1, mut s2, mut r) = (s1, s2, r);
+        // 16-bit types: four outputs at a time in SSE2 (part of x86_64); the rest below.
+        #[cfg(target_arch = "x86_64")]
+        if simd && matches!(T::TYPE, ScalarType::U16 | ScalarType::I16) {
+            let done = sse2::level0_16(
+                r.map(bytemuck::cast_slice),
+                T::TYPE == ScalarType::U16,
+                [
+                    bytemuck::cast_slice_mut(&mut *v),
+                    bytemuck::cast_slice_mut(&mut *lo),
+                    bytemuck::cast_slice_mut(&mut *hi),
+                ],
+                s1,
+                s2,
+            );
+            (v, lo, hi) = (&mut v[done..], &mut lo[done..], &mut hi[done..]);
+            (s1, s2) = (&mut s1[done..], &mut s2[done..]);
+            r = r.map(|row| &row[2 * done..]);
+        }
+        let n = 2 * v.len();
+        let zero = T::from_f64(0.0);
+        mn.resize(n, zero);
+        mx.resize(n, zero);
+        macro_rules! lanes {
+            ($i:ty) => {
+                go::<$i>(
+                    r.map(bytemuck::cast_slice),
+                    [
+                        bytemuck::cast_slice_mut(v),
+                        bytemuck::cast_slice_mut(lo),
+                        bytemuck::cast_slice_mut(hi),
+                    ],
+                    s1,
+                    s2,
+                    sum,
+                    sq,
+                    bytemuck::cast_slice_mut(&mut mn[..n]),
+                    bytemuck::cast_slice_mut(&mut mx[..n]),
+                )
+            };
+        }
+
+        match T::TYPE {
+            ScalarType::U8 => lanes!(u8),
+            ScalarType::U16 => lanes!(u16),
+            ScalarType::I16 => lanes!(i16),
+            ScalarType::F32 => unreachable!("integer types only"),
+        }
+    }
+
+    /// The level-0 kernel for 16-bit voxels in SSE2 lanes, four 2×2×2 blocks (8 voxels of each
+    /// of the four rows) at a time: `pmaddwd` sums x pairs of values and of squares, `pminsw` and
+    /// `pmaxsw` take the extremes, u16 runs through the same signed lanes biased by −2^15.
+    #[cfg(target_arch = "x86_64")]
+    #[allow(unsafe_code)]
+    mod sse2 {
+        use std::arch::x86_64::*;
+
+        /// Writes the first `4·k` outputs (the largest such that every slice holds them) and
+        /// returns `4·k`. `r` holds the raw bits of u16 (`unsigned`) or i16 voxels; the outputs
+        /// `[value, min, max]` too.
+        pub(in super::super) fn level0_16(
+            r: [&[u16]; 4],
+            unsigned: bool,
+            [val, lo, hi]: [&mut [u16]; 3],
+            s1: &mut [f64],
+            s2: &mut [f64],
+        ) -> usize {
+            let outs = [val.len(), lo.len(), hi.len(), s1.len(), s2.len()];
+            let ins = r.iter().map(|row| row.len() / 2).min().unwrap_or(0);
+            let blocks = outs.into_iter().min().unwrap_or(0).min(ins) / 4;
+            // The bounds every access below stays in, checked once.
+            assert!(r.iter().all(|row| row.len() >= 8 * blocks));
+            assert!(outs.iter().all(|&n| n >= 4 * blocks));
+            // SAFETY: SSE2 is part of x86_64. Block b reads voxels 8b..8b+8 of each row and
+            // writes outputs 4b..4b+4 of each output: in bounds by the asserts above. Every load
+            // and store is unaligned.
+            unsafe {
+                let bias = _mm_set1_epi16(if unsigned { i16::MIN } else { 0 });
+                let ones = _mm_set1_epi16(1);
+                let zero = _mm_setzero_si128();
+                let four = _mm_set1_epi32(4);
+                // The unsigned sum of 8 voxels is the biased one + 8·2^15, the mean's bias 2^15.
+                let sum_bias = _mm_set1_epi32(if unsigned { 8 << 15 } else { 0 });
+                let mean_bias = _mm_set1_epi32(if unsigned { 1 << 15 } else { 0 });
+                // u64 below 2^52 to f64: or the bits into 2^52's mantissa, subtract 2^52.
+                let magic = _mm_set1_epi64x(0x4330_0000_0000_0000);
+                let two52 = _mm_set1_pd(4_503_599_627_370_496.0);
+                let to_f64 =
+                    |q: __m128i| _mm_sub_pd(_mm_castsi128_pd(_mm_or_si128(q, magic)), two52);
+                // The low i16 of every i32 lane, sign-extended, packed into the low 64 bits.
+                let pack_low = |x: __m128i| {
+                    let x = _mm_srai_epi32::<16>(_mm_slli_epi32::<16>(x));
+                    _mm_packs_epi32(x, x)
+                };
+                for b in 0..blocks {
+                    let v: [__m128i; 4] = std::array::from_fn(|k| {
+                        let p = r[k].as_ptr().add(8 * b).cast::<__m128i>();
+                        _mm_xor_si128(_mm_loadu_si128(p), bias)
+                    });
+                    // Sums of the 8 (biased) voxels of each block, i32.
+                    let pair = |k: usize| _mm_madd_epi16(v[k], ones);
+                    let sb = _mm_add_epi32(
+                        _mm_add_epi32(pair(0), pair(1)),
+                        _mm_add_epi32(pair(2), pair(3)),
+                    );
+                    // Sums of squares: x pairs as u32 (at most 2^31), four rows in u64.
+                    let sqp = |k: usize| _mm_madd_epi16(v[k], v[k]);
+                    let (mut q01, mut q23) = (zero, zero);
+                    for k in 0..4 {
+                        q01 = _mm_add_epi64(q01, _mm_unpacklo_epi32(sqp(k), zero));
+                        q23 = _mm_add_epi64(q23, _mm_unpackhi_epi32(sqp(k), zero));
+                    }
+                    // The mean, rounded half away from zero.
+                    let st = _mm_add_epi32(sb, sum_bias);
+                    let sign = _mm_srai_epi32::<31>(st);
+                    let a = _mm_sub_epi32(_mm_xor_si128(st, sign), sign);
+                    let m = _mm_srli_epi32::<3>(_mm_add_epi32(a, four));
+                    let m = _mm_sub_epi32(_mm_xor_si128(m, sign), sign);
+                    let m = _mm_packs_epi32(_mm_sub_epi32(m, mean_bias), zero);
+                    _mm_storel_epi64(val.as_mut_ptr().add(4 * b).cast(), _mm_xor_si128(m, bias));
+                    // Extremes: down the rows, then of each x pair.
+                    let mn = _mm_min_epi16(_mm_min_epi16(v[0], v[1]), _mm_min_epi16(v[2], v[3]));
+                    let mx = _mm_max_epi16(_mm_max_epi16(v[0], v[1]), _mm_max_epi16(v[2], v[3]));
+                    let mn = pack_low(_mm_min_epi16(mn, _mm_srli_epi32::<16>(mn)));
+                    let mx = pack_low(_mm_max_epi16(mx, _mm_srli_epi32::<16>(mx)));
+                    _mm_storel_epi64(lo.as_mut_ptr().add(4 * b).cast(), _mm_xor_si128(mn, bias));
+                    _mm_storel_epi64(hi.as_mut_ptr().add(4 * b).cast(), _mm_xor_si128(mx, bias));
+                    // s1 = the sum; s2 = the sum of squares, for u16 Σ(v' + 2^15)² =
+                    // Σv'² + 2^16·Σv' + 8·2^30 (all integers below 2^36: exact in f64).
+                    let st_hi = _mm_shuffle_epi32::<0b11_10_11_10>(st);
+                    let o1 = s1.as_mut_ptr().add(4 * b);
+                    _mm_storeu_pd(o1, _mm_cvtepi32_pd(st));
+                    _mm_storeu_pd(o1.add(2), _mm_cvtepi32_pd(st_hi));
+                    let (mut q_lo, mut q_hi) = (to_f64(q01), to_f64(q23));
+                    if unsigned {
+                        let sb_hi = _mm_shuffle_epi32::<0b11_10_11_10>(sb);
+                        let k16 = _mm_set1_pd(65536.0);
+                        let k33 = _mm_set1_pd(8_589_934_592.0);
+                        let lin = |s: __m128i| _mm_add_pd(_mm_mul_pd(_mm_cvtepi32_pd(s), k16), k33);
+                        q_lo = _mm_add_pd(q_lo, lin(sb));
+                        q_hi = _mm_add_pd(q_hi, lin(sb_hi));
+                    }
+                    let o2 = s2.as_mut_ptr().add(4 * b);
+                    _mm_storeu_pd(o2, q_lo);
+                    _mm_storeu_pd(o2.add(2), q_hi);
+                }
+            }
+            4 * blocks
+        }
+    }
+
+    /// Levels ≥ 1: the means of the 2×2×2 blocks of the four input rows `r` into `out`.
+    pub(super) fn means<T: Scalar>(r: [&[T]; 4], out: &mut [T], sum: &mut Vec<i32>) {
+        fn go<I: Lane>(r: [&[I]; 4], val: &mut [I], sum: &mut Vec<i32>) {
+            let n = 2 * val.len();
+            let r = r.map(|row| &row[..n]);
+            sum.resize(n, 0);
+            let quads = r[0].iter().zip(r[1]).zip(r[2].iter().zip(r[3]));
+            for (((&a, &b), (&c, &d)), s) in quads.zip(sum.iter_mut()) {
+                *s = (a.wide() + b.wide()) + (c.wide() + d.wide());
+            }
+            for (v, s) in val.iter_mut().zip(sum.chunks_exact(2)) {
+                *v = I::narrow(mean8(s[0] + s[1]));
+            }
+        }
+        match T::TYPE {
+            ScalarType::U8 => go::<u8>(
+                r.map(bytemuck::cast_slice),
+                bytemuck::cast_slice_mut(out),
+                sum,
+            ),
+            ScalarType::U16 => go::<u16>(
+                r.map(bytemuck::cast_slice),
+                bytemuck::cast_slice_mut(out),
+                sum,
+            ),
+            ScalarType::I16 => go::<i16>(
+                r.map(bytemuck::cast_slice),
+                bytemuck::cast_slice_mut(out),
+                sum,
+            ),
+            ScalarType::F32 => unreachable!("integer types only"),
+        }
+    }
+
+    #[cfg(test)]
+    mod tests {
+        use super::*;
+
+        /// Both paths of [`level0`] against the f64 formula, on rows of every length up to 40
+        /// (SIMD blocks and remainders) with the types' extremes.
+        fn check_level0<T: Scalar>(values: &[T]) {
+            let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+            let mut pick = || {
+                seed ^= seed << 13;
+                seed ^= seed >> 7;
+                seed ^= seed << 17;
+                values[(seed % values.len() as u64) as usize]
+            };
+            for n in 0..=20 {
+                for _ in 0..50 {
+                    let rows: Vec<Vec<T>> = (0..4)
+                        .map(|_| (0..2 * n + 1).map(|_| pick()).collect())
+                        .collect();
+                    let r: [&[T]; 4] = std::array::from_fn(|k| rows[k].as_slice());
+                    let mut want = (vec![T::from_f64(0.0); 3 * n], vec![0.0; n], vec![0.0; n]);
+                    for ox in 0..n {
+                        let v: Vec<T> = (0..8).map(|i| r[i / 2][2 * ox + i % 2]).collect();
+                        let sum: f64 = v.iter().map(|x| x.to_f64()).sum();
+                        want.0[ox] = T::from_f64(sum * 0.125);
+                        want.0[n + ox] = v.iter().copied().fold(v[0], T::min_num);
+                        want.0[2 * n + ox] = v.iter().copied().fold(v[0], T::max_num);
+                        want.1[ox] = sum;
+                        want.2[ox] = v.iter().map(|x| x.to_f64() * x.to_f64()).sum();
+                    }
+                    for simd in [false, true] {
+                        let mut vals = vec![T::from_f64(0.0); 3 * n];
+                        let (v, rest) = vals.split_at_mut(n);
+                        let (lo, hi) = rest.split_at_mut(n);
+                        let (mut s1, mut s2) = (vec![0.0; n], vec![0.0; n]);
+                        let (mut a, mut b, mut c, mut d) =
+                            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+                        level0_with(
+                            r,
+                            [v, lo, hi],
+                            &mut s1,
+                            &mut s2,
+                            (&mut a, &mut b),
+                            [&mut c, &mut d],
+                            simd,
+                        );
+                        assert_eq!(vals, want.0, "{} n {n} simd {simd}", T::TYPE);
+                        assert_eq!(s1, want.1, "{} n {n} simd {simd}", T::TYPE);
+                        assert_eq!(s2, want.2, "{} n {n} simd {simd}", T::TYPE);
+                    }
+                }
+            }
+        }
+
+        #[test]
+        fn level0_kernels_equal_the_f64_formula() {
+            check_level0::<i16>(&[
+                i16::MIN,
+                i16::MIN + 1,
+                -1000,
+                -5,
+                -4,
+                -3,
+                0,
+                1,
+                3,
+                4,
+                999,
+                i16::MAX - 1,
+                i16::MAX,
+            ]);
+            check_level0::<u16>(&[0, 1, 3, 4, 5, 1000, 32767, 32768, 32769, 65534, 65535]);
+            check_level0::<u8>(&[0, 1, 3, 4, 5, 127, 128, 254, 255]);
+            // Uniform extremes: the largest sums of squares.
+            check_level0::<i16>(&[i16::MIN]);
+            check_level0::<u16>(&[u16::MAX]);
+        }
+
+        #[test]
+        fn mean8_rounds_as_from_f64() {
+            // Every sum of 8 values of each type.
+            for s in -8 * 32768..=8 * 32767 {
+                assert_eq!(mean8(s), i16::from_f64(s as f64 * 0.125) as i32, "{s}");
+            }
+            for s in 0..=8 * 65535 {
+                assert_eq!(mean8(s), u16::from_f64(s as f64 * 0.125) as i32, "{s}");
             }
         }
     }
