@@ -1,9 +1,273 @@
-//! Brick rows out: gather each payload (apron clamped at the border), find its range and
-//! uniformity, encode it and hand it to the writer.
+//! Brick rows out: gather each payload (apron clamped at the border) on the building thread, then
+//! find its range and uniformity, count its histogram and encode it in tasks that run on the
+//! worker threads while the build goes on. Results come back in any order and are handed to the
+//! writer in the order their bricks were gathered (the order of `data.bin`), so the store's bytes
+//! do not depend on scheduling. The bricks between gathering and the writer are bounded
+//! ([`in_flight_bricks`]), and the building thread runs pending tasks itself while it waits.
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
 
 use super::*;
 
-/// Gathers, encodes and writes brick row `lv.next_row`.
+/// What every encode task reads.
+pub(super) struct Shared {
+    pub(super) layout: Layout,
+    pub(super) hists: LocalHists,
+    pub(super) shuffle: bool,
+    /// Encoded payload buffers the writer handed back, for reuse.
+    pub(super) pool: crossbeam_channel::Receiver<Vec<u8>>,
+}
+
+/// A finished encode task: the records and payloads of its bricks, in order.
+struct Done {
+    seq: u64,
+    level: u32,
+    bricks: usize,
+    out: Result<Vec<(BrickRecord, Vec<u8>)>>,
+    /// The gather buffers, for reuse.
+    gather: Vec<Vec<u64>>,
+    seconds: f64,
+}
+
+/// Per-level totals of the bricks handed to the writer.
+#[derive(Clone, Copy, Default)]
+struct Tally {
+    uniform: u64,
+    payload_bytes: u64,
+    error_max: f64,
+    unbounded: u64,
+    seconds: f64,
+}
+
+/// The build's encoder: hands gathered bricks to tasks and their results, in gathering order, to
+/// the writer.
+pub(super) struct Encoder {
+    /// Taken back at the end (see [`Ctx::finish_encoding`]).
+    shared: Option<Arc<Shared>>,
+    done_tx: crossbeam_channel::Sender<Done>,
+    done_rx: crossbeam_channel::Receiver<Done>,
+    next_seq: u64,
+    next_out: u64,
+    pending: BTreeMap<u64, Done>,
+    /// Bricks gathered and not yet handed to the writer, and their bound.
+    in_flight: usize,
+    limit: usize,
+    /// Bricks gathered at once and bricks per task.
+    chunk: usize,
+    per_task: usize,
+    /// One thread: tasks run where they are submitted.
+    inline: bool,
+    free: Vec<Vec<u64>>,
+    tally: Vec<Tally>,
+}
+
+impl Encoder {
+    pub(super) fn new(shared: Shared, levels: usize, threads: usize, payload_bytes: usize) -> Self {
+        let (done_tx, done_rx) = crossbeam_channel::unbounded();
+        let (chunk, per_task) = task_sizes(threads, payload_bytes);
+        Encoder {
+            shared: Some(Arc::new(shared)),
+            done_tx,
+            done_rx,
+            next_seq: 0,
+            next_out: 0,
+            pending: BTreeMap::new(),
+            in_flight: 0,
+            limit: in_flight_bricks(threads, payload_bytes),
+            chunk,
+            per_task,
+            inline: threads <= 1,
+            free: Vec::new(),
+            tally: vec![Tally::default(); levels],
+        }
+    }
+
+    /// Starts encoding `keys` (their payloads gathered into `bufs`, one each).
+    fn submit<T: Scalar>(
+        &mut self,
+        keys: Vec<BrickKey>,
+        accs: Vec<Option<Acc>>,
+        bufs: Vec<Vec<u64>>,
+    ) {
+        let done = Done {
+            seq: self.next_seq,
+            level: keys[0].level,
+            bricks: keys.len(),
+            out: Ok(Vec::new()),
+            gather: bufs,
+            seconds: 0.0,
+        };
+        self.next_seq += 1;
+        self.in_flight += keys.len();
+        let shared = self.shared.as_ref().expect("encoder open during the build");
+        if self.inline {
+            let d = run_task::<T>(shared, done, &keys, &accs);
+            self.pending.insert(d.seq, d);
+            return;
+        }
+        let shared = Arc::clone(shared);
+        let tx = self.done_tx.clone();
+        rayon::spawn_fifo(move || {
+            let d = run_task::<T>(&shared, done, &keys, &accs);
+            // Drop the shared state before reporting, so that once every task has reported
+            // the encoder holds the only reference.
+            drop(shared);
+            let _ = tx.send(d);
+        });
+    }
+
+    /// Gather buffers for `n` bricks.
+    fn buffers(&mut self, n: usize) -> Vec<Vec<u64>> {
+        let keep = self.free.len().saturating_sub(n);
+        let mut bufs = self.free.split_off(keep);
+        bufs.resize_with(n, Vec::new);
+        bufs
+    }
+}
+
+/// Encodes the gathered bricks of one task; panics become errors.
+fn run_task<T: Scalar>(
+    shared: &Shared,
+    mut d: Done,
+    keys: &[BrickKey],
+    accs: &[Option<Acc>],
+) -> Done {
+    let t = Instant::now();
+    let work = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| -> Result<_> {
+        let lay = &shared.layout;
+        let mut out = Vec::with_capacity(keys.len());
+        for ((&key, &acc), buf) in keys.iter().zip(accs).zip(&d.gather) {
+            let core = (key.level == 0).then(|| {
+                let p = BrickPlace::new(lay, key).expect("brick of the layout");
+                (p.core_lo, p.core_hi)
+            });
+            let (mut rec, payload, hist) = encode_payload::<T>(
+                buf,
+                key,
+                acc,
+                core,
+                lay.payload_edge(),
+                shared.shuffle,
+                &shared.pool,
+            );
+            rec.level = key.level;
+            if let Some(h) = hist {
+                let dense = lay.level(0).and_then(|s| s.dense_index(rec.coord));
+                shared.hists.put(dense.expect("level-0 brick"), &h)?;
+            }
+            out.push((rec, payload));
+        }
+        Ok(out)
+    }));
+    d.out = work.unwrap_or_else(|_| {
+        Err(StoreError::Invalid(
+            "an encode task panicked; this is a bug".into(),
+        ))
+    });
+    d.seconds = t.elapsed().as_secs_f64();
+    d
+}
+
+/// Bricks gathered at once (a chunk, whose payloads the gather reads in source order) and bricks
+/// per encode task (about 256 KiB of payload, so small bricks do not pay a task each).
+pub(super) fn task_sizes(threads: usize, payload_bytes: usize) -> (usize, usize) {
+    let per_task = ((256 << 10) / payload_bytes.max(1)).clamp(1, 256);
+    let chunk = (CHUNK_BRICKS * threads.max(1)).div_ceil(per_task) * per_task;
+    (chunk, per_task)
+}
+
+/// The most bricks between gathering and the writer: two chunks (one being encoded while the
+/// next is gathered) and one task more per thread (results waiting for an earlier one).
+pub(super) fn in_flight_bricks(threads: usize, payload_bytes: usize) -> usize {
+    let (chunk, per_task) = task_sizes(threads, payload_bytes);
+    2 * chunk + threads.max(1) * per_task
+}
+
+impl Ctx<'_> {
+    /// Hands finished tasks, in gathering order, to the writer until at most `until` bricks are
+    /// in flight; while waiting, runs pending tasks on this thread.
+    fn drain(&mut self, until: usize) -> Result<()> {
+        loop {
+            while let Ok(d) = self.enc.done_rx.try_recv() {
+                self.enc.pending.insert(d.seq, d);
+            }
+            while let Some(d) = self.enc.pending.remove(&self.enc.next_out) {
+                self.enc.next_out += 1;
+                self.enc.in_flight -= d.bricks;
+                self.enc.free.extend(d.gather);
+                let tally = &mut self.enc.tally[d.level as usize];
+                tally.seconds += d.seconds;
+                for (mut rec, payload) in d.out? {
+                    if rec.length > 0 {
+                        rec.offset = self.data_offset;
+                        self.data_offset += payload.len() as u64;
+                        let tx = self.tx.as_ref().expect("writer open during build");
+                        if tx.send(payload).is_err() {
+                            // The writer stopped on an I/O error; the join reports it.
+                            return Err(StoreError::Invalid("data writer stopped".into()));
+                        }
+                    }
+                    tally.add(&rec);
+                    self.records.push(rec);
+                }
+            }
+            if self.enc.in_flight <= until {
+                return Ok(());
+            }
+            match rayon::yield_now() {
+                Some(rayon::Yield::Executed) => {}
+                // Every task is running elsewhere: wait for one.
+                _ => {
+                    let d = self
+                        .enc
+                        .done_rx
+                        .recv()
+                        .map_err(|_| StoreError::Invalid("encode tasks stopped".into()))?;
+                    self.enc.pending.insert(d.seq, d);
+                }
+            }
+        }
+    }
+
+    /// Waits for every brick to reach the writer, then returns the level-0 histograms to
+    /// `self.hists` and adds the per-level totals to the summaries.
+    pub(super) fn finish_encoding<T>(&mut self, levels: &mut [Level<T>]) -> Result<()> {
+        self.drain(0)?;
+        debug_assert!(self.enc.pending.is_empty());
+        for (lv, t) in levels.iter_mut().zip(&self.enc.tally) {
+            let s = &mut lv.summary;
+            s.uniform_bricks += t.uniform;
+            s.payload_bytes += t.payload_bytes;
+            s.error_max = s.error_max.max(t.error_max);
+            s.unbounded_bricks += t.unbounded;
+            s.encode_seconds += t.seconds;
+        }
+        // Every task has reported, and dropped its reference before reporting.
+        let shared = self.enc.shared.take().expect("encoding finishes once");
+        let shared = Arc::try_unwrap(shared).map_err(|_| {
+            StoreError::Invalid("an encode task is still running; this is a bug".into())
+        })?;
+        self.hists = Some(shared.hists);
+        Ok(())
+    }
+}
+
+impl Tally {
+    fn add(&mut self, rec: &BrickRecord) {
+        if rec.is_uniform() {
+            self.uniform += 1;
+        }
+        self.payload_bytes += rec.length as u64;
+        if rec.error_max.is_finite() {
+            self.error_max = self.error_max.max(rec.error_max as f64);
+        } else if rec.error_max.is_infinite() {
+            self.unbounded += 1;
+        }
+    }
+}
+
+/// Gathers brick row `lv.next_row` and hands its bricks to the encoder.
 pub(super) fn emit_row<T: Scalar>(lv: &mut Level<T>, ctx: &mut Ctx) -> Result<()> {
     let t0 = Instant::now();
     let r = lv.next_row;
@@ -17,22 +281,15 @@ pub(super) fn emit_row<T: Scalar>(lv: &mut Level<T>, ctx: &mut Ctx) -> Result<()
     } else {
         None
     };
-    let shuffle = ctx.opts.shuffle;
     let level = lv.l;
-    let mut summary = lv.summary.clone();
-    let pool = &ctx.pool;
     let [dx, _, _] = lv.dims;
-    let per_chunk = CHUNK_BRICKS * rayon::current_num_threads();
     // A spilled level reads each strip of one brick row in y back from its scratch file, then
-    // encodes it; an in-memory level reads its ring directly and encodes the whole row as one
-    // strip (fewer, larger parallel batches).
-    let lay = &ctx.layout;
+    // gathers it; an in-memory level reads its ring directly, the whole row as one strip.
     let row_key = |by: usize| BrickKey::new(lv.l, [0, by as u32, r as u32]);
     let (z0, z1) = {
-        let p = lay.payload(row_key(0));
+        let p = ctx.layout.payload(row_key(0));
         (p.lo[2], p.hi[2])
     };
-    let mut bufs = std::mem::take(&mut ctx.gather);
     let mut words = lv
         .spill
         .as_mut()
@@ -43,10 +300,11 @@ pub(super) fn emit_row<T: Scalar>(lv: &mut Level<T>, ctx: &mut Ctx) -> Result<()
     } else {
         vec![(0, nby)]
     };
+    let (chunk, per_task, limit) = (ctx.enc.chunk, ctx.enc.per_task, ctx.enc.limit);
     for (by0, by1) in strips {
         let (y0, y1) = (
-            lay.payload(row_key(by0)).lo[1],
-            lay.payload(row_key(by1 - 1)).hi[1],
+            ctx.layout.payload(row_key(by0)).lo[1],
+            ctx.layout.payload(row_key(by1 - 1)).hi[1],
         );
         let row_len = dx;
         let strip_len = if lv.spill.is_some() {
@@ -79,49 +337,24 @@ pub(super) fn emit_row<T: Scalar>(lv: &mut Level<T>, ctx: &mut Ctx) -> Result<()
         let (first, last) = (by0 * nbx, by1 * nbx);
         let mut start = first;
         while start < last {
-            let end = (start + per_chunk).min(last);
+            let end = (start + chunk).min(last);
+            // Room for this chunk first: earlier bricks go to the writer as they finish.
+            ctx.drain(limit.saturating_sub(end - start))?;
             let keys: Vec<BrickKey> = (start..end)
                 .map(|bi| BrickKey::new(level, [(bi % nbx) as u32, (bi / nbx) as u32, r as u32]))
                 .collect();
-            gather_payloads(lay, &rows, &keys, &mut bufs);
-            let bufs = &bufs;
-            let encoded: Vec<(BrickRecord, Vec<u8>, Option<LocalHist>)> = (start..end)
-                .into_par_iter()
-                .map(|bi| {
-                    let i = bi - start;
-                    let core = (level == 0).then(|| {
-                        let p = BrickPlace::new(lay, keys[i]).expect("brick of the layout");
-                        (p.core_lo, p.core_hi)
-                    });
-                    encode_payload::<T>(
-                        &bufs[i],
-                        keys[i],
-                        accs.as_ref().map(|a| a[bi]),
-                        core,
-                        lay.payload_edge(),
-                        shuffle,
-                        pool,
-                    )
-                })
-                .collect();
-            for (mut rec, payload, hist) in encoded {
-                rec.level = level;
-                if let Some(h) = hist {
-                    let dense = lay.level(0).and_then(|s| s.dense_index(rec.coord));
-                    let hists = ctx.hists.as_ref().expect("open during the build");
-                    hists.put(dense.expect("level-0 brick"), &h)?;
-                }
-                if rec.length > 0 {
-                    rec.offset = ctx.data_offset;
-                    ctx.data_offset += payload.len() as u64;
-                    let tx = ctx.tx.as_ref().expect("writer open during build");
-                    if tx.send(payload).is_err() {
-                        // The writer stopped on an I/O error; the join reports it.
-                        return Err(StoreError::Invalid("data writer stopped".into()));
-                    }
-                }
-                lv_summary_add(&mut summary, &rec);
-                ctx.records.push(rec);
+            let mut bufs = ctx.enc.buffers(keys.len());
+            gather_payloads(&ctx.layout, &rows, &keys, &mut bufs);
+            let mut at = start;
+            for task_keys in keys.chunks(per_task) {
+                let n = task_keys.len();
+                let task_accs = (at..at + n)
+                    .map(|bi| accs.as_ref().map(|a| a[bi]))
+                    .collect();
+                let task_bufs: Vec<Vec<u64>> = bufs.drain(..n).collect();
+                ctx.enc
+                    .submit::<T>(task_keys.to_vec(), task_accs, task_bufs);
+                at += n;
             }
             start = end;
         }
@@ -129,23 +362,12 @@ pub(super) fn emit_row<T: Scalar>(lv: &mut Level<T>, ctx: &mut Ctx) -> Result<()
     if let Some(sp) = lv.spill.as_mut() {
         sp.strip = words;
     }
-    ctx.gather = bufs;
-    summary.encode_seconds += t0.elapsed().as_secs_f64();
-    ctx.phases.encode += t0.elapsed().as_secs_f64();
-    lv.summary = summary;
+    // Hand over what is done; keep going while the rest encodes.
+    ctx.drain(usize::MAX)?;
+    let gathered = t0.elapsed().as_secs_f64();
+    ctx.enc.tally[level as usize].seconds += gathered;
+    ctx.phases.encode += gathered;
     Ok(())
-}
-
-pub(super) fn lv_summary_add(s: &mut LevelSummary, rec: &BrickRecord) {
-    if rec.is_uniform() {
-        s.uniform_bricks += 1;
-    }
-    s.payload_bytes += rec.length as u64;
-    if rec.error_max.is_finite() {
-        s.error_max = s.error_max.max(rec.error_max as f64);
-    } else if rec.error_max.is_infinite() {
-        s.unbounded_bricks += 1;
-    }
 }
 
 /// Rounds a non-negative f64 bound up to the next f32 (a bound must never shrink in conversion).

@@ -3,8 +3,9 @@
 //! Slices arrive front to back into level 0. Each level keeps a ring of the `B + 2A (+1)` slices its
 //! current brick row needs; pairs of slices are averaged into the next level as they arrive, so
 //! every level streams at once and memory is bounded by a few slabs per level, never a whole level.
-//! A finished brick row is gathered (apron clamped at the volume border), checked for uniformity,
-//! encoded in parallel (rayon) and handed to a writer thread that appends to `data.bin` and hashes it.
+//! A finished brick row is gathered (apron clamped at the volume border); tasks on the worker
+//! threads check each brick for uniformity and encode it while the next slices stream in, and the
+//! results go, in gathering order, to a writer thread that appends to `data.bin` and hashes it.
 //! A level whose ring would take over an eighth of the memory budget keeps it in a scratch file.
 //!
 //! Modules: `level` (rings, spilling, the push of a slice, downsampling), `stats` (histogram, value
@@ -121,7 +122,8 @@ pub struct LevelSummary {
     pub uniform_bricks: u64,
     /// Stored payload bytes.
     pub payload_bytes: u64,
-    /// Time spent gathering and encoding this level's bricks (summed over rows, wall clock).
+    /// Time spent gathering and encoding this level's bricks, summed over the threads that did it
+    /// (encoding runs in tasks on every worker thread).
     pub encode_seconds: f64,
     /// Largest finite per-brick error bound.
     pub error_max: f64,
@@ -343,11 +345,11 @@ struct Ctx<'a> {
     records: Vec<BrickRecord>,
     data_offset: u64,
     tx: Option<crossbeam_channel::Sender<Vec<u8>>>,
-    pool: crossbeam_channel::Receiver<Vec<u8>>,
     phases: Phases,
-    /// Payload buffers of the bricks being gathered (u64-backed, to view as any scalar type).
-    gather: Vec<Vec<u64>>,
-    /// Level-0 fine histograms, in a scratch file until the value range is known.
+    /// Gathered bricks being encoded, and their way to the writer.
+    enc: Encoder,
+    /// Level-0 fine histograms, in a scratch file until the value range is known (held by the
+    /// encoder during the build).
     hists: Option<LocalHists>,
 }
 
@@ -363,7 +365,8 @@ pub struct Phases {
     pub downsample: f64,
     /// Footprint statistics and error bounds of the coarse levels.
     pub coarse_stats: f64,
-    /// Gathering and encoding brick rows.
+    /// Gathering brick rows and handing them to the encode tasks, including running pending
+    /// tasks while too many bricks are in flight.
     pub encode: f64,
     /// Index, manifest, syncs and the rename.
     pub finish: f64,
@@ -412,16 +415,24 @@ fn build_typed<T: Scalar>(
         Ok((bytes, hasher.digest()))
     });
 
+    let layout = Layout::new(info.grid, opts.brick, opts.apron, Some(shapes.len()));
+    let payload_bytes = layout.payload_voxels() * info.scalar.size();
+    let shared = Shared {
+        layout: layout.clone(),
+        hists: LocalHists::create(dir)?,
+        shuffle: opts.shuffle,
+        pool: pool_rx,
+    };
+    let threads = rayon::current_num_threads();
     let mut ctx = Ctx {
         opts,
-        layout: Layout::new(info.grid, opts.brick, opts.apron, Some(shapes.len())),
+        layout,
         records: Vec::new(),
         data_offset: DATA_HEADER_BYTES,
         tx: Some(tx),
-        pool: pool_rx,
         phases: Phases::default(),
-        gather: Vec::new(),
-        hists: Some(LocalHists::create(dir)?),
+        enc: Encoder::new(shared, shapes.len(), threads, payload_bytes),
+        hists: None,
     };
     let mut levels: Vec<Level<T>> = shapes
         .iter()
@@ -523,7 +534,7 @@ fn build_typed<T: Scalar>(
                 }
                 progress.advance(1, slice_bytes as u64);
             }
-            Ok(())
+            ctx.finish_encoding(&mut levels)
         })();
         // Unblock the reader if the loop stopped early.
         drop(full_rx);
