@@ -24,7 +24,7 @@ struct Done {
     seq: u64,
     level: u32,
     bricks: usize,
-    out: Result<Vec<(BrickRecord, Vec<u8>)>>,
+    out: Result<Vec<(BrickRecord, Payload)>>,
     /// The gather buffers, for reuse.
     gather: Vec<Vec<u64>>,
     seconds: f64,
@@ -138,19 +138,7 @@ fn run_task<T: Scalar>(
         let lay = &shared.layout;
         let mut out = Vec::with_capacity(keys.len());
         for ((&key, &acc), buf) in keys.iter().zip(accs).zip(&d.gather) {
-            let core = (key.level == 0).then(|| {
-                let p = BrickPlace::new(lay, key).expect("brick of the layout");
-                (p.core_lo, p.core_hi)
-            });
-            let (mut rec, payload, hist) = encode_payload::<T>(
-                buf,
-                key,
-                acc,
-                core,
-                lay.payload_edge(),
-                shared.shuffle,
-                &shared.pool,
-            );
+            let (mut rec, payload, hist) = encode_payload::<T>(buf, key, acc, shared);
             rec.level = key.level;
             if let Some(h) = hist {
                 let dense = lay.level(0).and_then(|s| s.dense_index(rec.coord));
@@ -201,7 +189,7 @@ impl Ctx<'_> {
                 for (mut rec, payload) in d.out? {
                     if rec.length > 0 {
                         rec.offset = self.data_offset;
-                        self.data_offset += payload.len() as u64;
+                        self.data_offset += payload.bytes().len() as u64;
                         let tx = self.tx.as_ref().expect("writer open during build");
                         if tx.send(payload).is_err() {
                             // The writer stopped on an I/O error; the join reports it.
@@ -408,21 +396,36 @@ pub(super) fn gather_payloads<'r, T: Scalar>(
     if bufs.len() < coords.len() {
         bufs.resize_with(coords.len(), Vec::new);
     }
-    let mut planes: Vec<Vec<&mut [T]>> =
-        (0..pe).map(|_| Vec::with_capacity(coords.len())).collect();
-    for buf in bufs.iter_mut().take(coords.len()) {
+    // Plane k of brick b at k·n + b: one allocation per call, not one per plane.
+    let n = coords.len();
+    let mut planes: Vec<Option<&mut [T]>> = (0..pe * n).map(|_| None).collect();
+    for (b, buf) in bufs.iter_mut().take(n).enumerate() {
         buf.resize(words, 0);
         let payload: &mut [T] = &mut bytemuck::cast_slice_mut::<u64, T>(buf)[..pe * pe * pe];
         for (k, plane) in payload.chunks_mut(pe * pe).enumerate() {
-            planes[k].push(plane);
+            planes[k * n + b] = Some(plane);
         }
     }
     let clamp = |v: i64, d: usize| v.clamp(0, d as i64 - 1) as usize;
-    planes.into_par_iter().enumerate().for_each(|(k, mut ps)| {
+    // Rows and planes clamped onto the same source row or slice as the previous one (the apron
+    // at the border; every row of a thin volume) are copies of it, made after the first one by
+    // doubling memcpys instead of row by row. The bricks of one call share their z-range.
+    let oz = coords[0][2];
+    let same_z = |k: usize| k > 0 && clamp(oz + k as i64, dz) == clamp(oz + k as i64 - 1, dz);
+    planes.par_chunks_mut(n).enumerate().for_each(|(k, ps)| {
+        if same_z(k) {
+            return;
+        }
+
+        let z = clamp(oz + k as i64, dz);
         for j in 0..pe {
             for (plane, o) in ps.iter_mut().zip(&coords) {
-                let z = clamp(o[2] + k as i64, dz);
+                let plane = plane.as_deref_mut().expect("every plane is set");
+                debug_assert_eq!(o[2], oz);
                 let y = clamp(o[1] + j as i64, dy);
+                if j > 0 && y == clamp(o[1] + j as i64 - 1, dy) {
+                    continue;
+                }
                 let row = rows(z, y);
                 let dst = &mut plane[j * pe..(j + 1) * pe];
                 // Voxels before x = 0 and from x = dx on repeat the edge; the rest is one copy.
@@ -435,7 +438,40 @@ pub(super) fn gather_payloads<'r, T: Scalar>(
                 dst[left + mid..].fill(row[dx - 1]);
             }
         }
+        for (plane, o) in ps.iter_mut().zip(&coords) {
+            let plane = plane.as_deref_mut().expect("every plane is set");
+            let same_y =
+                |j: usize| j > 0 && clamp(o[1] + j as i64, dy) == clamp(o[1] + j as i64 - 1, dy);
+            replicate_runs(plane, pe, pe, same_y);
+        }
     });
+    for buf in bufs.iter_mut().take(coords.len()) {
+        let payload: &mut [T] = &mut bytemuck::cast_slice_mut::<u64, T>(buf)[..pe * pe * pe];
+        replicate_runs(payload, pe * pe, pe, same_z);
+    }
+}
+
+/// Fills every item `i` of `v` (items of `len` elements, `count` of them) for which `same(i)`
+/// with a copy of item `i − 1`, each run from its first item by doubling copies.
+fn replicate_runs<T: Copy>(v: &mut [T], len: usize, count: usize, same: impl Fn(usize) -> bool) {
+    let mut i = 1;
+    while i < count {
+        if !same(i) {
+            i += 1;
+            continue;
+        }
+        let start = i - 1;
+        let mut end = i + 1;
+        while end < count && same(end) {
+            end += 1;
+        }
+        // Items start..i are done; double them until end.
+        while i < end {
+            let n = (i - start).min(end - i);
+            v.copy_within(start * len..(start + n) * len, i * len);
+            i += n;
+        }
+    }
 }
 
 /// Range, flags, error statistics and the encoded payload of one gathered brick (`pe`³ voxels).
@@ -443,19 +479,25 @@ pub(super) fn encode_payload<T: Scalar>(
     words: &[u64],
     key: BrickKey,
     acc: Option<Acc>,
-    core: Option<([usize; 3], [usize; 3])>,
-    pe: usize,
-    shuffle: bool,
-    pool: &crossbeam_channel::Receiver<Vec<u8>>,
-) -> (BrickRecord, Vec<u8>, Option<LocalHist>) {
+    shared: &Shared,
+) -> (BrickRecord, Payload, Option<LocalHist>) {
+    let lay = &shared.layout;
+    let (pe, shuffle, pool) = (lay.payload_edge(), shared.shuffle, &shared.pool);
+    // Level 0 counts the histogram of the core (payload-local box).
+    let core = (key.level == 0).then(|| {
+        let p = BrickPlace::new(lay, key).expect("brick of the layout");
+        (p.core_lo, p.core_hi)
+    });
+    let distinct = distinct_box(lay, key);
     SCRATCH.with(|s| {
         let shuf = &mut *s.borrow_mut();
         let size = std::mem::size_of::<T>();
         let raw: &[u8] = &bytemuck::cast_slice::<u64, u8>(words)[..pe * pe * pe * size];
         let payload: &[T] = bytemuck::cast_slice(raw);
         let mut rec = BrickRecord::empty(key.level, key.coord);
-        // One typed pass over the payload: its range (NaN skipped) and whether it holds NaN.
-        let (prange, pnan) = typed_range(payload);
+        // One typed pass over the payload's distinct voxels (the rest are clamped copies of
+        // them): its range (NaN skipped) and whether it holds NaN.
+        let (prange, pnan) = box_range(payload, pe, distinct);
         // Level 0: the core's fine histogram (see `hist`); coarse levels sum them at the end.
         let hist = core.map(|c| {
             let n: usize = (0..3).map(|a| c.1[a] - c.0[a]).product();
@@ -513,7 +555,13 @@ pub(super) fn encode_payload<T: Scalar>(
             None => true,
         };
         let first = &bytes[..size];
-        if maybe_uniform && bytes.chunks_exact(size).all(|c| c == first) {
+        // Integers whose range is one value are one bit pattern; f32 words are compared as such.
+        let uniform = maybe_uniform
+            && (T::TYPE != ScalarType::F32 || {
+                let w: &[u32] = bytemuck::cast_slice(payload);
+                w.iter().all(|&x| x == w[0])
+            });
+        if uniform {
             rec.flags |= flags::UNIFORM;
             // f32 voxels keep their exact bits (a round trip through f64 would quiet a signalling
             // NaN); integer values are exact in f32.
@@ -522,21 +570,199 @@ pub(super) fn encode_payload<T: Scalar>(
             } else {
                 payload[0].to_f64() as f32
             };
-            return (rec, Vec::new(), hist);
+            return (rec, Payload::default(), hist);
         }
         // Encode straight into a buffer the writer handed back: no copy of the payload.
-        let mut payload = pool.try_recv().unwrap_or_default();
-        let lz4 = codec::encode(bytes, size, shuffle, shuf, &mut payload);
+        let mut buf = pool.try_recv().unwrap_or_default();
+        let (len, lz4) = encode_into(bytes, size, shuffle, shuf, &mut buf);
         if shuffle && size > 1 {
             rec.flags |= flags::SHUFFLED;
         }
         if !lz4 {
             rec.flags |= flags::STORED;
         }
-        rec.length = payload.len() as u32;
-        rec.checksum = xxhash_rust::xxh3::xxh3_64(&payload);
+        let payload = Payload { buf, len };
+        rec.length = len as u32;
+        rec.checksum = xxhash_rust::xxh3::xxh3_64(payload.bytes());
         (rec, payload, hist)
     })
+}
+
+/// An encoded payload: the first `len` bytes of a reused buffer, which keeps its full length
+/// between uses so that encoding never zero-fills it again.
+#[derive(Default)]
+pub(super) struct Payload {
+    buf: Vec<u8>,
+    len: usize,
+}
+
+impl Payload {
+    pub(super) fn bytes(&self) -> &[u8] {
+        &self.buf[..self.len]
+    }
+
+    /// The buffer, for reuse.
+    pub(super) fn into_buffer(self) -> Vec<u8> {
+        self.buf
+    }
+}
+
+/// [`codec::encode`] into a reused buffer that keeps its length: the same bytes (byte-shuffled
+/// if asked, LZ4, stored when LZ4 does not make it smaller) without zero-filling the output on
+/// every call, as growing a `Vec`'s length does. Returns the length and whether it is LZ4.
+fn encode_into(
+    raw: &[u8],
+    size: usize,
+    shuffle: bool,
+    scratch: &mut Vec<u8>,
+    out: &mut Vec<u8>,
+) -> (usize, bool) {
+    let max = lz4_flex::block::get_maximum_output_size(raw.len());
+    let input: &[u8] = if shuffle && size > 1 {
+        if scratch.len() < raw.len() {
+            scratch.resize(raw.len(), 0);
+        }
+        shuffle_bytes(raw, size, &mut scratch[..raw.len()]);
+        &scratch[..raw.len()]
+    } else {
+        raw
+    };
+    if out.len() < max {
+        out.resize(max, 0);
+    }
+    let n = lz4_flex::block::compress_into(input, &mut out[..max])
+        .expect("output sized by get_maximum_output_size");
+    if n < input.len() {
+        (n, true)
+    } else {
+        out[..input.len()].copy_from_slice(input);
+        (input.len(), false)
+    }
+}
+
+/// [`codec::shuffle`], 16 two-byte elements at a time in SSE2 where it can.
+fn shuffle_bytes(src: &[u8], size: usize, dst: &mut [u8]) {
+    #[cfg(target_arch = "x86_64")]
+    if size == 2 {
+        return sse2::shuffle2(src, dst);
+    }
+    codec::shuffle(src, size, dst)
+}
+
+/// The byte shuffle of two-byte elements in SSE2 (part of x86_64): the low bytes of 16 elements
+/// with one `packuswb`, the high bytes with another.
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+mod sse2 {
+    use std::arch::x86_64::*;
+
+    pub(super) fn shuffle2(src: &[u8], dst: &mut [u8]) {
+        let n = src.len() / 2;
+        let (lo, hi) = dst[..2 * n].split_at_mut(n);
+        let blocks = n / 16;
+        // The bounds of every access below.
+        assert!(src.len() >= 32 * blocks && lo.len() >= 16 * blocks && hi.len() >= 16 * blocks);
+        // SAFETY: block b reads src[32b..32b + 32] and writes lo[16b..16b + 16] and
+        // hi[16b..16b + 16], in bounds by the assert; all loads and stores are unaligned. SSE2 is
+        // part of x86_64.
+        unsafe {
+            let mask = _mm_set1_epi16(0xff);
+            for b in 0..blocks {
+                let p = src.as_ptr().add(32 * b).cast::<__m128i>();
+                let (v0, v1) = (_mm_loadu_si128(p), _mm_loadu_si128(p.add(1)));
+                let l = _mm_packus_epi16(_mm_and_si128(v0, mask), _mm_and_si128(v1, mask));
+                let h = _mm_packus_epi16(_mm_srli_epi16::<8>(v0), _mm_srli_epi16::<8>(v1));
+                _mm_storeu_si128(lo.as_mut_ptr().add(16 * b).cast(), l);
+                _mm_storeu_si128(hi.as_mut_ptr().add(16 * b).cast(), h);
+            }
+        }
+        for i in 16 * blocks..n {
+            lo[i] = src[2 * i];
+            hi[i] = src[2 * i + 1];
+        }
+    }
+
+    /// Min and max of a non-empty slice of i16 (or, `unsigned`, u16) bits, 16 at a time with
+    /// `pminsw`/`pmaxsw` (u16 biased by −2^15 through the signed lanes).
+    pub(super) fn range16(v: &[u16], unsigned: bool) -> (u16, u16) {
+        let bias = if unsigned { 0x8000u16 } else { 0 };
+        let key = |x: u16| (x ^ bias) as i16;
+        let (mut lo, mut hi) = (key(v[0]), key(v[0]));
+        let blocks = v.len() / 16;
+        // SAFETY: block b reads v[16b..16b + 16], in bounds as 16·blocks ≤ v.len(); unaligned
+        // loads and plain stores to local arrays. SSE2 is part of x86_64.
+        unsafe {
+            let b = _mm_set1_epi16(bias as i16);
+            let (mut l, mut h) = (_mm_set1_epi16(lo), _mm_set1_epi16(lo));
+            for i in 0..blocks {
+                let p = v.as_ptr().add(16 * i).cast::<__m128i>();
+                let (x, y) = (
+                    _mm_xor_si128(_mm_loadu_si128(p), b),
+                    _mm_xor_si128(_mm_loadu_si128(p.add(1)), b),
+                );
+                l = _mm_min_epi16(l, _mm_min_epi16(x, y));
+                h = _mm_max_epi16(h, _mm_max_epi16(x, y));
+            }
+            let (mut ls, mut hs) = ([0i16; 8], [0i16; 8]);
+            _mm_storeu_si128(ls.as_mut_ptr().cast(), l);
+            _mm_storeu_si128(hs.as_mut_ptr().cast(), h);
+            lo = ls.into_iter().fold(lo, i16::min);
+            hi = hs.into_iter().fold(hi, i16::max);
+        }
+        for &x in &v[16 * blocks..] {
+            lo = lo.min(key(x));
+            hi = hi.max(key(x));
+        }
+        ((lo as u16) ^ bias, (hi as u16) ^ bias)
+    }
+}
+
+/// The payload box (payload-local `[lo, hi)`) outside which every voxel is a clamped copy of one
+/// inside: the part of the payload within the level.
+pub(super) fn distinct_box(layout: &Layout, key: BrickKey) -> ([usize; 3], [usize; 3]) {
+    let pe = layout.payload_edge() as i64;
+    let o = layout.payload_origin(key);
+    let d = layout.level(key.level as usize).expect("level exists").dims;
+    let lo = std::array::from_fn(|a| (-o[a]).clamp(0, pe - 1) as usize);
+    let hi = std::array::from_fn(|a| (d[a] as i64 - o[a]).clamp(lo[a] as i64 + 1, pe) as usize);
+    (lo, hi)
+}
+
+/// [`typed_range`] of the voxels of a box of a payload of edge `pe`, in as few contiguous runs
+/// as the box allows.
+fn box_range<T: Scalar>(
+    v: &[T],
+    pe: usize,
+    (lo, hi): ([usize; 3], [usize; 3]),
+) -> (Option<(T, T)>, bool) {
+    let mut acc: (Option<(T, T)>, bool) = (None, false);
+    let mut add = |run: &[T]| {
+        let (r, nan) = typed_range(run);
+        acc.1 |= nan;
+        acc.0 = match (acc.0, r) {
+            (Some((a, b)), Some((c, d))) => {
+                Some((if c < a { c } else { a }, if d > b { d } else { b }))
+            }
+            (x, None) => x,
+            (None, y) => y,
+        };
+    };
+    let full = |a: usize| lo[a] == 0 && hi[a] == pe;
+    if full(0) && full(1) {
+        add(&v[lo[2] * pe * pe..hi[2] * pe * pe]);
+    } else if full(0) {
+        for k in lo[2]..hi[2] {
+            add(&v[(k * pe + lo[1]) * pe..(k * pe + hi[1]) * pe]);
+        }
+    } else {
+        for k in lo[2]..hi[2] {
+            for j in lo[1]..hi[1] {
+                let row = (k * pe + j) * pe;
+                add(&v[row + lo[0]..row + hi[0]]);
+            }
+        }
+    }
+    acc
 }
 
 /// Min and max of the non-NaN values (`None` when all are NaN) and whether any is NaN.
@@ -553,6 +779,14 @@ pub(super) fn typed_range<T: Scalar>(v: &[T]) -> (Option<(T, T)>, bool) {
             .fold((first, first), |(lo, hi), &x| (lo.min(x), hi.max(x)));
         (Some((back(lo), back(hi))), false)
     }
+    // 16-bit voxels (most of the payloads) in SSE2 lanes.
+    #[cfg(target_arch = "x86_64")]
+    if matches!(T::TYPE, ScalarType::U16 | ScalarType::I16) && !v.is_empty() {
+        let bits: &[u16] = bytemuck::cast_slice(v);
+        let (lo, hi) = sse2::range16(bits, T::TYPE == ScalarType::U16);
+        let back = |x: u16| bytemuck::cast::<u16, T>(x);
+        return (Some((back(lo), back(hi))), false);
+    }
     match T::TYPE {
         ScalarType::U8 => return ints::<u8, T>(v),
         ScalarType::U16 => return ints::<u16, T>(v),
@@ -568,4 +802,80 @@ pub(super) fn typed_range<T: Scalar>(v: &[T]) -> (Option<(T, T)>, bool) {
         (if x < lo { x } else { lo }, if x > hi { x } else { hi })
     });
     (Some((lo, hi)), nan)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn bytes(n: usize, seed: u64, spread: u64) -> Vec<u8> {
+        let mut x = seed | 1;
+        (0..n)
+            .map(|_| {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                (x % spread) as u8
+            })
+            .collect()
+    }
+
+    #[test]
+    fn encode_into_writes_what_codec_encode_writes() {
+        // Compressible, incompressible (stored) and tiny inputs, shuffled or not, into buffers
+        // reused from longer and shorter payloads.
+        let mut out = Vec::new();
+        let (mut s1, mut s2) = (Vec::new(), Vec::new());
+        for (n, spread) in [
+            (0, 1),
+            (2, 256),
+            (34, 3),
+            (4096, 256),
+            (70000, 4),
+            (70000, 256),
+            (10, 256),
+        ] {
+            for size in [1, 2, 4] {
+                let raw = bytes(n - n % size, n as u64 + size as u64, spread);
+                for shuffle in [false, true] {
+                    let mut want = Vec::new();
+                    let lz4 = codec::encode(&raw, size, shuffle, &mut s1, &mut want);
+                    let (len, got_lz4) = encode_into(&raw, size, shuffle, &mut s2, &mut out);
+                    assert_eq!(
+                        (&out[..len], got_lz4),
+                        (&want[..], lz4),
+                        "{n} {size} {shuffle}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn simd_shuffle_and_range_equal_the_plain_ones() {
+        for n in [0usize, 1, 2, 15, 16, 17, 31, 32, 33, 100, 1000] {
+            let raw = bytes(2 * n, n as u64, 256);
+            let (mut a, mut b) = (vec![0u8; 2 * n], vec![0u8; 2 * n]);
+            codec::shuffle(&raw, 2, &mut a);
+            shuffle_bytes(&raw, 2, &mut b);
+            assert_eq!(a, b, "{n}");
+            if n == 0 {
+                continue;
+            }
+            let i: &[i16] = bytemuck::cast_slice(&raw);
+            let u: &[u16] = bytemuck::cast_slice(&raw);
+            let want_i = (*i.iter().min().unwrap(), *i.iter().max().unwrap());
+            let want_u = (*u.iter().min().unwrap(), *u.iter().max().unwrap());
+            assert_eq!(typed_range(i), (Some(want_i), false), "{n}");
+            assert_eq!(typed_range(u), (Some(want_u), false), "{n}");
+        }
+        // The extremes of both types.
+        let e: Vec<i16> = vec![0, i16::MIN, i16::MAX, -1, 1];
+        assert_eq!(typed_range(&e).0, Some((i16::MIN, i16::MAX)));
+        let e: Vec<u16> = vec![7; 40]
+            .into_iter()
+            .chain([0, u16::MAX, 32768, 32767])
+            .collect();
+        assert_eq!(typed_range(&e).0, Some((0, u16::MAX)));
+    }
 }

@@ -236,9 +236,15 @@ fn spills(level_dims: [usize; 3], scalar: ScalarType, opts: &BuildOptions) -> bo
     })
 }
 
-/// Slices the reader thread may queue ahead: 2 to 8, about 16 MiB.
+/// Slices the reader thread may queue ahead: 2 to 8, about 16 MiB (batches of small slices count
+/// as one).
 fn reader_queue(slice_bytes: usize) -> usize {
     ((16 << 20) / slice_bytes.max(1)).clamp(2, 8)
+}
+
+/// Slices the reader hands over at once: about 64 KiB, up to 4096 slices.
+fn reader_batch(slice_bytes: usize) -> usize {
+    ((64 << 10) / slice_bytes.max(1)).clamp(1, 4096)
 }
 
 const CHUNK_BRICKS: usize = 4;
@@ -344,7 +350,7 @@ struct Ctx<'a> {
     layout: Layout,
     records: Vec<BrickRecord>,
     data_offset: u64,
-    tx: Option<crossbeam_channel::Sender<Vec<u8>>>,
+    tx: Option<crossbeam_channel::Sender<Payload>>,
     phases: Phases,
     /// Gathered bricks being encoded, and their way to the writer.
     enc: Encoder,
@@ -392,7 +398,7 @@ fn build_typed<T: Scalar>(
     // The writer thread appends payloads to data.bin in the order records were assigned offsets.
     let data_path = dir.join(DATA_FILE);
     let mut sink = crate::sink::DataSink::create(&data_path)?;
-    let (tx, rx) = crossbeam_channel::bounded::<Vec<u8>>(WRITE_QUEUE);
+    let (tx, rx) = crossbeam_channel::bounded::<Payload>(WRITE_QUEUE);
     // Written payload buffers come back for reuse, so encoding allocates only while the pipeline
     // fills (bounded by the queue and the bricks in flight).
     let (pool_tx, pool_rx) = crossbeam_channel::unbounded::<Vec<u8>>();
@@ -407,8 +413,8 @@ fn build_typed<T: Scalar>(
         };
         put(&header, &mut sink)?;
         for payload in rx {
-            put(&payload, &mut sink)?;
-            let _ = pool_tx.send(payload);
+            put(payload.bytes(), &mut sink)?;
+            let _ = pool_tx.send(payload.into_buffer());
         }
         let len = sink.finish()?;
         debug_assert_eq!(len, bytes);
@@ -495,44 +501,73 @@ fn build_typed<T: Scalar>(
     let sv = dims0[0] * dims0[1];
     let source: &mut dyn VolumeReader = &mut *reader;
     let (run, stats0) = std::thread::scope(|scope| {
-        let (full_tx, full_rx) =
-            crossbeam_channel::bounded::<Result<Vec<T>>>(reader_queue(slice_bytes));
+        // Small slices travel in batches, so a volume of a million tiny slices does not pay a
+        // channel hand-off (and a thread wake-up) per slice.
+        let batch = reader_batch(slice_bytes);
+        let (full_tx, full_rx) = crossbeam_channel::bounded::<Result<Vec<Vec<T>>>>(
+            reader_queue(slice_bytes).div_ceil(batch).max(2),
+        );
         let (free_tx, free_rx) = crossbeam_channel::unbounded::<Vec<T>>();
         let nz = dims0[2];
         let reader_thread = scope.spawn(move || {
             let mut stats = Level0Stats::new();
-            for z in 0..nz {
-                let mut slice = free_rx.try_recv().unwrap_or_default();
-                slice.resize(sv, T::from_f64(0.0));
-                let r = source
-                    .read_slices(z, bytemuck::cast_slice_mut(&mut slice))
-                    .map(|_| slice)
-                    .map_err(StoreError::from);
-                if let Ok(s) = &r {
-                    stats.add(s.as_slice());
+            let mut scratch: Vec<T> = Vec::new();
+            let mut z = 0;
+            while z < nz {
+                let n = batch.min(nz - z);
+                let mut slices: Vec<Vec<T>> = (0..n)
+                    .map(|_| {
+                        let mut s = free_rx.try_recv().unwrap_or_default();
+                        s.resize(sv, T::from_f64(0.0));
+                        s
+                    })
+                    .collect();
+                let r = if n == 1 {
+                    source.read_slices(z, bytemuck::cast_slice_mut(&mut slices[0]))
+                } else {
+                    scratch.resize(n * sv, T::from_f64(0.0));
+                    let r = source.read_slices(z, bytemuck::cast_slice_mut(&mut scratch));
+                    for (s, src) in slices.iter_mut().zip(scratch.chunks_exact(sv)) {
+                        s.copy_from_slice(src);
+                    }
+                    r
+                };
+                let r = r.map(|_| slices).map_err(StoreError::from);
+                if let Ok(b) = &r {
+                    let t = Instant::now();
+                    for s in b {
+                        stats.add(s.as_slice());
+                    }
+                    stats.seconds += t.elapsed().as_secs_f64();
                 }
                 let failed = r.is_err();
                 if full_tx.send(r).is_err() || failed {
                     break;
                 }
+                z += n;
             }
             stats
         });
         let run = (|| -> Result<()> {
-            for z in 0..nz {
+            let mut z = 0;
+            while z < nz {
                 if progress.cancelled() {
                     return Err(StoreError::Cancelled);
                 }
                 let t = Instant::now();
-                let slice = full_rx
+                let slices = full_rx
                     .recv()
                     .map_err(|_| StoreError::Invalid("reader thread stopped".into()))??;
                 ctx.phases.wait_input += t.elapsed().as_secs_f64();
-                push_slice(&mut levels, 0, z, slice, None, &mut ctx)?;
+                let n = slices.len();
+                for slice in slices {
+                    push_slice(&mut levels, 0, z, slice, None, &mut ctx)?;
+                    z += 1;
+                }
                 for s in levels[0].free.drain(..) {
                     let _ = free_tx.send(s);
                 }
-                progress.advance(1, slice_bytes as u64);
+                progress.advance(n as u64, (n * slice_bytes) as u64);
             }
             ctx.finish_encoding(&mut levels)
         })();

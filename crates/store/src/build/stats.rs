@@ -92,8 +92,8 @@ impl Level0Stats {
         }
     }
 
+    /// Counts one slice (the caller adds the time to `seconds`).
     pub(super) fn add<T: Scalar>(&mut self, slice: &[T]) {
-        let t = Instant::now();
         let table = &mut self.hist;
         // Integers: no NaN or Inf, and the value range comes from the histogram at the end.
         match T::TYPE {
@@ -115,7 +115,6 @@ impl Level0Stats {
                 }
             }
         }
-        self.seconds += t.elapsed().as_secs_f64();
     }
 
     /// The 65536-bin histogram (the two halves summed).
@@ -161,19 +160,30 @@ pub(super) fn coarse_stats<T: Scalar>(
     let mut sc = std::mem::take(&mut lv.scratch);
     let fz = lv.foot[2][z];
     let foot = &lv.foot;
-    let xr: Vec<(usize, usize)> = (0..nbx)
-        .map(|bx| payload_range(bx, brick, apron, dx))
-        .collect();
-    let yr: Vec<(usize, usize)> = (0..nby)
-        .map(|by| payload_range(by, brick, apron, dy))
-        .collect();
+    // The brick columns' ranges depend only on the level: computed at its first slice.
+    if sc.xr.is_empty() {
+        sc.xr = (0..nbx)
+            .map(|bx| payload_range(bx, brick, apron, dx))
+            .collect();
+        sc.yr = (0..nby)
+            .map(|by| payload_range(by, brick, apron, dy))
+            .collect();
+        sc.cxr = (0..nbx)
+            .map(|bx| cell_range(bx, brick, apron, dx))
+            .collect();
+        sc.cyr = (0..nby)
+            .map(|by| cell_range(by, brick, apron, dy))
+            .collect();
+        // The level-0 count under a run is separable: (Σ fx over the run) · fy · fz.
+        sc.fxsum = sc
+            .xr
+            .iter()
+            .map(|&(x0, x1)| foot[0][x0..x1].iter().sum())
+            .collect();
+    }
+    let (xr, yr, fxsum) = (&sc.xr, &sc.yr, &sc.fxsum);
 
-    // Nodes: one partial accumulator per (row, brick column). The level-0 count under a run is
-    // separable: (Σ fx over the run) · fy · fz.
-    let fxsum: Vec<f64> = xr
-        .iter()
-        .map(|&(x0, x1)| foot[0][x0..x1].iter().sum())
-        .collect();
+    // Nodes: one partial accumulator per (row, brick column).
     sc.nodes.resize(dy * nbx, Acc::default());
     sc.nodes
         .par_chunks_mut(nbx)
@@ -181,7 +191,7 @@ pub(super) fn coarse_stats<T: Scalar>(
         .enumerate()
         .for_each(|(y, parts)| {
             let fyz = foot[1][y] * fz;
-            for ((p, &(x0, x1)), fx) in parts.iter_mut().zip(&xr).zip(&fxsum) {
+            for ((p, &(x0, x1)), fx) in parts.iter_mut().zip(xr).zip(fxsum) {
                 let r = y * dx + x0..y * dx + x1;
                 *p = node_run(
                     &slice[r.clone()],
@@ -259,9 +269,7 @@ pub(super) fn coarse_stats<T: Scalar>(
             });
         // y pair and the bound per cell, reduced per (cell row, brick column) over its payload
         // cells.
-        let cxr: Vec<(usize, usize)> = (0..nbx)
-            .map(|bx| cell_range(bx, brick, apron, dx))
-            .collect();
+        let cxr = &sc.cxr;
         sc.cells.resize(ncy * nbx, 0.0);
         let hull = &sc.hull;
         sc.cells
@@ -270,7 +278,7 @@ pub(super) fn coarse_stats<T: Scalar>(
             .enumerate()
             .for_each(|(cy, out)| {
                 let y1 = (cy + 1).min(dy - 1);
-                for (o, &(c0, c1)) in out.iter_mut().zip(&cxr) {
+                for (o, &(c0, c1)) in out.iter_mut().zip(cxr) {
                     let a: [&[T]; 4] =
                         std::array::from_fn(|i| &hull[i][cy * ncx + c0..cy * ncx + c1]);
                     let b: [&[T]; 4] =
@@ -290,16 +298,19 @@ pub(super) fn coarse_stats<T: Scalar>(
                     *o = e;
                 }
             });
-        for r in 0..nbz {
+        // Only rows next to cz can cover it (their cell ranges reach at most A ≤ B/2 and one
+        // cell beyond their core), so the cost per slice does not grow with the level's depth.
+        let near = (cz / brick).saturating_sub(2)..(cz / brick + 3).min(nbz);
+        for r in near {
             let (lo, hi) = cell_range(r, brick, apron, dz);
             if cz < lo || cz >= hi {
                 continue;
             }
             let accs = row_acc(&mut lv.acc, r, nbx * nby);
-            let cells = &sc.cells;
+            let (cells, cyr) = (&sc.cells, &sc.cyr);
             accs.iter_mut().enumerate().for_each(|(bi, acc)| {
                 let (bx, by) = (bi % nbx, bi / nbx);
-                let (cy0, cy1) = cell_range(by, brick, apron, dy);
+                let (cy0, cy1) = cyr[by];
                 for cy in cy0..cy1 {
                     let c = cells[cy * nbx + bx];
                     if c > acc.err {
@@ -389,6 +400,13 @@ pub(super) struct Scratch<T> {
     pub(super) hull: [Vec<T>; 4],
     /// Cell bound per (cell row, brick column).
     pub(super) cells: Vec<f64>,
+    /// Per brick column and row: payload ranges, cell ranges, and the level-0 footprint width
+    /// of each column's payload run.
+    pub(super) xr: Vec<(usize, usize)>,
+    pub(super) yr: Vec<(usize, usize)>,
+    pub(super) cxr: Vec<(usize, usize)>,
+    pub(super) cyr: Vec<(usize, usize)>,
+    pub(super) fxsum: Vec<f64>,
 }
 
 impl<T> Default for Scratch<T> {
@@ -397,6 +415,11 @@ impl<T> Default for Scratch<T> {
             nodes: Vec::new(),
             hull: std::array::from_fn(|_| Vec::new()),
             cells: Vec::new(),
+            xr: Vec::new(),
+            yr: Vec::new(),
+            cxr: Vec::new(),
+            cyr: Vec::new(),
+            fxsum: Vec::new(),
         }
     }
 }
