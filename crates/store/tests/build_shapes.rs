@@ -28,6 +28,8 @@ fn a_column_of_half_a_million_slices_builds_in_seconds() {
     // stopped growing with the level's depth; the bound leaves room for a loaded machine.
     assert!(seconds < 10.0, "{seconds:.1} s for {n} one-voxel slices");
     let store = Store::open(&out).unwrap();
-    let back: Vec<u8> = store.read_region(0, Region::new([0, 0, 0], [1, 1, n])).unwrap();
+    let back: Vec<u8> = store
+        .read_region(0, Region::new([0, 0, 0], [1, 1, n]))
+        .unwrap();
     assert!(back == values, "level 0 reads back");
 }

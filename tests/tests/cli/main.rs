@@ -7,6 +7,7 @@ mod crash;
 mod demo;
 mod info;
 mod memory;
+mod memory_budgets;
 mod roundtrip;
 mod synthetic;
 mod verify;

@@ -38,6 +38,6 @@ fn peak_memory_stays_under_the_budget() {
     // Keeping the ring in memory cannot fit that budget, and the build says so before starting.
     fails(
         &[&common[..], &["--memory", "64", "--spill", "off"]].concat(),
-        &["--memory", "MiB"],
+        &["memory budget", "MiB"],
     );
 }

@@ -59,13 +59,27 @@ pub(super) struct Encoder {
     /// One thread: tasks run where they are submitted.
     inline: bool,
     free: Vec<Vec<u64>>,
+    /// The task being filled: keys, accumulators and gathered payloads of its bricks.
+    open: (Vec<BrickKey>, Vec<Option<Acc>>, Vec<Vec<u64>>),
     tally: Vec<Tally>,
 }
 
 impl Encoder {
-    pub(super) fn new(shared: Shared, levels: usize, threads: usize, payload_bytes: usize) -> Self {
+    /// An encoder that keeps at most `in_flight` bricks between gathering and the writer (see
+    /// [`memory_plan`]).
+    pub(super) fn new(
+        shared: Shared,
+        levels: usize,
+        threads: usize,
+        payload_bytes: usize,
+        in_flight: usize,
+    ) -> Self {
         let (done_tx, done_rx) = crossbeam_channel::unbounded();
         let (chunk, per_task) = task_sizes(threads, payload_bytes);
+        // A small budget gathers and encodes fewer bricks at a time.
+        let limit = in_flight.max(1);
+        let chunk = chunk.min(limit);
+        let per_task = per_task.min(chunk);
         Encoder {
             shared: Some(Arc::new(shared)),
             done_tx,
@@ -74,22 +88,42 @@ impl Encoder {
             next_out: 0,
             pending: BTreeMap::new(),
             in_flight: 0,
-            limit: in_flight_bricks(threads, payload_bytes),
+            limit,
             chunk,
             per_task,
             inline: threads <= 1,
             free: Vec::new(),
+            open: Default::default(),
             tally: vec![Tally::default(); levels],
         }
     }
 
-    /// Starts encoding `keys` (their payloads gathered into `bufs`, one each).
-    fn submit<T: Scalar>(
+    /// Adds gathered bricks (`bufs` holds their payloads, one each) to the task being filled;
+    /// a full task starts encoding. Small bricks of consecutive rows (a thin volume has one per
+    /// row) share a task.
+    fn add<T: Scalar>(
         &mut self,
-        keys: Vec<BrickKey>,
-        accs: Vec<Option<Acc>>,
+        keys: &[BrickKey],
+        accs: impl Iterator<Item = Option<Acc>>,
         bufs: Vec<Vec<u64>>,
     ) {
+        self.in_flight += keys.len();
+        for ((&key, acc), buf) in keys.iter().zip(accs).zip(bufs) {
+            self.open.0.push(key);
+            self.open.1.push(acc);
+            self.open.2.push(buf);
+            if self.open.0.len() >= self.per_task {
+                self.flush::<T>();
+            }
+        }
+    }
+
+    /// Starts encoding the task being filled, if it holds any brick.
+    fn flush<T: Scalar>(&mut self) {
+        if self.open.0.is_empty() {
+            return;
+        }
+        let (keys, accs, bufs) = std::mem::take(&mut self.open);
         let done = Done {
             seq: self.next_seq,
             level: keys[0].level,
@@ -99,7 +133,6 @@ impl Encoder {
             seconds: 0.0,
         };
         self.next_seq += 1;
-        self.in_flight += keys.len();
         let shared = self.shared.as_ref().expect("encoder open during the build");
         if self.inline {
             let d = run_task::<T>(shared, done, &keys, &accs);
@@ -175,7 +208,7 @@ pub(super) fn in_flight_bricks(threads: usize, payload_bytes: usize) -> usize {
 impl Ctx<'_> {
     /// Hands finished tasks, in gathering order, to the writer until at most `until` bricks are
     /// in flight; while waiting, runs pending tasks on this thread.
-    fn drain(&mut self, until: usize) -> Result<()> {
+    fn drain<T: Scalar>(&mut self, until: usize) -> Result<()> {
         loop {
             while let Ok(d) = self.enc.done_rx.try_recv() {
                 self.enc.pending.insert(d.seq, d);
@@ -184,8 +217,7 @@ impl Ctx<'_> {
                 self.enc.next_out += 1;
                 self.enc.in_flight -= d.bricks;
                 self.enc.free.extend(d.gather);
-                let tally = &mut self.enc.tally[d.level as usize];
-                tally.seconds += d.seconds;
+                self.enc.tally[d.level as usize].seconds += d.seconds;
                 for (mut rec, payload) in d.out? {
                     if rec.length > 0 {
                         rec.offset = self.data_offset;
@@ -196,13 +228,15 @@ impl Ctx<'_> {
                             return Err(StoreError::Invalid("data writer stopped".into()));
                         }
                     }
-                    tally.add(&rec);
+                    self.enc.tally[rec.level as usize].add(&rec);
                     self.records.push(rec);
                 }
             }
             if self.enc.in_flight <= until {
                 return Ok(());
             }
+            // Waiting for room: the bricks of the task being filled must be on their way.
+            self.enc.flush::<T>();
             match rayon::yield_now() {
                 Some(rayon::Yield::Executed) => {}
                 // Every task is running elsewhere: wait for one.
@@ -220,8 +254,8 @@ impl Ctx<'_> {
 
     /// Waits for every brick to reach the writer, then returns the level-0 histograms to
     /// `self.hists` and adds the per-level totals to the summaries.
-    pub(super) fn finish_encoding<T>(&mut self, levels: &mut [Level<T>]) -> Result<()> {
-        self.drain(0)?;
+    pub(super) fn finish_encoding<T: Scalar>(&mut self, levels: &mut [Level<T>]) -> Result<()> {
+        self.drain::<T>(0)?;
         debug_assert!(self.enc.pending.is_empty());
         for (lv, t) in levels.iter_mut().zip(&self.enc.tally) {
             let s = &mut lv.summary;
@@ -288,7 +322,7 @@ pub(super) fn emit_row<T: Scalar>(lv: &mut Level<T>, ctx: &mut Ctx) -> Result<()
     } else {
         vec![(0, nby)]
     };
-    let (chunk, per_task, limit) = (ctx.enc.chunk, ctx.enc.per_task, ctx.enc.limit);
+    let (chunk, limit) = (ctx.enc.chunk, ctx.enc.limit);
     for (by0, by1) in strips {
         let (y0, y1) = (
             ctx.layout.payload(row_key(by0)).lo[1],
@@ -327,23 +361,14 @@ pub(super) fn emit_row<T: Scalar>(lv: &mut Level<T>, ctx: &mut Ctx) -> Result<()
         while start < last {
             let end = (start + chunk).min(last);
             // Room for this chunk first: earlier bricks go to the writer as they finish.
-            ctx.drain(limit.saturating_sub(end - start))?;
+            ctx.drain::<T>(limit.saturating_sub(end - start))?;
             let keys: Vec<BrickKey> = (start..end)
                 .map(|bi| BrickKey::new(level, [(bi % nbx) as u32, (bi / nbx) as u32, r as u32]))
                 .collect();
             let mut bufs = ctx.enc.buffers(keys.len());
             gather_payloads(&ctx.layout, &rows, &keys, &mut bufs);
-            let mut at = start;
-            for task_keys in keys.chunks(per_task) {
-                let n = task_keys.len();
-                let task_accs = (at..at + n)
-                    .map(|bi| accs.as_ref().map(|a| a[bi]))
-                    .collect();
-                let task_bufs: Vec<Vec<u64>> = bufs.drain(..n).collect();
-                ctx.enc
-                    .submit::<T>(task_keys.to_vec(), task_accs, task_bufs);
-                at += n;
-            }
+            let task_accs = (start..end).map(|bi| accs.as_ref().map(|a| a[bi]));
+            ctx.enc.add::<T>(&keys, task_accs, bufs);
             start = end;
         }
     }
@@ -351,11 +376,54 @@ pub(super) fn emit_row<T: Scalar>(lv: &mut Level<T>, ctx: &mut Ctx) -> Result<()
         sp.strip = words;
     }
     // Hand over what is done; keep going while the rest encodes.
-    ctx.drain(usize::MAX)?;
+    ctx.drain::<T>(usize::MAX)?;
     let gathered = t0.elapsed().as_secs_f64();
     ctx.enc.tally[level as usize].seconds += gathered;
     ctx.phases.encode += gathered;
     Ok(())
+}
+
+/// A warning when most of every level-0 payload is clamped copies of the border: an axis of the
+/// volume shorter than the payload edge `B + 2A` (payloads are cubes). Says what it costs and
+/// which brick edge would fit.
+pub(super) fn clamped_payload_warning(layout: &Layout) -> Option<String> {
+    let pe = layout.payload_edge();
+    let dims = layout.grid().dims;
+    // The most distinct voxels a payload can hold: min(d, B + 2A) along each axis.
+    let distinct: f64 = dims.iter().map(|&d| d.min(pe) as f64 / pe as f64).product();
+    if distinct >= 0.5 {
+        return None;
+    }
+    let shape = layout.level(0)?;
+    let payload_voxels = shape.brick_count() as f64 * layout.payload_voxels() as f64;
+    let voxels: f64 = dims.iter().map(|&d| d as f64).product();
+    let thin = dims.iter().copied().min().unwrap_or(1);
+    let suggest = thin.next_power_of_two().clamp(4, layout.brick());
+    let advice = if suggest < layout.brick() {
+        // The payload voxels at level 0 with the smaller brick edge (and the apron it allows).
+        let pe2 = (suggest + 2 * layout.apron().min(suggest / 2)) as f64;
+        let bricks: f64 = dims.iter().map(|&d| d.div_ceil(suggest) as f64).product();
+        format!(
+            "; a brick edge of {suggest} would store about {:.0}× fewer",
+            payload_voxels / (bricks * pe2 * pe2 * pe2)
+        )
+    } else {
+        String::new()
+    };
+    let kept = 100.0 * distinct;
+    Some(format!(
+        "the volume is {}×{}×{} voxels but payloads are {pe}³ (brick edge {} plus an apron of \
+         {} on each side): at most {kept:.prec$}% of a level-0 payload is distinct voxels, the \
+         rest clamped copies of the border, so level 0 stores {:.0}× as many voxels as the \
+         volume has, and the build gathers, compresses and writes them all{advice}",
+        dims[0],
+        dims[1],
+        dims[2],
+        layout.brick(),
+        layout.apron(),
+        payload_voxels / voxels,
+        prec = if kept < 1.0 { 2 } else { 0 },
+    ))
 }
 
 /// Rounds a non-negative f64 bound up to the next f32 (a bound must never shrink in conversion).

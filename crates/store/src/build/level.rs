@@ -81,8 +81,11 @@ pub(super) struct Level<T> {
     pub(super) aux_prev: Option<Aux<T>>,
     /// Accumulators of the brick rows touched so far and not yet emitted, by row.
     pub(super) acc: VecDeque<(usize, Vec<Acc>)>,
-    /// Count of level-0 voxels under each voxel along each axis (footprint extents).
-    pub(super) foot: [Vec<f64>; 3],
+    /// Count of level-0 voxels under each voxel along x and y (footprint extents); along z see
+    /// [`Level::foot_z`] (a table per slice would grow with the volume's depth).
+    pub(super) foot: [Vec<f64>; 2],
+    /// Level-0 slices.
+    pub(super) dz0: usize,
     pub(super) free: Vec<Vec<T>>,
     /// Aux planes no longer needed, for reuse by the downsampling that feeds this level.
     pub(super) aux_free: Vec<Aux<T>>,
@@ -91,6 +94,27 @@ pub(super) struct Level<T> {
     pub(super) spill: Option<Spill>,
     pub(super) scratch: Scratch<T>,
     pub(super) summary: LevelSummary,
+}
+
+impl<T> Level<T> {
+    /// Level-0 slices under slice `z` of this level: `2^l`, fewer at the far end.
+    pub(super) fn foot_z(&self, z: usize) -> f64 {
+        let l = self.l as usize;
+        (self.dz0 - (z << l).min(self.dz0)).min(1 << l) as f64
+    }
+
+    /// Frees the streaming buffers (ring, aux planes, scratch) once every slice is through.
+    pub(super) fn release_buffers(&mut self) {
+        self.ring = VecDeque::new();
+        self.free = Vec::new();
+        self.aux_prev = None;
+        self.aux_free = Vec::new();
+        self.acc = VecDeque::new();
+        self.scratch = Scratch::default();
+        if let Some(sp) = &mut self.spill {
+            sp.strip = Vec::new();
+        }
+    }
 }
 
 /// Rows of brick rows whose payload z-range `[rB − A, (r+1)B + A)` contains `z`.

@@ -189,50 +189,204 @@ fn check_options(opts: &BuildOptions, dims: [usize; 3]) -> Result<Vec<LevelShape
     Ok(crate::layout::level_shapes(dims, b, opts.max_levels))
 }
 
-/// Estimates the bytes of the build's buffers: each level's slice ring and aux slices, plus the
-/// encoded bricks in flight.
+/// Estimates the bytes of the build's own buffers (see [`MemoryPlan`]): an upper bound of what
+/// the build allocates, not counting the program itself, its libraries and thread stacks, the
+/// input reader's own buffers beyond one batch of slices, or the page cache (which holds spilled
+/// rings and the input).
+///
+/// Fails if the options are invalid, or if the estimate exceeds `opts.memory`: the message then
+/// says what the buffers are and what would fit.
 pub fn estimate_memory(dims: [usize; 3], scalar: ScalarType, opts: &BuildOptions) -> Result<u64> {
-    let shapes = check_options(opts, dims)?;
-    let size = scalar.size() as u64;
-    let pe = (opts.brick + 2 * opts.apron) as u64;
-    let ring = pe + 2;
-    let mut total = 0u64;
-    for (l, d) in shapes.iter().map(|s| s.dims).enumerate() {
-        let sv = d[0] as u64 * d[1] as u64;
-        if spills(d, scalar, opts) {
-            // The two newest slices, one being produced, and one brick-row strip.
-            total += 3 * sv * size + pe * pe * d[0] as u64 * size;
-        } else {
-            total += ring * sv * size;
-        }
-        if l == 0 {
-            // Slices queued by the reader thread, one being read, one in use.
-            total += (reader_queue((sv * size) as usize) as u64 + 2) * sv * size;
-        } else {
-            // Three aux planes (min, max in T; count, sum, sum of squares in f64) and the cell
-            // scratch (four hull planes in T, small per-brick-column partials).
-            total += 3 * sv * (2 * size + 24) + sv * (4 * size + 12);
-        }
+    let plan = memory_plan(dims, scalar, opts)?;
+    let total = plan.total();
+    if total > opts.memory {
+        return Err(StoreError::Invalid(plan.refusal(dims, scalar, opts)));
     }
-    let threads = opts.threads.unwrap_or_else(rayon::current_num_threads) as u64;
-    // Per thread: shuffle scratch (and slack); one chunk of gathered payloads; in flight: two
-    // chunks of encoded bricks plus the writer's queue.
-    let payload = pe * pe * pe * size;
-    let chunk = CHUNK_BRICKS as u64 * threads;
-    total += threads * payload * 2 + chunk * payload + (chunk * 2 + WRITE_QUEUE as u64) * payload;
-    total += 2 << 20; // histograms and records
     Ok(total)
 }
 
+/// The build's buffers by kind, in bytes, and how many bricks the encoder may keep in flight
+/// under the budget.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct MemoryPlan {
+    /// Slab rings of every level (or, spilled, their newest slices and one brick-row strip) and
+    /// the slices on their way from the reader.
+    rings: u64,
+    /// Footprint statistics planes and the coarse statistics' scratch of levels ≥ 1.
+    aux: u64,
+    /// Bricks between gathering and the writer, per-thread encode scratch, the writer's queue
+    /// and output buffer.
+    encode: u64,
+    /// Level-0 histogram table, the records of every brick (they grow with the volume).
+    fixed: u64,
+    /// What the end adds once the rings are freed: the sorted index, the histogram tables.
+    finish: u64,
+    /// Bricks the encoder may hold (gathered, encoding or waiting for an earlier one).
+    pub(crate) in_flight: usize,
+}
+
+/// The data writer's output buffer (`DataSink`: an 8 MiB chunk and a block of alignment slack).
+const SINK_BYTES: u64 = (8 << 20) + 4096;
+
+impl MemoryPlan {
+    pub(crate) fn total(&self) -> u64 {
+        let streaming = self.rings + self.aux + self.encode;
+        // The rings and aux planes are freed before the index and histograms are finished.
+        self.fixed + streaming.max(self.finish)
+    }
+
+    fn refusal(&self, dims: [usize; 3], scalar: ScalarType, opts: &BuildOptions) -> String {
+        let mib = |b: u64| b.div_ceil(1 << 20);
+        let mut msg = format!(
+            "building {dims:?} {scalar} with {}³ bricks needs about {} MiB of buffers ({} MiB \
+             slab rings, {} MiB footprint statistics of the coarse levels, {} MiB encoding, {} \
+             MiB index and histograms), over the memory budget of {} MiB; raise the memory \
+             budget to at least {} MiB",
+            opts.brick,
+            mib(self.total()),
+            mib(self.rings),
+            mib(self.aux),
+            mib(self.encode),
+            mib(self.fixed + self.finish),
+            opts.memory >> 20,
+            mib(self.total()),
+        );
+        // Would keeping every ring in a scratch file fit?
+        if opts.spill != Some(true) {
+            let all = BuildOptions {
+                spill: Some(true),
+                ..opts.clone()
+            };
+            if let Ok(p) = memory_plan(dims, scalar, &all)
+                && p.rings < self.rings
+            {
+                if p.total() <= opts.memory {
+                    msg.push_str(
+                        ", or keep the slab rings in scratch files (spilling), which fits",
+                    );
+                } else {
+                    msg.push_str(&format!(
+                        " (keeping the slab rings in scratch files would still need {} MiB)",
+                        mib(p.total())
+                    ));
+                }
+            }
+        }
+        msg
+    }
+}
+
+/// Slices a level's ring holds at most: the `B + 2A + 1` (with apron 0, `B + 2`) a brick row and
+/// its cells need, and never more than the level has.
+fn ring_slices(opts: &BuildOptions, level_slices: usize) -> usize {
+    (opts.brick + 2 * opts.apron + 2).min(level_slices)
+}
+
+/// Slices of a spilled ring in memory: the two newest and the one being produced.
+fn spilled_slices(level_slices: usize) -> usize {
+    3.min(level_slices)
+}
+
+/// The build's buffers for `dims` (see [`MemoryPlan`]), with the encoder's in-flight bricks
+/// sized to what the budget leaves (at most enough to keep every thread busy, at least one).
+pub(crate) fn memory_plan(
+    dims: [usize; 3],
+    scalar: ScalarType,
+    opts: &BuildOptions,
+) -> Result<MemoryPlan> {
+    let shapes = check_options(opts, dims)?;
+    let size = scalar.size() as u64;
+    let pe = (opts.brick + 2 * opts.apron) as u64;
+    let threads = opts
+        .threads
+        .unwrap_or_else(rayon::current_num_threads)
+        .max(1) as u64;
+    let mut plan = MemoryPlan::default();
+    let mut bricks = 0u64;
+    for (l, shape) in shapes.iter().enumerate() {
+        let [dx, dy, dz] = shape.dims.map(|d| d as u64);
+        let [nbx, nby, nbz] = shape.bricks.map(|b| b as u64);
+        bricks += nbx * nby * nbz;
+        let slice = dx * dy * size;
+        let mut slices = if spills(shape.dims, scalar, opts) {
+            // And one brick-row strip read back from the scratch file.
+            plan.rings += pe.min(dz) * pe.min(dy) * dx * size;
+            spilled_slices(shape.dims[2]) as u64
+        } else {
+            ring_slices(opts, shape.dims[2]) as u64
+        };
+        if l == 0 {
+            // Slices queued by the reader, one batch being read and one being pushed; never more
+            // than the volume has. The reader's batch scratch, and a stream reader's decode
+            // buffer, hold one batch more each.
+            let batch = reader_batch(slice as usize) as u64;
+            let queue = (reader_queue(slice as usize) as u64).div_ceil(batch).max(2);
+            slices = (slices + (queue + 2) * batch).min(dz);
+            if batch > 1 {
+                plan.rings += 2 * batch * slice;
+            } else {
+                plan.rings += slice;
+            }
+        } else {
+            // Up to three aux planes (the previous slice's, this one's, one recycled): min and
+            // max in T, count, sum and sum of squares in f64. Scratch of the coarse statistics:
+            // node partials per row and brick column (an `Acc` each), four hull planes in T,
+            // cell bounds per cell row and brick column, the accumulators of up to three brick
+            // rows.
+            let acc = std::mem::size_of::<Acc>() as u64;
+            plan.aux += 3.min(dz) * dx * dy * (2 * size + 24);
+            plan.aux += dy * nbx * acc + 4 * dx * dy * size + dy * nbx * 8 + 3 * nbx * nby * acc;
+            // Per thread: the hull pass's z-pair rows.
+            plan.aux += threads * 4 * dx * size;
+        }
+        // Per thread, the downsampling rows into the next level (sums in f64 and integer
+        // lanes, extremes in T).
+        if l + 1 < shapes.len() {
+            plan.aux += threads * dx * (3 * 8 + 2 * size + 4 + 8);
+        }
+        plan.rings += slices * slice;
+    }
+    // Records of every brick (and per level-0 brick its fine histogram in flight, counted with
+    // the bricks below); the level-0 histogram table.
+    let record = format::RECORD_BYTES as u64;
+    plan.fixed = bricks * record + 2 * 65536 * 8;
+    // The end: the sorted index (a second copy of the records), the histogram table's positions
+    // and two levels of coarse histogram rows at a time, and a 4 MiB hashing buffer.
+    let hist_row = (format::HIST_BINS * 4) as u64;
+    let per_level: Vec<u64> = shapes.iter().map(|s| s.brick_count() as u64).collect();
+    let two_levels = per_level
+        .windows(2)
+        .map(|w| w[0] + w[1])
+        .skip(1)
+        .chain(per_level.get(1).copied())
+        .max()
+        .unwrap_or(0);
+    plan.finish = bricks * record + bricks * 8 + two_levels * hist_row + (4 << 20);
+
+    // Encoding: per thread, the shuffle scratch and LZ4's hash table; per brick in flight, its
+    // gathered payload, its encoded buffer and (level 0) its fine histogram; the writer's queue
+    // of encoded payloads, the one being written, and its output buffer.
+    let payload = (pe * pe * pe * size).next_multiple_of(8);
+    let encoded = lz4_flex::block::get_maximum_output_size(payload as usize) as u64;
+    let per_brick = payload + encoded + 1024;
+    let fixed_encode =
+        threads * (payload + (64 << 10)) + (WRITE_QUEUE as u64 + 1) * encoded + SINK_BYTES;
+    let others = plan.rings + plan.aux + plan.fixed + fixed_encode;
+    let most = in_flight_bricks(threads as usize, payload as usize) as u64;
+    let room = opts.memory.saturating_sub(others) / per_brick;
+    plan.in_flight = room.clamp(1, most) as usize;
+    plan.encode = fixed_encode + plan.in_flight as u64 * per_brick;
+    Ok(plan)
+}
+
 /// Whether a level's slab ring goes to a scratch file (see [`BuildOptions::spill`]): when it would
-/// take more than an eighth of the memory budget.
+/// take more than an eighth of the memory budget, and keeping only its newest slices in memory
+/// saves something.
 fn spills(level_dims: [usize; 3], scalar: ScalarType, opts: &BuildOptions) -> bool {
     opts.spill.unwrap_or_else(|| {
-        let ring = (opts.brick + 2 * opts.apron + 2) as u64
-            * level_dims[0] as u64
-            * level_dims[1] as u64
-            * scalar.size() as u64;
-        ring > opts.memory / 8
+        let slice = level_dims[0] as u64 * level_dims[1] as u64 * scalar.size() as u64;
+        let ring = ring_slices(opts, level_dims[2]) as u64 * slice;
+        ring > opts.memory / 8 && ring_slices(opts, level_dims[2]) > spilled_slices(level_dims[2])
     })
 }
 
@@ -248,7 +402,8 @@ fn reader_batch(slice_bytes: usize) -> usize {
 }
 
 const CHUNK_BRICKS: usize = 4;
-const WRITE_QUEUE: usize = 32;
+/// Encoded payloads queued for the writer (the encoder's in-flight bricks absorb the rest).
+const WRITE_QUEUE: usize = 8;
 
 /// Builds a store at `out` (a directory, conventionally `NAME.bvol`) from `reader`.
 ///
@@ -430,14 +585,15 @@ fn build_typed<T: Scalar>(
         pool: pool_rx,
     };
     let threads = rayon::current_num_threads();
+    let plan = memory_plan(dims0, info.scalar, opts)?;
     let mut ctx = Ctx {
         opts,
         layout,
-        records: Vec::new(),
+        records: Vec::with_capacity(shapes.iter().map(|s| s.brick_count()).sum()),
         data_offset: DATA_HEADER_BYTES,
         tx: Some(tx),
         phases: Phases::default(),
-        enc: Encoder::new(shared, shapes.len(), threads, payload_bytes),
+        enc: Encoder::new(shared, shapes.len(), threads, payload_bytes, plan.in_flight),
         hists: None,
     };
     let mut levels: Vec<Level<T>> = shapes
@@ -457,6 +613,7 @@ fn build_typed<T: Scalar>(
                     .map(|j| ctx.layout.footprint_count(l, a, j) as f64)
                     .collect()
             }),
+            dz0: dims0[2],
             free: Vec::new(),
             aux_free: Vec::new(),
             spill: None,
@@ -569,7 +726,13 @@ fn build_typed<T: Scalar>(
                 }
                 progress.advance(n as u64, (n * slice_bytes) as u64);
             }
-            ctx.finish_encoding(&mut levels)
+            ctx.finish_encoding(&mut levels)?;
+            // The streaming buffers go before the index and histograms are finished (the
+            // estimate counts the larger of the two phases, not their sum).
+            for lv in &mut levels {
+                lv.release_buffers();
+            }
+            Ok(())
         })();
         // Unblock the reader if the loop stopped early.
         drop(full_rx);
@@ -655,7 +818,8 @@ fn build_typed<T: Scalar>(
         T::TYPE != ScalarType::F32,
         value_range,
     )?;
-    let warnings = reader.warnings();
+    let mut warnings = reader.warnings();
+    warnings.extend(clamped_payload_warning(&ctx.layout));
     let manifest = Manifest {
         format: "brickvol".into(),
         format_major: FORMAT_MAJOR,

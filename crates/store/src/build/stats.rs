@@ -158,7 +158,7 @@ pub(super) fn coarse_stats<T: Scalar>(
     let [dx, dy, dz] = lv.dims;
     let [nbx, nby, nbz] = lv.bricks;
     let mut sc = std::mem::take(&mut lv.scratch);
-    let fz = lv.foot[2][z];
+    let fz = lv.foot_z(z);
     let foot = &lv.foot;
     // The brick columns' ranges depend only on the level: computed at its first slice.
     if sc.xr.is_empty() {
