@@ -325,3 +325,47 @@ impl BrickCache {
         self.budget
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::brick::{BrickData, BrickPlace};
+    use crate::layout::Layout;
+
+    fn brick(layout: &Layout, key: BrickKey, v: f32) -> Brick {
+        let place = BrickPlace::new(layout, key).unwrap();
+        Brick::new(
+            place,
+            brickvol_volume::ScalarType::U16,
+            BrickData::Uniform(v),
+        )
+    }
+
+    /// A second insert of a resident key keeps the first brick and counts its bytes once (the
+    /// guard behind single-flight decoding).
+    #[test]
+    fn a_duplicate_insert_keeps_the_first() {
+        let layout = Layout::new(brickvol_volume::Grid::new([16, 16, 16]), 8, 1, None);
+        let cache = BrickCache::new(1 << 20, 64);
+        let key = BrickKey::new(0, [1, 0, 0]);
+        let a = cache
+            .get_or_load(key, || Ok(brick(&layout, key, 1.0)))
+            .unwrap();
+        let b = {
+            let mut shard = cache.shard(&key);
+            cache.insert_locked(&mut shard, key, Arc::new(brick(&layout, key, 2.0)))
+        };
+        assert!(Arc::ptr_eq(&a, &b));
+        let s = cache.stats();
+        assert_eq!(
+            (s.resident_bricks, s.resident_bytes, s.inserted_bytes),
+            (1, 64, 64)
+        );
+        // A failed load is handed to the caller and leaves nothing behind.
+        let other = BrickKey::new(0, [0, 1, 0]);
+        let e = cache.get_or_load(other, || Err(crate::StoreError::NoSuchBrick(other)));
+        assert!(matches!(e, Err(crate::StoreError::NoSuchBrick(_))));
+        assert!(!cache.contains(&other));
+        assert!(cache.shard(&other).loading.is_empty());
+    }
+}

@@ -37,7 +37,11 @@ fn reference_pyramid<T: Scalar>(
                             }
                         }
                     }
-                    nv.push(T::from_f64(if n == 0 { f64::NAN } else { sum / n as f64 }));
+                    nv.push(round_to::<T>(if n == 0 {
+                        f64::NAN
+                    } else {
+                        sum / n as f64
+                    }));
                 }
             }
         }
@@ -46,13 +50,41 @@ fn reference_pyramid<T: Scalar>(
     out
 }
 
-fn check_store<T: Scalar>(
-    dims: [usize; 3],
-    values: &[T],
-    brick: usize,
-    apron: usize,
-    samples: usize,
-) {
+/// The mean as the type holds it, rounded here (not with the production function): integers to
+/// the nearest, ties away from zero (2.5 → 3, −2.5 → −3), within the type's range; f32 by IEEE
+/// round to nearest.
+fn round_to<T: Scalar>(m: f64) -> T {
+    if T::TYPE == brickvol_volume::ScalarType::F32 || m.is_nan() {
+        return T::from_f64(m);
+    }
+    let r = if m >= 0.0 {
+        (m + 0.5).floor()
+    } else {
+        (m - 0.5).ceil()
+    };
+    // An exact integer in range: any conversion gives it.
+    T::from_f64(r)
+}
+
+/// The grid of points where |T_l − T_0| can peak over brick `key`'s bound region, in level-0
+/// coordinates per axis: the level-0 voxel centres and the level-l nodes inside the region (the
+/// difference is multilinear between them, so its maximum is at one of these points).
+fn breakpoints(l: usize, lo: usize, hi: usize, d0: usize) -> Vec<f64> {
+    let s = (1usize << l) as f64;
+    let node = |j: usize| j as f64 * s + (s - 1.0) / 2.0;
+    let (a, b) = (node(lo), node(hi));
+    let mut out: Vec<f64> = (lo..=hi).map(node).collect();
+    out.extend((a.ceil() as usize..=b.floor() as usize).map(|x| x as f64));
+    // T_0 is constant beyond the last voxel: its clamp point is a breakpoint too.
+    if a <= (d0 - 1) as f64 && (d0 - 1) as f64 <= b {
+        out.push((d0 - 1) as f64);
+    }
+    out.sort_by(f64::total_cmp);
+    out.dedup();
+    out
+}
+
+fn check_store<T: Scalar>(dims: [usize; 3], values: &[T], brick: usize, apron: usize) {
     let dir = tempfile::tempdir().unwrap();
     let opts = BuildOptions {
         brick,
@@ -97,13 +129,7 @@ fn check_store<T: Scalar>(
     }
     // Footprint min/max and the error bound, brick by brick.
     let (d0, v0) = &reference[0];
-    let mut rng = 0x1234_5678_u64;
-    let mut next = || {
-        rng ^= rng << 13;
-        rng ^= rng >> 7;
-        rng ^= rng << 17;
-        (rng >> 11) as f64 / (1u64 << 53) as f64
-    };
+
     for (l, (dl, vl)) in reference.iter().enumerate() {
         let info = store.level(l).unwrap().clone();
         let f = (1usize << l) as f64;
@@ -205,43 +231,80 @@ fn check_store<T: Scalar>(
                             rec.error_rms
                         );
                     }
-                    // Random points of the core plus its corners: |T_l − T_0| ≤ error_max.
-                    let core: [(f64, f64); 3] = std::array::from_fn(|a| {
-                        let lo = (c[a] * brick) as f64;
-                        let hi = (((c[a] + 1) * brick).min(dl[a]) - 1) as f64
-                            + if (c[a] + 1) * brick < dl[a] { 1.0 } else { 0.0 };
-                        (lo, hi)
+                    // The bound: finite unless the footprint of the region it covers (the payload,
+                    // and with apron 0 the cell into the next brick) holds ±Inf (NaN when the brick
+                    // is all NaN), 0 where that footprint is flat, at most its value range (the
+                    // hull bound never exceeds it), and at least |T_l − T_0| at every breakpoint
+                    // of the region.
+                    if rec.is_all_nan() {
+                        assert!(rec.error_max.is_nan(), "all-NaN level {l} brick {c:?}");
+                        continue;
+                    }
+                    if l == 0 {
+                        assert_eq!(rec.error_max, 0.0, "level 0 brick {c:?}");
+                        continue;
+                    }
+                    let key = BrickKey::new(l as u32, [bx as u32, by as u32, bz as u32]);
+                    let (pay, core) = (store.layout().payload(key), store.layout().core(key));
+                    // Nodes of the covered cells: a payload of one voxel at the far end of an
+                    // axis takes the cell that ends at it.
+                    let span: [(usize, usize); 3] = std::array::from_fn(|a| {
+                        let lo = if dl[a] > 1 {
+                            pay.lo[a].min(dl[a] - 2)
+                        } else {
+                            0
+                        };
+                        (lo, (pay.hi[a] - 1).max(core.hi[a].min(dl[a] - 1)))
                     });
-                    for s in 0..samples + 8 {
-                        let u: [f64; 3] = std::array::from_fn(|a| {
-                            let (lo, hi) = core[a];
-                            if s < 8 {
-                                if (s >> a) & 1 == 0 { lo } else { hi }
-                            } else {
-                                lo + next() * (hi - lo)
+                    let (mut rmin, mut rmax, mut rinf) = (f64::INFINITY, f64::NEG_INFINITY, false);
+                    for z in span[2].0 << l..((span[2].1 + 1) << l).min(d0[2]) {
+                        for y in span[1].0 << l..((span[1].1 + 1) << l).min(d0[1]) {
+                            for x in span[0].0 << l..((span[0].1 + 1) << l).min(d0[0]) {
+                                let val = v0[(z * d0[1] + y) * d0[0] + x].to_f64();
+                                rinf |= val.is_infinite();
+                                if val.is_finite() {
+                                    rmin = rmin.min(val);
+                                    rmax = rmax.max(val);
+                                }
                             }
-                        });
-                        let p: [f64; 3] = std::array::from_fn(|a| {
-                            ((u[a] + 0.5) * f - 0.5).clamp(0.0, (d0[a] - 1) as f64)
-                        });
-                        let ul: [f64; 3] = std::array::from_fn(|a| (p[a] + 0.5) / f - 0.5);
-                        // Clamping to level 0 (odd sizes) can move a point back into the
-                        // previous brick's core; that brick's samples cover it.
-                        if (0..3).any(|a| ul[a] < core[a].0 - 1e-9 || ul[a] > core[a].1 + 1e-9) {
-                            continue;
                         }
-                        let err = (trilinear(*dl, vl, ul) - trilinear(*d0, v0, p)).abs();
-                        if err.is_nan() || rec.error_max.is_nan() {
-                            // The bound covers points whose interpolants are defined (no NaN corner);
-                            // an all-NaN brick has none (NaN), though a corner point may still hit
-                            // a defined voxel of the next brick.
-                            continue;
+                    }
+                    let bound = rec.error_max as f64;
+                    if rinf {
+                        assert!(!bound.is_nan(), "level {l} brick {c:?}: NaN bound");
+                        continue;
+                    }
+                    assert!(
+                        bound.is_finite() && bound >= 0.0,
+                        "level {l} brick {c:?}: {bound}"
+                    );
+                    assert!(
+                        bound <= (rmax - rmin).max(0.0),
+                        "level {l} brick {c:?}: bound {bound} above the range [{rmin}, {rmax}] of its region"
+                    );
+                    let axes: [Vec<f64>; 3] =
+                        std::array::from_fn(|a| breakpoints(l, span[a].0, span[a].1, d0[a]));
+                    let mut worst = 0.0f64;
+                    for &z in &axes[2] {
+                        for &y in &axes[1] {
+                            for &x in &axes[0] {
+                                let p = [x, y, z];
+                                let pl: [f64; 3] =
+                                    std::array::from_fn(|a| (p[a] - (f - 1.0) / 2.0) / f);
+                                let err = (trilinear(*dl, vl, pl) - trilinear(*d0, v0, p)).abs();
+                                // The bound covers points whose interpolants are defined.
+                                if err.is_finite() {
+                                    worst = worst.max(err);
+                                }
+                            }
                         }
-                        assert!(
-                            err <= rec.error_max as f64 + 1e-9 * mx.abs().max(1.0),
-                            "level {l} brick {c:?}: error {err} at {p:?} exceeds the bound {}",
-                            rec.error_max
-                        );
+                    }
+                    assert!(
+                        worst <= bound + 1e-9 * mx.abs().max(1.0),
+                        "level {l} brick {c:?}: error {worst} exceeds the bound {bound}"
+                    );
+                    if rmin == rmax {
+                        assert_eq!(bound, 0.0, "flat level {l} brick {c:?}");
                     }
                 }
             }
@@ -258,7 +321,6 @@ fn every_type_round_trips_with_odd_dims() {
         &f.iter().map(|v| u8::from_f64(*v)).collect::<Vec<_>>(),
         8,
         1,
-        4,
     );
     check_store::<u16>(
         dims,
@@ -267,7 +329,6 @@ fn every_type_round_trips_with_odd_dims() {
             .collect::<Vec<_>>(),
         8,
         2,
-        4,
     );
     check_store::<i16>(
         dims,
@@ -276,29 +337,21 @@ fn every_type_round_trips_with_odd_dims() {
             .collect::<Vec<_>>(),
         4,
         1,
-        4,
     );
     check_store::<f32>(
         dims,
         &f.iter().map(|v| *v as f32 * 0.01).collect::<Vec<_>>(),
         8,
         0,
-        4,
     );
 }
 
 #[test]
 fn one_voxel_and_one_slice_volumes() {
-    check_store::<i16>([1, 1, 1], &[-5i16], 8, 1, 2);
+    check_store::<i16>([1, 1, 1], &[-5i16], 8, 1);
     let dims = [17, 9, 1];
     let f = field(dims, 2, 20.0);
-    check_store::<f32>(
-        dims,
-        &f.iter().map(|v| *v as f32).collect::<Vec<_>>(),
-        4,
-        1,
-        4,
-    );
+    check_store::<f32>(dims, &f.iter().map(|v| *v as f32).collect::<Vec<_>>(), 4, 1);
     let dims = [1, 1, 40];
     let f = field(dims, 3, 20.0);
     check_store::<u16>(
@@ -306,7 +359,6 @@ fn one_voxel_and_one_slice_volumes() {
         &f.iter().map(|v| u16::from_f64(*v)).collect::<Vec<_>>(),
         4,
         2,
-        4,
     );
 }
 
@@ -325,7 +377,7 @@ fn u16_extremes_and_nan_inf() {
             }
         })
         .collect();
-    check_store(dims, &u, 4, 1, 4);
+    check_store(dims, &u, 4, 1);
     // NaN voxels are ignored by min/max and by the mean; an all-NaN brick keeps NaN.
     let mut f: Vec<f32> = field(dims, 4, 10.0).iter().map(|v| *v as f32).collect();
     for (i, v) in f.iter_mut().enumerate() {
@@ -333,7 +385,7 @@ fn u16_extremes_and_nan_inf() {
             *v = f32::NAN;
         }
     }
-    check_store(dims, &f, 4, 1, 0);
+    check_store(dims, &f, 4, 1);
     let dir = tempfile::tempdir().unwrap();
     let mut g = f.clone();
     g[3] = f32::INFINITY;
@@ -378,18 +430,66 @@ fn uniform_bricks_have_no_payload() {
     assert_eq!(back, v);
 }
 
+fn random_i16_case(dims: [usize; 3], brick_log: u32, apron: usize, seed: u64, amp: f64) {
+    let brick = 1usize << brick_log;
+    let apron = apron.min(brick / 2);
+    let f = field(dims, seed, amp);
+    let v: Vec<i16> = f.iter().map(|v| i16::from_f64(*v * 10.0)).collect();
+    check_store::<i16>(dims, &v, brick, apron);
+}
+
+/// NaN in a box that grows with `hole` (up to whole bricks and cells), a sprinkle of NaN and maybe
+/// one of ±Inf.
+fn random_f32_case(dims: [usize; 3], apron: usize, seed: u64, hole: usize, infinities: bool) {
+    let [dx, dy, dz] = dims;
+    let f = field(dims, seed, 50.0);
+    let side = [0usize, 2, 5, 9][hole];
+    let corner = [
+        (seed as usize) % dx,
+        (seed as usize / 7) % dy,
+        (seed as usize / 49) % dz,
+    ];
+    let v: Vec<f32> = f
+        .iter()
+        .enumerate()
+        .map(|(i, &x)| {
+            let p = [i % dx, i / dx % dy, i / (dx * dy)];
+            let in_box = (0..3).all(|a| p[a] >= corner[a] && p[a] < corner[a] + side);
+            let h = i as u64 * 2654435761 + seed;
+            if in_box || h.is_multiple_of(23) {
+                f32::NAN
+            } else if infinities && h.is_multiple_of(97) {
+                if h.is_multiple_of(2) {
+                    f32::INFINITY
+                } else {
+                    f32::NEG_INFINITY
+                }
+            } else {
+                x as f32
+            }
+        })
+        .collect();
+    check_store::<f32>(dims, &v, 4, apron);
+}
+
+/// Cases proptest once shrank failures to (they were in a regressions file; now they always run).
+#[test]
+fn past_failures() {
+    random_i16_case([17, 1, 5], 2, 0, 74, 108.35374106927736);
+    random_i16_case([1, 9, 9], 2, 0, 0, 86.55644355850491);
+    random_f32_case([5, 7, 5], 0, 896, 2, false);
+    random_f32_case([4, 15, 5], 0, 652, 2, false);
+    random_f32_case([5, 4, 17], 0, 205, 0, true);
+}
+
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 24, .. ProptestConfig::default() })]
+    #![proptest_config(common::proptest_config(24))]
     #[test]
     fn random_volumes_keep_every_invariant(
         dx in 1usize..28, dy in 1usize..20, dz in 1usize..24,
         brick_log in 2u32..4, apron in 0usize..3, seed in 0u64..1000, amp in 0.0f64..200.0,
     ) {
-        let dims = [dx, dy, dz];
-        let brick = 1usize << brick_log;
-        let apron = apron.min(brick / 2);
-        let f = field(dims, seed, amp);
-        check_store::<i16>(dims, &f.iter().map(|v| i16::from_f64(*v * 10.0)).collect::<Vec<_>>(), brick, apron, 6);
+        random_i16_case([dx, dy, dz], brick_log, apron, seed, amp);
     }
 
     #[test]
@@ -397,29 +497,7 @@ proptest! {
         dx in 1usize..20, dy in 1usize..16, dz in 1usize..20,
         apron in 0usize..3, seed in 0u64..1000, hole in 0usize..4, infinities in any::<bool>(),
     ) {
-        // NaN in a box that grows with `hole` (up to whole bricks and cells), a sprinkle of NaN
-        // and maybe one of ±Inf.
-        let dims = [dx, dy, dz];
-        let f = field(dims, seed, 50.0);
-        let side = [0usize, 2, 5, 9][hole];
-        let corner = [(seed as usize) % dx, (seed as usize / 7) % dy, (seed as usize / 49) % dz];
-        let v: Vec<f32> = f
-            .iter()
-            .enumerate()
-            .map(|(i, &x)| {
-                let p = [i % dx, i / dx % dy, i / (dx * dy)];
-                let in_box = (0..3).all(|a| p[a] >= corner[a] && p[a] < corner[a] + side);
-                let h = i as u64 * 2654435761 + seed;
-                if in_box || h.is_multiple_of(23) {
-                    f32::NAN
-                } else if infinities && h.is_multiple_of(97) {
-                    if h.is_multiple_of(2) { f32::INFINITY } else { f32::NEG_INFINITY }
-                } else {
-                    x as f32
-                }
-            })
-            .collect();
-        check_store::<f32>(dims, &v, 4, apron, 6);
+        random_f32_case([dx, dy, dz], apron, seed, hole, infinities);
     }
 }
 
@@ -437,7 +515,98 @@ fn without_apron_the_bound_covers_the_cell_into_the_next_brick() {
                     if p[axis] < step { 0 } else { 1000 }
                 })
                 .collect();
-            check_store(dims, &v, 4, 0, 40);
+            check_store(dims, &v, 4, 0);
         }
+    }
+}
+
+/// `Filter::Max`: every coarse voxel is the maximum of its existing children (NaN left out).
+#[test]
+fn max_filter_keeps_the_largest_child() {
+    let dims = [13, 10, 7];
+    let f = field(dims, 5, 60.0);
+    let v: Vec<i16> = f.iter().map(|x| i16::from_f64(x * 7.0 - 300.0)).collect();
+    let dir = tempfile::tempdir().unwrap();
+    let store = build_store(
+        dir.path(),
+        dims,
+        &v,
+        &BuildOptions {
+            brick: 4,
+            filter: brickvol_store::Filter::Max,
+            ..Default::default()
+        },
+    );
+    assert_eq!(store.manifest().filter, brickvol_store::Filter::Max);
+    let (mut d, mut level) = (dims, v.clone());
+    for l in 1..store.level_count() {
+        let nd = d.map(|x| x.div_ceil(2));
+        let got: Vec<i16> = store.read_region(l, Region::whole(nd)).unwrap();
+        let mut want = Vec::with_capacity(got.len());
+        for z in 0..nd[2] {
+            for y in 0..nd[1] {
+                for x in 0..nd[0] {
+                    let mut m = i16::MIN;
+                    for c in 0..8 {
+                        let p = [2 * x + (c & 1), 2 * y + (c >> 1 & 1), 2 * z + (c >> 2)];
+                        if (0..3).all(|a| p[a] < d[a]) {
+                            m = m.max(level[(p[2] * d[1] + p[1]) * d[0] + p[0]]);
+                        }
+                    }
+                    want.push(m);
+                }
+            }
+        }
+        assert_eq!(got, want, "level {l}");
+        (d, level) = (nd, want);
+    }
+}
+
+/// Without the byte shuffle the store reads back the same, no payload is flagged shuffled, and
+/// the same volume and options give byte-identical files for any thread count.
+#[test]
+fn no_shuffle_and_any_thread_count() {
+    let dims = [40, 33, 29];
+    let v: Vec<u16> = field(dims, 9, 900.0)
+        .iter()
+        .map(|x| u16::from_f64(x * 30.0))
+        .collect();
+    let files = |opts: &BuildOptions| {
+        let dir = tempfile::tempdir().unwrap();
+        let store = build_store(dir.path(), dims, &v, opts);
+        let back: Vec<u16> = store.read_region(0, Region::whole(dims)).unwrap();
+        assert_eq!(back, v);
+        let shuffled = store
+            .records()
+            .iter()
+            .filter(|r| r.flags & brickvol_store::format::flags::SHUFFLED != 0)
+            .count();
+        let bytes: Vec<Vec<u8>> = ["index.bin", "data.bin", "histograms.bin"]
+            .iter()
+            .map(|f| std::fs::read(store.path().join(f)).unwrap())
+            .collect();
+        (shuffled, bytes, store.manifest().shuffle)
+    };
+    let base = BuildOptions {
+        brick: 8,
+        ..Default::default()
+    };
+    let (n, plain, flag) = files(&BuildOptions {
+        shuffle: false,
+        ..base.clone()
+    });
+    assert_eq!((n, flag), (0, false));
+    let (n1, one, _) = files(&BuildOptions {
+        threads: Some(1),
+        ..base.clone()
+    });
+    assert!(n1 > 0);
+    assert_ne!(plain[1], one[1], "shuffle changes the payload bytes");
+    for t in [2, 3] {
+        let (_, many, _) = files(&BuildOptions {
+            threads: Some(t),
+            ..base.clone()
+        });
+        assert!(many == one, "{t} threads build other bytes than 1");
     }
 }

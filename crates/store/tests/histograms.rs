@@ -75,7 +75,7 @@ fn check<T: Scalar>(store: &Store, v0: &[T], slack: impl Fn(BrickKey, &[f64]) ->
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 12, failure_persistence: None, .. ProptestConfig::default() })]
+    #![proptest_config(common::proptest_config(12))]
     /// Small-amplitude i16 data: every level-0 brick spans fewer than 256 values, so its fine bins
     /// are single values and every row is exact.
     #[test]

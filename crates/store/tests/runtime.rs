@@ -36,7 +36,7 @@ fn rng(seed: u64) -> impl FnMut() -> f64 {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 16, failure_persistence: None, .. ProptestConfig::default() })]
+    #![proptest_config(common::proptest_config(16))]
     /// Samples and gradients anywhere (also on brick faces and outside the volume) equal the
     /// unbricked computation bit for bit, at every level; brick views agree with the accessor
     /// wherever the cell lies in their payload.
@@ -870,4 +870,48 @@ fn bad_options_are_clear_errors() {
         .to_string();
         assert!(e.contains(needle), "{e}");
     }
+}
+
+/// A record whose min disagrees with its payload, in a store whose checksums were all redone
+/// (what a build bug would write), is named by `verify`.
+#[test]
+fn verify_names_a_brick_whose_min_max_is_wrong() {
+    use brickvol_store::Manifest;
+    use brickvol_store::format::{INDEX_HEADER_BYTES, RECORD_BYTES, hex64};
+    let (_d, p) = damaged_store();
+    let store = Store::open(&p).unwrap();
+    let (i, rec) = store
+        .records()
+        .iter()
+        .enumerate()
+        .find(|(_, r)| r.level == 0 && r.length > 0)
+        .map(|(i, r)| (i, *r))
+        .unwrap();
+    drop(store);
+    let ipath = p.join("index.bin");
+    let mut index = std::fs::read(&ipath).unwrap();
+    let at = INDEX_HEADER_BYTES + i * RECORD_BYTES + 24; // BrickRecord::min
+    index[at..at + 4].copy_from_slice(&(rec.min - 5.0).to_le_bytes());
+    let body = xxhash_rust::xxh3::xxh3_64(&index[INDEX_HEADER_BYTES..]);
+    index[32..40].copy_from_slice(&body.to_le_bytes());
+    std::fs::write(&ipath, &index).unwrap();
+    let whole = xxhash_rust::xxh3::xxh3_64(&index);
+    let hpath = p.join("histograms.bin");
+    let mut hist = std::fs::read(&hpath).unwrap();
+    hist[32..40].copy_from_slice(&whole.to_le_bytes());
+    std::fs::write(&hpath, &hist).unwrap();
+    let mpath = p.join("manifest.json");
+    let mut m: Manifest = serde_json::from_str(&std::fs::read_to_string(&mpath).unwrap()).unwrap();
+    m.index.xxh3 = hex64(whole);
+    std::fs::write(&mpath, m.to_json_sealed()).unwrap();
+    assert!(Store::open(&p).is_ok(), "every checksum matches");
+    let report = verify(&p, 1, &|_, _| {});
+    let named: Vec<_> = report
+        .problems
+        .iter()
+        .filter(|x| x.brick == Some(rec.coord) && x.level == Some(0))
+        .collect();
+    assert_eq!(named.len(), 1, "{:?}", report.problems);
+    assert!(named[0].message.contains("span"), "{}", named[0].message);
+    assert_eq!(report.problems.len(), 1);
 }

@@ -3,6 +3,23 @@
 
 use brickvol_store::{BuildOptions, NoProgress, Store, build};
 use brickvol_volume::{Grid, MemoryReader, Scalar};
+use proptest::test_runner::{Config, RngSeed};
+
+/// The proptest configuration of the store's tests: `cases` cases from a fixed seed (so a run is
+/// repeatable; set `PROPTEST_RNG_SEED` to explore others), and no regressions file written into
+/// the source tree (a failure prints its case; add it to a `past_failures` test by hand).
+pub fn proptest_config(cases: u32) -> Config {
+    let base = Config::default();
+    Config {
+        cases,
+        failure_persistence: None,
+        rng_seed: match base.rng_seed {
+            RngSeed::Random => RngSeed::Fixed(0x6272_6963_6b76_6f6c),
+            fixed => fixed,
+        },
+        ..base
+    }
+}
 
 pub fn build_store<T: Scalar>(
     dir: &std::path::Path,
