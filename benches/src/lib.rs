@@ -1,11 +1,18 @@
 //! Benchmark helpers: an in-memory slice reader, so a build bench times the build and not the
-//! generation of its input, and the report that turns criterion's saved samples into the table
-//! (markdown and CSV, headed by machine and date) that DESIGN.md "Benchmarks and reports" asks for.
+//! generation of its input; [`report`], the one report format (markdown table and CSV headed by
+//! machine and date, SVG plot) of every benchmark, `brickvol bench` and the criterion benches
+//! alike (DESIGN.md "Benchmarks and reports"); and [`write_report`], which turns criterion's saved
+//! samples into such a report.
 
 use std::path::{Path, PathBuf};
 use std::time::SystemTime;
 
 use brickvol_volume::{Result, VolumeError, VolumeInfo, VolumeReader};
+
+pub mod report;
+
+use report::{Align, Report, Table};
+pub use report::{Header, machine, today};
 
 /// A [`VolumeReader`] over voxels already in memory (x fastest), borrowed rather than copied, so a
 /// build bench can rebuild from the same bytes every iteration without a 32 MiB copy.
@@ -69,41 +76,6 @@ impl SplitMix {
     pub fn below(&mut self, n: usize) -> usize {
         (self.unit() * n as f64) as usize
     }
-}
-
-/// CPU model, cores and memory, as `brickvol bench` heads its reports.
-pub fn machine() -> String {
-    let cpu = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("model name"))
-                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
-        })
-        .unwrap_or_else(|| "unknown CPU".into());
-    let mem = std::fs::read_to_string("/proc/meminfo")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("MemTotal"))
-                .and_then(|l| l.split_whitespace().nth(1)?.parse::<u64>().ok())
-        })
-        .map(|kb| format!("{:.1} GiB", kb as f64 / 1048576.0))
-        .unwrap_or_else(|| "? GiB".into());
-    let cores = std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(1);
-    format!("{cpu}, {cores} cores, {mem} RAM")
-}
-
-/// The current UTC date and time (from `date -u`; empty if that is unavailable).
-pub fn today() -> String {
-    std::process::Command::new("date")
-        .args(["-u", "+%Y-%m-%d %H:%M UTC"])
-        .output()
-        .ok()
-        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
-        .unwrap_or_default()
 }
 
 /// What a bench knows about one of its benchmarks beyond criterion's timings.
@@ -298,17 +270,31 @@ pub fn write_report(
     rows: &[Measured],
     meta: &[Meta],
 ) -> std::io::Result<PathBuf> {
-    std::fs::create_dir_all(dir)?;
-    let (machine, date) = (machine(), today());
-    let mut md = format!(
-        "# {title}\n\nMachine: {machine}  \nDate: {date}  \n\
-         Median, min and max are per iteration over criterion's samples; throughput is at the median (MB = 10⁶ bytes).\n\n\
-         | benchmark | median | min | max | samples | throughput | error | notes |\n\
-         |---|---:|---:|---:|---:|---:|---|---|\n"
-    );
-    let mut csv = format!(
-        "# machine: {machine}\n# date: {date}\n\
-         benchmark,median_s,min_s,max_s,samples,throughput_kind,throughput_per_iter,throughput,error,notes\n"
+    use Align::{Left, Right};
+    let mut table = Table::new(&[
+        ("benchmark", Left),
+        ("median", Right),
+        ("min", Right),
+        ("max", Right),
+        ("samples", Right),
+        ("throughput", Right),
+        ("error", Left),
+        ("notes", Left),
+    ]);
+    let mut csv = Table::new(
+        &[
+            "benchmark",
+            "median_s",
+            "min_s",
+            "max_s",
+            "samples",
+            "throughput_kind",
+            "throughput_per_iter",
+            "throughput",
+            "error",
+            "notes",
+        ]
+        .map(|c| (c, Left)),
     );
     for m in rows {
         let extra = meta.iter().find(|x| x.id == m.id);
@@ -316,37 +302,39 @@ pub fn write_report(
         let error = extra.map_or("", |x| x.error.as_str());
         let note = extra.map_or("", |x| x.note.as_str());
         let tp = fmt_throughput(m, unit);
-        md.push_str(&format!(
-            "| {} | {} | {} | {} | {} | {tp} | {error} | {note} |\n",
-            m.id,
+        table.row([
+            m.id.clone(),
             fmt_time(m.median),
             fmt_time(m.min),
             fmt_time(m.max),
-            m.samples
-        ));
+            m.samples.to_string(),
+            tp.clone(),
+            error.into(),
+            note.into(),
+        ]);
         let (kind, per) = m
             .throughput
             .as_ref()
             .map_or((String::new(), String::new()), |(k, n)| {
                 (k.clone(), n.to_string())
             });
-        let q = |s: &str| format!("\"{}\"", s.replace('"', "\"\""));
-        csv.push_str(&format!(
-            "{},{:.6e},{:.6e},{:.6e},{},{kind},{per},{},{},{}\n",
-            q(&m.id),
-            m.median,
-            m.min,
-            m.max,
-            m.samples,
-            q(&tp),
-            q(error),
-            q(note)
-        ));
+        csv.row([
+            m.id.clone(),
+            format!("{:.6e}", m.median),
+            format!("{:.6e}", m.min),
+            format!("{:.6e}", m.max),
+            m.samples.to_string(),
+            kind,
+            per,
+            tp,
+            error.into(),
+            note.into(),
+        ]);
     }
-    let md_path = dir.join(format!("{name}.md"));
-    std::fs::write(&md_path, md)?;
-    std::fs::write(dir.join(format!("{name}.csv")), csv)?;
-    Ok(md_path)
+    let mut report = Report::new(title, Header::now(), table);
+    report.intro = "Median, min and max are per iteration over criterion's samples; throughput is at the median (MB = 10⁶ bytes).".into();
+    report.csv = Some(csv);
+    Ok(report.write(dir, name)?.md)
 }
 
 #[cfg(test)]
