@@ -1,0 +1,326 @@
+//! The command line: clap types and value parsers only. Each command's work is in `cmd::NAME`.
+//!
+//! Build defaults are not repeated here: every default of a build flag is read from
+//! [`BuildOptions::default`], the one place the library documents them.
+
+use std::path::PathBuf;
+
+use brickvol_store::{BuildOptions, Filter};
+use clap::{Args, Parser, Subcommand, ValueEnum};
+
+#[derive(Parser)]
+#[command(
+    name = "brickvol",
+    version,
+    about = "Bricked multiresolution volumes far larger than memory"
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand)]
+pub enum Command {
+    /// Run the whole pipeline on a built-in synthetic CT phantom: generate, build, info, slice PNG.
+    Demo {
+        /// Output folder.
+        #[arg(long, default_value = "out/demo")]
+        out: PathBuf,
+        /// Phantom size X,Y,Z.
+        #[arg(long, default_value = "256,256,400", value_parser = parse_dims)]
+        dims: [usize; 3],
+    },
+    /// Write a synthetic dataset to a file (.raw with JSON sidecar, .nrrd or .vtk).
+    Gen(GenArgs),
+    /// Stream a volume once into a bricked LOD store NAME.bvol.
+    Build(BuildArgs),
+    /// Print a store's manifest, level table and histogram.
+    Info {
+        store: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Check every checksum, index bound and brick min/max; exit 1 if anything is wrong.
+    Verify {
+        store: PathBuf,
+        /// Check min/max of every N-th brick (1 = all).
+        #[arg(long, default_value_t = 1)]
+        sample: usize,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Read a level (or a region of it) back into a volume file (.raw, .nrrd or .vtk).
+    Extract(ExtractArgs),
+    /// Write an axis-aligned slice of a level as an 8-bit PNG with window/level.
+    Slice(SliceArgs),
+    /// Benchmarks with tables and plots in an output folder.
+    Bench {
+        #[command(subcommand)]
+        what: BenchCommand,
+    },
+}
+
+#[derive(Args)]
+pub struct GenArgs {
+    /// Dataset name (see --list); NAME:TYPE picks a stored type where offered.
+    pub name: Option<String>,
+    #[arg(short, long)]
+    pub output: Option<PathBuf>,
+    #[arg(long, value_parser = parse_dims)]
+    pub dims: Option<[usize; 3]>,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// List the datasets.
+    #[arg(long)]
+    pub list: bool,
+}
+
+#[derive(Args)]
+pub struct ExtractArgs {
+    pub store: PathBuf,
+    #[arg(long, default_value_t = 0)]
+    pub level: usize,
+    /// x0,y0,z0:x1,y1,z1 (half-open voxel indices of that level).
+    #[arg(long)]
+    pub region: Option<String>,
+    #[arg(short, long)]
+    pub output: PathBuf,
+}
+
+#[derive(Args)]
+pub struct SliceArgs {
+    pub store: PathBuf,
+    #[arg(long, value_enum, default_value_t = Axis::Z)]
+    pub axis: Axis,
+    /// Slice index (default: the middle).
+    #[arg(long)]
+    pub index: Option<usize>,
+    #[arg(long, default_value_t = 0)]
+    pub level: usize,
+    /// Window centre,width in data units (default: the value range).
+    #[arg(long, value_parser = parse_window)]
+    pub window: Option<(f64, f64)>,
+    #[arg(short, long)]
+    pub output: PathBuf,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum Axis {
+    X,
+    Y,
+    Z,
+}
+
+impl Axis {
+    pub fn index(self) -> usize {
+        match self {
+            Axis::X => 0,
+            Axis::Y => 1,
+            Axis::Z => 2,
+        }
+    }
+}
+
+#[derive(Args, Clone)]
+pub struct BuildArgs {
+    /// Input: a volume file, a slice directory, or synthetic:NAME.
+    pub input: String,
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// Raw input: dims X,Y,Z.
+    #[arg(long, value_parser = parse_dims)]
+    pub dims: Option<[usize; 3]>,
+    /// Raw input: voxel type (u8, i8, u16, i16, u32, i32, f32, f64).
+    #[arg(long = "type")]
+    pub scalar: Option<String>,
+    /// Raw input: byte order.
+    #[arg(long, default_value = "little")]
+    pub endian: String,
+    /// Raw input: spacing X,Y,Z.
+    #[arg(long, value_parser = parse_f3)]
+    pub spacing: Option<[f64; 3]>,
+    /// Raw input: bytes to skip before the first voxel.
+    #[arg(long, default_value_t = 0)]
+    pub offset: u64,
+    /// Brick edge (power of two).
+    #[arg(long, default_value_t = BuildOptions::default().brick)]
+    pub brick: usize,
+    /// Apron voxels on every side.
+    #[arg(long, default_value_t = BuildOptions::default().apron)]
+    pub apron: usize,
+    /// Number of levels (default: down to one brick).
+    #[arg(long)]
+    pub levels: Option<usize>,
+    /// Memory budget for build buffers, MiB.
+    #[arg(long, default_value_t = BuildOptions::default().memory >> 20)]
+    pub memory: u64,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Downsampling filter from one level to the next.
+    #[arg(long, value_enum, default_value_t = BuildOptions::default().filter.into())]
+    pub filter: FilterArg,
+    /// Do not byte-shuffle payloads before LZ4.
+    #[arg(long)]
+    pub no_shuffle: bool,
+    /// Keep slab rings of levels with large slices in scratch files (auto: a ring over an eighth of --memory).
+    #[arg(long, value_enum, default_value_t = BuildOptions::default().spill.into())]
+    pub spill: SpillArg,
+    /// Replace an existing store.
+    #[arg(long)]
+    pub force: bool,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    pub json: bool,
+    /// Seed for synthetic:NAME inputs.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum SpillArg {
+    Auto,
+    On,
+    Off,
+}
+
+impl From<Option<bool>> for SpillArg {
+    fn from(v: Option<bool>) -> Self {
+        match v {
+            None => SpillArg::Auto,
+            Some(true) => SpillArg::On,
+            Some(false) => SpillArg::Off,
+        }
+    }
+}
+
+impl From<SpillArg> for Option<bool> {
+    fn from(v: SpillArg) -> Self {
+        match v {
+            SpillArg::Auto => None,
+            SpillArg::On => Some(true),
+            SpillArg::Off => Some(false),
+        }
+    }
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum FilterArg {
+    Mean,
+    Max,
+}
+
+impl From<Filter> for FilterArg {
+    fn from(f: Filter) -> Self {
+        match f {
+            Filter::Mean => FilterArg::Mean,
+            Filter::Max => FilterArg::Max,
+        }
+    }
+}
+
+impl From<FilterArg> for Filter {
+    fn from(f: FilterArg) -> Self {
+        match f {
+            FilterArg::Mean => Filter::Mean,
+            FilterArg::Max => Filter::Max,
+        }
+    }
+}
+
+#[derive(Subcommand)]
+pub enum BenchCommand {
+    /// Build throughput (MB/s of input), ratio, peak RSS, time per level, decode GB/s, access latency.
+    Build {
+        /// Synthetic dataset to generate as the input file.
+        #[arg(long, default_value = "ct-phantom")]
+        dataset: String,
+        #[arg(long, value_parser = parse_dims)]
+        dims: Option<[usize; 3]>,
+        /// Output folder (input file, stores, report).
+        #[arg(long, default_value = "out/bench")]
+        out: PathBuf,
+        #[arg(long, default_value_t = 3)]
+        runs: usize,
+        /// Also sweep brick edge, apron and byte shuffle.
+        #[arg(long)]
+        sweep: bool,
+        /// Drop the page cache before each run (needs root) so the input is read cold from disk.
+        #[arg(long)]
+        cold: bool,
+        #[arg(long)]
+        threads: Option<usize>,
+    },
+}
+
+pub fn parse_dims(s: &str) -> Result<[usize; 3], String> {
+    let v: Vec<usize> = s
+        .split([',', 'x'])
+        .map(|t| {
+            t.trim()
+                .parse::<usize>()
+                .map_err(|_| format!("'{s}' is not X,Y,Z (three positive integers)"))
+        })
+        .collect::<Result<_, _>>()?;
+    let d: [usize; 3] = v
+        .try_into()
+        .map_err(|_| format!("'{s}' is not X,Y,Z (three positive integers)"))?;
+    if d.contains(&0) {
+        return Err(format!("'{s}': every dimension must be at least 1"));
+    }
+    Ok(d)
+}
+
+fn parse_f3(s: &str) -> Result<[f64; 3], String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|t| {
+            t.trim()
+                .parse::<f64>()
+                .map_err(|_| format!("'{s}' is not three numbers X,Y,Z"))
+        })
+        .collect::<Result<_, _>>()?;
+    v.try_into()
+        .map_err(|_| format!("'{s}' is not three numbers X,Y,Z"))
+}
+
+fn parse_window(s: &str) -> Result<(f64, f64), String> {
+    let (c, w) = s
+        .split_once(',')
+        .ok_or_else(|| format!("'{s}' is not CENTRE,WIDTH"))?;
+    let c: f64 = c
+        .trim()
+        .parse()
+        .map_err(|_| format!("'{s}' is not CENTRE,WIDTH"))?;
+    let w: f64 = w
+        .trim()
+        .parse()
+        .map_err(|_| format!("'{s}' is not CENTRE,WIDTH"))?;
+    if !(w > 0.0 && w.is_finite() && c.is_finite()) {
+        return Err(format!("'{s}': the width must be positive"));
+    }
+    Ok((c, w))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::CommandFactory;
+
+    #[test]
+    fn clap_definition_is_valid() {
+        Cli::command().debug_assert();
+    }
+
+    /// The flags' defaults are the library's: parsing a bare `build` gives `BuildOptions::default()`.
+    #[test]
+    fn build_defaults_are_the_library_defaults() {
+        let cli = Cli::parse_from(["brickvol", "build", "in.nrrd", "-o", "o.bvol"]);
+        let Command::Build(args) = cli.command else {
+            panic!("not build")
+        };
+        let got = crate::cmd::build::build_options(&args).unwrap();
+        let want = BuildOptions::default();
+        assert_eq!(format!("{got:?}"), format!("{want:?}"));
+    }
+}

@@ -1,0 +1,41 @@
+//! `brickvol bench`: one module per benchmark; each writes its table (markdown and CSV) and plot
+//! through [`brickvol_benches::report`], headed by the machine and the date.
+
+mod build;
+
+use std::process::ExitCode;
+
+use anyhow::Result;
+
+use crate::cli::BenchCommand;
+
+pub fn run(cmd: BenchCommand) -> Result<ExitCode> {
+    match cmd {
+        BenchCommand::Build {
+            dataset,
+            dims,
+            out,
+            runs,
+            sweep,
+            cold,
+            threads,
+        } => build::run(&dataset, dims, &out, runs.max(1), sweep, cold, threads),
+    }
+}
+
+/// The median of `v` (sorted in place); 0 for an empty slice.
+pub fn median(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Minimum and maximum of `v` (`(inf, -inf)` when empty).
+pub fn min_max(v: &[f64]) -> (f64, f64) {
+    v.iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &x| {
+            (lo.min(x), hi.max(x))
+        })
+}

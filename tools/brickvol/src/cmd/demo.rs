@@ -1,0 +1,62 @@
+//! `brickvol demo`: generate a CT phantom, build its store, print info, write slices, verify.
+
+use std::path::Path;
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+use brickvol_store::{BuildOptions, Store, verify};
+
+use crate::cli::Axis;
+use crate::outln;
+
+pub fn run(out: &Path, dims: [usize; 3]) -> Result<ExitCode> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let input = out.join("ct-phantom.nrrd");
+    eprintln!(
+        "1/4 generating a CT phantom {}×{}×{} i16 → {}",
+        dims[0],
+        dims[1],
+        dims[2],
+        input.display()
+    );
+    super::generate::gen_file("ct-phantom", Some(dims), 0, &input)?;
+    let store = out.join("ct-phantom.bvol");
+    eprintln!("2/4 building {}", store.display());
+    let mut reader = brickvol_volume::open(&input, &Default::default())
+        .with_context(|| format!("cannot read {}", input.display()))?;
+    // The library's defaults, replacing the store of an earlier demo.
+    let opts = BuildOptions {
+        overwrite: true,
+        ..BuildOptions::default()
+    };
+    super::build::build_store(reader.as_mut(), &store, &opts, false)?;
+    eprintln!("3/4 info");
+    super::info::run(&store, false)?;
+    eprintln!("4/4 slices");
+    let slice = super::slice::slice_png;
+    for (axis, name) in [(Axis::Z, "slice-z.png"), (Axis::Y, "slice-y.png")] {
+        slice(&store, axis, None, 0, Some((40.0, 400.0)), &out.join(name))?;
+    }
+    // Level 2, or the coarsest level when a small phantom has fewer.
+    let coarse = Store::open(&store)?.level_count().min(3) - 1;
+    slice(
+        &store,
+        Axis::Y,
+        None,
+        coarse,
+        Some((40.0, 400.0)),
+        &out.join(format!("slice-y-level{coarse}.png")),
+    )?;
+    let report = verify(&store, 1, &|_, _| {});
+    outln!(
+        "verify: {} bricks, {} problem(s)",
+        report.bricks,
+        report.problems.len()
+    );
+    outln!("demo done: see {}", out.display());
+    Ok(if report.ok() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
+}

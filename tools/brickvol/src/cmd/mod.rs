@@ -1,0 +1,53 @@
+//! One module per command. Each exposes `run`, called by [`run`] with its parsed arguments.
+
+pub mod bench;
+pub mod build;
+pub mod demo;
+pub mod extract;
+pub mod generate;
+pub mod info;
+pub mod slice;
+pub mod verify;
+
+use std::path::Path;
+use std::process::ExitCode;
+
+use anyhow::{Context, Result, bail};
+use brickvol_store::{Store, StoreOptions};
+
+use crate::cli::Command;
+
+pub fn run(command: Command) -> Result<ExitCode> {
+    match command {
+        Command::Demo { out, dims } => demo::run(&out, dims),
+        Command::Gen(args) => generate::run(&args),
+        Command::Build(args) => build::run(&args),
+        Command::Info { store, json } => info::run(&store, json),
+        Command::Verify {
+            store,
+            sample,
+            json,
+        } => verify::run(&store, sample, json),
+        Command::Extract(args) => extract::run(&args),
+        Command::Slice(args) => slice::run(&args),
+        Command::Bench { what } => bench::run(what),
+    }
+}
+
+/// Opens a store for reading with a brick cache of `cache_bytes`.
+pub fn open_store(path: &Path, cache_bytes: u64) -> Result<Store> {
+    Store::open_with(path, &StoreOptions { cache_bytes })
+        .with_context(|| format!("cannot open {}", path.display()))
+}
+
+/// Fails unless `level` exists in `store`.
+pub fn check_level(store: &Store, path: &Path, level: usize) -> Result<()> {
+    if level >= store.level_count() {
+        bail!(
+            "level {level} does not exist; {} has levels 0..={}",
+            path.display(),
+            store.level_count() - 1
+        );
+    }
+    Ok(())
+}
