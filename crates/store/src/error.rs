@@ -35,6 +35,25 @@ pub enum StoreError {
     /// The build was cancelled through its progress callback.
     #[error("build cancelled")]
     Cancelled,
+    /// A build option outside what the build accepts. `option` is the [`crate::BuildOptions`]
+    /// field (`brick`, `apron`, `max_levels`, `threads`, `memory`), so a front end can name its
+    /// own flag for it; `what` and the message speak of the option, never of a flag.
+    #[error("{what} {value}: {reason}")]
+    InvalidOption {
+        option: &'static str,
+        /// The option in words ("brick edge").
+        what: &'static str,
+        value: String,
+        reason: String,
+    },
+    /// Something is at the build's output path and [`crate::BuildOptions::overwrite`] is off.
+    #[error(
+        "{path} already exists; remove it, or set overwrite to replace it (only a store is replaced)"
+    )]
+    OutputExists { path: PathBuf },
+    /// The build's output path cannot be used: `reason` says why and what to do.
+    #[error("{path}: {reason}")]
+    BadOutput { path: PathBuf, reason: String },
 }
 
 impl StoreError {

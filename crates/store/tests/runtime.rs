@@ -286,7 +286,7 @@ fn a_failed_or_cancelled_build_leaves_no_store() {
         )
         .unwrap_err()
         .to_string()
-        .contains("--force")
+        .contains("already exists")
     );
 }
 
@@ -315,14 +315,14 @@ fn bad_options_are_clear_errors() {
                 max_levels: Some(0),
                 ..Default::default()
             },
-            "--levels",
+            "levels 0",
         ),
         (
             BuildOptions {
                 memory: 1000,
                 ..Default::default()
             },
-            "--memory",
+            "memory budget",
         ),
     ] {
         let mut r = MemoryReader::new(Grid::new([2, 2, 2]), &v);

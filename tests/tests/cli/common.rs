@@ -463,3 +463,46 @@ pub fn level_dims(dims: [usize; 3], brick: usize) -> Vec<[usize; 3]> {
     }
     out
 }
+
+/// A small u8 store `NAME` in `dir` (20³ ramp, brick 8: three levels), built from `in-NAME.raw`.
+pub fn small_store(dir: &Path, name: &str) -> PathBuf {
+    let vol = Vol::from_fn(Ty::U8, [20, 20, 20], |x, y, z| {
+        ((x + 3 * y + 5 * z) % 251) as f64
+    });
+    let input = dir.join(format!("in-{name}.raw"));
+    vol.write_raw(&input);
+    let out = dir.join(name);
+    ok(&[
+        "build",
+        s(&input),
+        "--dims",
+        "20,20,20",
+        "--type",
+        "u8",
+        "-o",
+        s(&out),
+        "--brick",
+        "8",
+    ]);
+    out
+}
+
+/// The names in `dir`, sorted.
+pub fn names_in(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    v.sort();
+    v
+}
+
+/// Asserts that `dir` holds no temporary file of an output (`.brickvol-…`) and no build
+/// working directory (`….partial`, `….old`).
+pub fn assert_no_leftovers(dir: &Path) {
+    let bad: Vec<String> = names_in(dir)
+        .into_iter()
+        .filter(|n| n.starts_with(".brickvol") || n.ends_with(".partial") || n.ends_with(".old"))
+        .collect();
+    assert!(bad.is_empty(), "{} holds leftovers {bad:?}", dir.display());
+}

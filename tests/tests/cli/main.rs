@@ -5,6 +5,7 @@ mod bad_input;
 mod common;
 mod crash;
 mod demo;
+mod errors;
 mod info;
 mod memory;
 mod roundtrip;

@@ -141,27 +141,43 @@ impl BuildSummary {
 
 /// Validates options against a volume's dims; returns the level shapes.
 fn check_options(opts: &BuildOptions, dims: [usize; 3]) -> Result<Vec<([usize; 3], [usize; 3])>> {
+    let invalid = |option, what, value: String, reason: String| StoreError::InvalidOption {
+        option,
+        what,
+        value,
+        reason,
+    };
     let b = opts.brick;
     if !(4..=256).contains(&b) || !b.is_power_of_two() {
-        return Err(StoreError::Invalid(format!(
-            "--brick {b}: the brick edge must be a power of two from 4 to 256 (64 is a good default)"
-        )));
+        return Err(invalid(
+            "brick",
+            "brick edge",
+            b.to_string(),
+            "must be a power of two from 4 to 256 (64 is a good default)".into(),
+        ));
     }
     if opts.apron > b / 2 {
-        return Err(StoreError::Invalid(format!(
-            "--apron {}: the apron must be at most half the brick edge ({})",
-            opts.apron,
-            b / 2
-        )));
+        return Err(invalid(
+            "apron",
+            "apron",
+            opts.apron.to_string(),
+            format!("must be at most half the brick edge ({})", b / 2),
+        ));
     }
     if opts.max_levels == Some(0) {
-        return Err(StoreError::Invalid(
-            "--levels 0: a store needs at least one level".into(),
+        return Err(invalid(
+            "max_levels",
+            "levels",
+            "0".into(),
+            "a store needs at least one level".into(),
         ));
     }
     if opts.threads == Some(0) {
-        return Err(StoreError::Invalid(
-            "--threads 0: use at least one thread".into(),
+        return Err(invalid(
+            "threads",
+            "threads",
+            "0".into(),
+            "use at least one worker thread".into(),
         ));
     }
     Ok(format::level_shapes(dims, b, opts.max_levels))
@@ -237,21 +253,24 @@ pub fn build(
     let shapes = check_options(opts, info.grid.dims)?;
     let estimate = estimate_memory(info.grid.dims, info.scalar, opts)?;
     if estimate > opts.memory {
-        return Err(StoreError::Invalid(format!(
-            "building {:?} {} with {}³ bricks needs about {} MiB of buffers, over the --memory budget of {} MiB; \
-             raise --memory or use a smaller --brick",
-            info.grid.dims,
-            info.scalar,
-            opts.brick,
-            estimate >> 20,
-            opts.memory >> 20
-        )));
+        return Err(StoreError::InvalidOption {
+            option: "memory",
+            what: "memory budget",
+            value: format!("{} MiB", opts.memory >> 20),
+            reason: format!(
+                "building {:?} {} with {}³ bricks needs about {} MiB of buffers; \
+                 raise the budget or use a smaller brick edge",
+                info.grid.dims,
+                info.scalar,
+                opts.brick,
+                estimate >> 20,
+            ),
+        });
     }
     if out.exists() && !opts.overwrite {
-        return Err(StoreError::Invalid(format!(
-            "{} already exists; remove it or pass --force to replace it",
-            out.display()
-        )));
+        return Err(StoreError::OutputExists {
+            path: out.to_path_buf(),
+        });
     }
     let partial = partial_path(out);
     if partial.exists() {

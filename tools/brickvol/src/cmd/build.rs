@@ -3,8 +3,8 @@
 use std::path::Path;
 use std::process::ExitCode;
 
-use anyhow::{Context, Result, bail};
-use brickvol_store::{BuildOptions, BuildSummary, build};
+use anyhow::{Context, Result, anyhow, bail};
+use brickvol_store::{BuildOptions, BuildSummary, StoreError, build};
 use brickvol_volume::{Endian, OpenOptions, RawLayout, SourceType, VolumeReader};
 
 use crate::cli::BuildArgs;
@@ -102,8 +102,7 @@ pub fn build_store(
         )
     });
     let bar = progress::BuildBar::new(json, banner);
-    let summary = build(reader, output, opts, &bar)
-        .with_context(|| format!("building {}", output.display()))?;
+    let summary = build(reader, output, opts, &bar).map_err(|e| in_flags(e, output))?;
     bar.finish();
     let report = BuildReport {
         mb_per_s: summary.mb_per_s(),
@@ -114,6 +113,35 @@ pub fn build_store(
         print_summary(&report);
     }
     Ok(report)
+}
+
+/// A build error in the CLI's words: an option becomes its flag (`brick edge 48: ...` becomes
+/// `--brick 48: ...`), an existing output says how to replace it, anything else names the store
+/// being built.
+fn in_flags(e: StoreError, output: &Path) -> anyhow::Error {
+    match e {
+        StoreError::InvalidOption {
+            option,
+            value,
+            reason,
+            ..
+        } => {
+            let flag = match option {
+                "brick" => "--brick",
+                "apron" => "--apron",
+                "max_levels" => "--levels",
+                "threads" => "--threads",
+                "memory" => "--memory",
+                other => other,
+            };
+            anyhow!("{flag} {value}: {reason}")
+        }
+        StoreError::OutputExists { path } => anyhow!(
+            "{} already exists; remove it or pass --force to replace it",
+            path.display()
+        ),
+        e => anyhow::Error::new(e).context(format!("building {}", output.display())),
+    }
 }
 
 fn print_summary(r: &BuildReport) {
