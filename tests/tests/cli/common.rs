@@ -464,6 +464,20 @@ pub fn level_dims(dims: [usize; 3], brick: usize) -> Vec<[usize; 3]> {
     out
 }
 
+/// Runs `brickvol ARGS` in `cwd` and returns what it produced (no assertion).
+pub fn run_in(cwd: &Path, args: &[&str]) -> Out {
+    let o = Command::new(bin())
+        .args(args)
+        .current_dir(cwd)
+        .output()
+        .expect("cannot run brickvol");
+    Out {
+        code: o.status.code(),
+        stdout: String::from_utf8_lossy(&o.stdout).into_owned(),
+        stderr: String::from_utf8_lossy(&o.stderr).into_owned(),
+    }
+}
+
 /// A small u8 store `NAME` in `dir` (20³ ramp, brick 8: three levels), built from `in-NAME.raw`.
 pub fn small_store(dir: &Path, name: &str) -> PathBuf {
     let vol = Vol::from_fn(Ty::U8, [20, 20, 20], |x, y, z| {
@@ -505,4 +519,10 @@ pub fn assert_no_leftovers(dir: &Path) {
         .filter(|n| n.starts_with(".brickvol") || n.ends_with(".partial") || n.ends_with(".old"))
         .collect();
     assert!(bad.is_empty(), "{} holds leftovers {bad:?}", dir.display());
+}
+
+/// Asserts that `path` holds exactly `bytes`.
+pub fn assert_file(path: &Path, bytes: &[u8]) {
+    let got = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    assert!(got == bytes, "{} was changed", path.display());
 }

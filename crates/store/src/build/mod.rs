@@ -32,6 +32,7 @@ use rayon::prelude::*;
 
 mod encode;
 mod level;
+mod output;
 mod stats;
 
 use encode::*;
@@ -240,9 +241,13 @@ const WRITE_QUEUE: usize = 32;
 
 /// Builds a store at `out` (a directory, conventionally `NAME.bvol`) from `reader`.
 ///
-/// Writes into `out.partial/` and renames it into place only after every file is complete and
+/// Writes into `out.partial/` and moves it into place only after every file is complete and
 /// synced; on any error (or cancellation) the partial directory is removed, so a failed build never
-/// leaves something that opens as a store.
+/// leaves something that opens as a store. `out` is normalized (trailing `/` and `.` dropped);
+/// names ending in `.partial` or `.old`, an output that is or contains the input, and (with
+/// [`BuildOptions::overwrite`]) anything at `out` that is not a store are refused. Replacing a
+/// store leaves a store at `out` at every instant on Linux; see the `output` module for the
+/// details and the fallback elsewhere.
 pub fn build(
     reader: &mut dyn VolumeReader,
     out: &Path,
@@ -267,56 +272,85 @@ pub fn build(
             ),
         });
     }
-    if out.exists() && !opts.overwrite {
-        return Err(StoreError::OutputExists {
-            path: out.to_path_buf(),
-        });
-    }
+    let out = &output::normalize(out)?;
+    let replace = output::check(out, &info.path, opts.overwrite)?;
     let partial = partial_path(out);
-    if partial.exists() {
-        std::fs::remove_dir_all(&partial).map_err(|e| StoreError::io(&partial, e))?;
+    output::clear_leftover(&partial)?;
+    if replace {
+        // Only in the way where the directories cannot be exchanged, but a user's OUT.old is
+        // refused (not deleted) up front rather than after the whole build.
+        output::clear_leftover(&output::old_path(out))?;
     }
-    std::fs::create_dir_all(&partial).map_err(|e| StoreError::io(&partial, e))?;
+    output::create_work_dir(&partial)?;
 
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(opts.threads.unwrap_or(0))
         .build()
-        .map_err(|e| StoreError::Invalid(format!("cannot start worker threads: {e}")))?;
-    let result = pool.install(|| {
-        with_scalar!(info.scalar, T => build_typed::<T>(reader, &partial, opts, &shapes, progress, estimate))
+        .map_err(|e| StoreError::Invalid(format!("cannot start worker threads: {e}")));
+    let result = pool.and_then(|pool| {
+        pool.install(|| {
+            with_scalar!(info.scalar, T => build_typed::<T>(reader, &partial, opts, &shapes, progress, estimate))
+        })
     });
-    match result {
-        Ok(mut summary) => {
-            finish_rename(&partial, out, opts.overwrite)?;
+    match result.and_then(|summary| {
+        let warnings = finish_rename(&partial, out, replace)?;
+        Ok((summary, warnings))
+    }) {
+        Ok((mut summary, warnings)) => {
             summary.path = out.to_path_buf();
+            summary.warnings.extend(warnings);
             Ok(summary)
         }
         Err(e) => {
-            let _ = std::fs::remove_dir_all(&partial);
+            // On every error path `partial` still holds this build's own work, never the store
+            // being replaced (see finish_rename).
+            let _ = output::remove_marked(&partial);
             Err(e)
         }
     }
 }
 
+/// `OUT.partial`: the build's working directory beside its output.
 pub fn partial_path(out: &Path) -> PathBuf {
     let mut p = out.as_os_str().to_owned();
     p.push(".partial");
     PathBuf::from(p)
 }
 
-fn finish_rename(partial: &Path, out: &Path, overwrite: bool) -> Result<()> {
-    let mut old = None;
-    if out.exists() && overwrite {
-        let mut o = out.as_os_str().to_owned();
-        o.push(".old");
-        let o = PathBuf::from(o);
-        if o.exists() {
-            std::fs::remove_dir_all(&o).map_err(|e| StoreError::io(&o, e))?;
+/// Moves the finished build in `partial` to `out`. With `replace`, the store at `out` is marked
+/// as the build's, exchanged with `partial` (atomic; or, where that is unavailable, moved to
+/// `OUT.old` before `partial` moves in) and then removed. Returns warnings for what could not be
+/// cleaned up after the new store was in place. On error `partial` holds the new build and `out`
+/// whatever it held before.
+fn finish_rename(partial: &Path, out: &Path, replace: bool) -> Result<Vec<String>> {
+    let mut warnings = Vec::new();
+    let old = if replace {
+        output::mark(out, "a store being replaced by a new build")?;
+        if output::exchange(partial, out).inspect_err(|_| output::unmark(out))? {
+            partial.to_path_buf()
+        } else {
+            let old = output::old_path(out);
+            output::clear_leftover(&old).inspect_err(|_| output::unmark(out))?;
+            std::fs::rename(out, &old).map_err(|e| {
+                output::unmark(out);
+                StoreError::io(out, e)
+            })?;
+            if let Err(e) = std::fs::rename(partial, out) {
+                // Put the old store back; if even that fails, unmark it so no build deletes it.
+                if std::fs::rename(&old, out).is_ok() {
+                    output::unmark(out);
+                } else {
+                    output::unmark(&old);
+                }
+                return Err(StoreError::io(out, e));
+            }
+            old
         }
-        std::fs::rename(out, &o).map_err(|e| StoreError::io(out, e))?;
-        old = Some(o);
-    }
-    std::fs::rename(partial, out).map_err(|e| StoreError::io(out, e))?;
+    } else {
+        output::rename_new(partial, out)?;
+        partial.to_path_buf()
+    };
+    output::unmark(out);
     if let Some(parent) = out.parent() {
         let parent = if parent.as_os_str().is_empty() {
             Path::new(".")
@@ -327,10 +361,13 @@ fn finish_rename(partial: &Path, out: &Path, overwrite: bool) -> Result<()> {
             let _ = dir.sync_all();
         }
     }
-    if let Some(o) = old {
-        std::fs::remove_dir_all(&o).map_err(|e| StoreError::io(&o, e))?;
+    if replace && let Err(e) = output::remove_marked(&old) {
+        warnings.push(format!(
+            "the replaced store at {} could not be removed ({e}); the next build removes it",
+            old.display()
+        ));
     }
-    Ok(())
+    Ok(warnings)
 }
 
 /// Shared build state: options, records, writer channel, level-0 facts.

@@ -140,6 +140,8 @@ fn in_flags(e: StoreError, output: &Path) -> anyhow::Error {
             "{} already exists; remove it or pass --force to replace it",
             path.display()
         ),
+        // Names the output already; "building X: X: ..." would say it twice.
+        e @ StoreError::BadOutput { .. } => e.into(),
         e => anyhow::Error::new(e).context(format!("building {}", output.display())),
     }
 }
