@@ -153,33 +153,57 @@ impl Store {
     /// Payload checksums are checked when a brick is first decoded.
     pub fn open_with(path: &Path, options: &StoreOptions) -> Result<Store> {
         let corrupt = |m: String| StoreError::corrupt(path, m);
-        if path
-            .to_string_lossy()
-            .trim_end_matches('/')
-            .ends_with(".partial")
+        // A build's working directory never opens, however it is spelled: the canonical path
+        // also catches `X.partial/.` and symbolic links to `X.partial`.
+        let canonical = std::fs::canonicalize(path).map_err(|e| StoreError::io(path, e))?;
+        let partial = |p: &Path| {
+            p.file_name()
+                .is_some_and(|n| n.to_string_lossy().ends_with(".partial"))
+        };
+        if partial(&canonical)
+            || path
+                .to_string_lossy()
+                .trim_end_matches('/')
+                .ends_with(".partial")
         {
             return Err(corrupt("this is the working directory of an unfinished or failed build, not a store; rebuild it".into()));
         }
+        if !canonical.is_dir() {
+            return Err(corrupt(
+                "not a directory: a store is a directory (NAME.bvol) holding manifest.json, index.bin and data.bin".into(),
+            ));
+        }
         let mpath = path.join(MANIFEST_FILE);
-        let mfile = File::open(&mpath).map_err(|e| {
-            if e.kind() == std::io::ErrorKind::NotFound {
-                corrupt(format!(
-                    "no {MANIFEST_FILE}: not a brickvol store (or its build did not finish)"
-                ))
-            } else {
-                StoreError::io(&mpath, e)
-            }
+        let mfile = open_regular(&mpath).map_err(|e| match e {
+            Missing => corrupt(format!(
+                "no {MANIFEST_FILE}: not a brickvol store (or its build did not finish)"
+            )),
+            e => e.into_error(&mpath),
         })?;
         let mlen = mfile
             .metadata()
             .map_err(|e| StoreError::io(&mpath, e))?
             .len();
+        let too_big = || {
+            corrupt(format!(
+                "{MANIFEST_FILE} is over {MAX_MANIFEST_BYTES} bytes; a manifest is a few KB, this one is damaged"
+            ))
+        };
         if mlen > MAX_MANIFEST_BYTES {
-            return Err(corrupt(format!(
-                "{MANIFEST_FILE} is {mlen} bytes; a manifest is a few KB, this one is damaged"
-            )));
+            return Err(too_big());
         }
-        let text = std::fs::read_to_string(&mpath).map_err(|e| StoreError::io(&mpath, e))?;
+        // Bounded even if the file grows (or lies about its size) while it is read.
+        let mut bytes = Vec::with_capacity(mlen as usize);
+        std::io::Read::read_to_end(
+            &mut std::io::Read::take(&mfile, MAX_MANIFEST_BYTES + 1),
+            &mut bytes,
+        )
+        .map_err(|e| StoreError::io(&mpath, e))?;
+        if bytes.len() as u64 > MAX_MANIFEST_BYTES {
+            return Err(too_big());
+        }
+        let text = String::from_utf8(bytes)
+            .map_err(|_| corrupt(format!("{MANIFEST_FILE} is not UTF-8 text: it is damaged")))?;
         let manifest: Manifest = serde_json::from_str(&text)
             .map_err(|e| corrupt(format!("{MANIFEST_FILE} is not a valid manifest: {e}")))?;
         if manifest.format != "brickvol" {
@@ -603,12 +627,84 @@ fn uniform_voxel<T: Scalar>(v: f32) -> T {
 }
 
 fn map_file(path: &Path) -> Result<Mmap> {
-    let f = File::open(path).map_err(|e| {
-        if e.kind() == std::io::ErrorKind::NotFound {
-            StoreError::corrupt(path, "missing: the store is incomplete")
-        } else {
-            StoreError::io(path, e)
-        }
+    let f = open_regular(path).map_err(|e| match e {
+        Missing => StoreError::corrupt(path, "missing: the store is incomplete"),
+        e => e.into_error(path),
     })?;
     crate::mmap::map_readonly(&f).map_err(|e| StoreError::io(path, e))
+}
+
+/// Why [`open_regular`] refused a store file.
+enum OpenError {
+    Missing,
+    NotRegular(&'static str),
+    Io(std::io::Error),
+}
+use OpenError::Missing;
+
+impl OpenError {
+    fn into_error(self, path: &Path) -> StoreError {
+        match self {
+            Missing => StoreError::corrupt(path, "missing"),
+            OpenError::NotRegular(kind) => StoreError::corrupt(
+                path,
+                format!(
+                    "not a regular file (it is {kind}); a store holds only regular files, so this \
+                     one is damaged or was replaced: rebuild it"
+                ),
+            ),
+            OpenError::Io(e) => StoreError::io(path, e),
+        }
+    }
+}
+
+/// Opens a store file only if it is a regular file (symbolic links are followed as usual, but
+/// must end at one): a FIFO would block the open or the read forever, a device such as
+/// /dev/zero never ends. Checked before the open and again on the opened handle; the open does
+/// not block (O_NONBLOCK) in case the file changes in between.
+fn open_regular(path: &Path) -> Result<File, OpenError> {
+    let kind = |t: std::fs::FileType| -> Option<&'static str> {
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::FileTypeExt;
+            if t.is_fifo() {
+                return Some("a FIFO");
+            }
+            if t.is_char_device() || t.is_block_device() {
+                return Some("a device");
+            }
+            if t.is_socket() {
+                return Some("a socket");
+            }
+        }
+        if t.is_dir() {
+            Some("a directory")
+        } else if t.is_file() {
+            None
+        } else {
+            Some("not a file")
+        }
+    };
+    let io = |e: std::io::Error| {
+        if e.kind() == std::io::ErrorKind::NotFound {
+            Missing
+        } else {
+            OpenError::Io(e)
+        }
+    };
+    if let Some(k) = kind(std::fs::metadata(path).map_err(io)?.file_type()) {
+        return Err(OpenError::NotRegular(k));
+    }
+    let mut options = std::fs::OpenOptions::new();
+    options.read(true);
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::OpenOptionsExt;
+        options.custom_flags(libc::O_NONBLOCK);
+    }
+    let f = options.open(path).map_err(io)?;
+    if let Some(k) = kind(f.metadata().map_err(OpenError::Io)?.file_type()) {
+        return Err(OpenError::NotRegular(k));
+    }
+    Ok(f)
 }

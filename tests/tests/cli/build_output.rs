@@ -232,3 +232,28 @@ fn output_path_forms() {
         "nothing else was created"
     );
 }
+
+/// A store's working directory never opens as a store, however it is named: `X.partial/.`,
+/// `X.partial/` or a symbolic link to it.
+#[test]
+fn partial_directories_never_open() {
+    let dir = tempfile::tempdir().unwrap();
+    let st = small_store(dir.path(), "t.bvol");
+    let partial = dir.path().join("t.bvol.partial");
+    std::fs::rename(&st, &partial).unwrap();
+    let link = dir.path().join("link.bvol");
+    std::os::unix::fs::symlink(&partial, &link).unwrap();
+    for p in [
+        format!("{}/.", s(&partial)),
+        format!("{}/", s(&partial)),
+        s(&link).to_string(),
+        format!("{}/", s(&link)),
+    ] {
+        fails(&["info", &p], &["unfinished or failed build"]);
+    }
+    // A link to a good store opens.
+    std::fs::rename(&partial, &st).unwrap();
+    std::fs::remove_file(&link).unwrap();
+    std::os::unix::fs::symlink(&st, &link).unwrap();
+    ok(&["info", s(&link)]);
+}

@@ -464,6 +464,73 @@ pub fn level_dims(dims: [usize; 3], brick: usize) -> Vec<[usize; 3]> {
     out
 }
 
+/// Runs `brickvol ARGS` in `cwd` (`None`: this process's directory), killing it after `limit`;
+/// `None` when it had to be killed (a hang). `shell_prefix` runs it under `sh -c` with that
+/// prefix (e.g. `ulimit -v 1000000;`), so a runaway allocation fails instead of exhausting the
+/// machine.
+pub fn run_limited(
+    args: &[&str],
+    cwd: Option<&Path>,
+    limit: std::time::Duration,
+    shell_prefix: Option<&str>,
+) -> Option<Out> {
+    use std::io::Read;
+    let mut cmd = match shell_prefix {
+        Some(prefix) => {
+            let mut c = Command::new("sh");
+            c.arg("-c")
+                .arg(format!("{prefix} exec \"$0\" \"$@\""))
+                .arg(bin())
+                .args(args);
+            c
+        }
+        None => {
+            let mut c = Command::new(bin());
+            c.args(args);
+            c
+        }
+    };
+    if let Some(d) = cwd {
+        cmd.current_dir(d);
+    }
+    let mut child = cmd
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("cannot run brickvol");
+    // Drain both pipes on threads, so a chatty child cannot block on a full pipe.
+    let mut so = child.stdout.take().unwrap();
+    let mut se = child.stderr.take().unwrap();
+    let t_out = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = so.read_to_string(&mut s);
+        s
+    });
+    let t_err = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = se.read_to_string(&mut s);
+        s
+    });
+    let start = std::time::Instant::now();
+    let status = loop {
+        if let Some(st) = child.try_wait().unwrap() {
+            break Some(st);
+        }
+        if start.elapsed() > limit {
+            let _ = child.kill();
+            let _ = child.wait();
+            break None;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    };
+    let (stdout, stderr) = (t_out.join().unwrap(), t_err.join().unwrap());
+    status.map(|st| Out {
+        code: st.code(),
+        stdout,
+        stderr,
+    })
+}
+
 /// Runs `brickvol ARGS` in `cwd` and returns what it produced (no assertion).
 pub fn run_in(cwd: &Path, args: &[&str]) -> Out {
     let o = Command::new(bin())

@@ -9,6 +9,7 @@ mod demo;
 mod errors;
 mod info;
 mod memory;
+mod open;
 mod roundtrip;
 mod synthetic;
 mod verify;
