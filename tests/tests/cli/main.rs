@@ -10,6 +10,7 @@ mod errors;
 mod info;
 mod memory;
 mod open;
+mod outputs;
 mod roundtrip;
 mod synthetic;
 mod verify;

@@ -73,6 +73,9 @@ pub struct GenArgs {
     /// List the datasets.
     #[arg(long)]
     pub list: bool,
+    /// Replace an existing output file (and its sidecar).
+    #[arg(long)]
+    pub force: bool,
 }
 
 #[derive(Args)]

@@ -1,9 +1,11 @@
 //! `brickvol`: build, inspect, verify, extract and benchmark bricked multiresolution volume stores.
 //!
-//! `cli` holds the clap types; `cmd::NAME` does the work of each command; `progress` draws bars.
+//! `cli` holds the clap types; `cmd::NAME` does the work of each command; `output` writes output
+//! files safely (temporary name, rename on success); `progress` draws bars.
 
 mod cli;
 mod cmd;
+mod output;
 mod progress;
 
 use std::process::ExitCode;

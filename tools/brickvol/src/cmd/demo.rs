@@ -19,7 +19,8 @@ pub fn run(out: &Path, dims: [usize; 3]) -> Result<ExitCode> {
         dims[2],
         input.display()
     );
-    super::generate::gen_file("ct-phantom", Some(dims), 0, &input)?;
+    // The demo folder is the demo's own: a rerun replaces its phantom.
+    super::generate::gen_file("ct-phantom", Some(dims), 0, &input, true)?;
     let store = out.join("ct-phantom.bvol");
     eprintln!("2/4 building {}", store.display());
     let mut reader = brickvol_volume::open(&input, &Default::default())

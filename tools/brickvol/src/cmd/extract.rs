@@ -3,26 +3,30 @@
 use std::process::ExitCode;
 
 use anyhow::{Context, Result};
-use brickvol_volume::{Region, create_writer};
+use brickvol_volume::{Region, WriteFormat, create_writer};
 
 use crate::cli::ExtractArgs;
+use crate::output::{Output, Rules};
 use crate::progress;
 
+/// Writes the volume under a temporary name and renames it (and a raw file's sidecar) into place
+/// only when it is complete: a failure leaves whatever was at `-o` as it was.
 pub fn run(args: &ExtractArgs) -> Result<ExitCode> {
-    let output = &args.output;
-    if let Err(e) = extract(args) {
-        // Never leave a partial output (or its sidecar) that looks like a result.
-        let _ = std::fs::remove_file(output);
-        let mut side = output.clone().into_os_string();
-        side.push(".json");
-        let _ = std::fs::remove_file(side);
-        return Err(e);
-    }
-    Ok(ExitCode::SUCCESS)
-}
-
-fn extract(args: &ExtractArgs) -> Result<()> {
     let (path, level, output) = (&args.store, args.level, &args.output);
+    // Where it may write comes first (a path in a store is refused whatever its name), then
+    // the format its name asks for.
+    let raw = WriteFormat::from_path(output).is_ok_and(|f| f == WriteFormat::Raw);
+    let out = Output::prepare(
+        output,
+        &Rules {
+            flag: "-o",
+            replace: true,
+            replace_hint: "",
+            stores: &[path.as_path()],
+            neighbours: if raw { &[".json"] } else { &[] },
+        },
+    )?;
+    WriteFormat::from_path(output)?;
     let store = super::open_store(path, 64 << 20)?;
     super::check_level(&store, path, level)?;
     let dims = store.level(level).dims;
@@ -45,7 +49,7 @@ fn extract(args: &ExtractArgs) -> Result<()> {
             m.origin[a] + ((region.lo[a] as f64) * f + (f - 1.0) / 2.0) * m.spacing[a]
         }),
     };
-    let mut writer = create_writer(output, grid, store.scalar())?;
+    let mut writer = create_writer(out.begin()?, grid, store.scalar())?;
     let bar = progress::Bar::bytes("extracting", grid.checked_bytes(store.scalar(), "extract")?);
     let mut done = 0u64;
     store.for_each_slab(level, region, |_, bytes| {
@@ -55,6 +59,7 @@ fn extract(args: &ExtractArgs) -> Result<()> {
         Ok(())
     })?;
     writer.finish()?;
+    out.commit()?;
     bar.finish();
     eprintln!(
         "wrote {} ({:?} {} of level {level})",
@@ -62,5 +67,5 @@ fn extract(args: &ExtractArgs) -> Result<()> {
         region.dims(),
         store.scalar()
     );
-    Ok(())
+    Ok(ExitCode::SUCCESS)
 }

@@ -4,9 +4,11 @@ use std::path::Path;
 use std::process::ExitCode;
 
 use anyhow::{Context, Result};
+use brickvol_volume::WriteFormat;
 
 use crate::cli::GenArgs;
 use crate::outln;
+use crate::output::{Output, Rules};
 use crate::progress;
 
 pub fn run(args: &GenArgs) -> Result<ExitCode> {
@@ -30,23 +32,43 @@ pub fn run(args: &GenArgs) -> Result<ExitCode> {
         .output
         .as_deref()
         .context("gen needs -o FILE (.raw, .nrrd or .vtk)")?;
-    gen_file(name, args.dims, args.seed, output)?;
+    gen_file(name, args.dims, args.seed, output, args.force)?;
     Ok(ExitCode::SUCCESS)
 }
 
-/// Writes dataset `name` to `output` (the format by its extension).
-pub fn gen_file(name: &str, dims: Option<[usize; 3]>, seed: u64, output: &Path) -> Result<()> {
+/// Writes dataset `name` to `output` (the format by its extension) under a temporary name,
+/// renamed into place when complete. An existing file (or raw sidecar) is replaced only with
+/// `force`; a path inside a store is refused.
+pub fn gen_file(
+    name: &str,
+    dims: Option<[usize; 3]>,
+    seed: u64,
+    output: &Path,
+    force: bool,
+) -> Result<()> {
+    // Where it may write comes first (a path in a store is refused whatever its name), then
+    // the format its name asks for.
+    let raw = WriteFormat::from_path(output).is_ok_and(|f| f == WriteFormat::Raw);
+    let out = Output::prepare(
+        output,
+        &Rules {
+            flag: "-o",
+            replace: force,
+            replace_hint: "pass --force to replace it",
+            stores: &[],
+            neighbours: if raw { &[".json"] } else { &[] },
+        },
+    )?;
+    WriteFormat::from_path(output)?;
     let mut reader = brickvol_synthetic::dataset(name, dims, seed)?;
     let info = reader.info().clone();
-    if let Some(parent) = output.parent() {
-        std::fs::create_dir_all(parent).ok();
-    }
     let bar = progress::Bar::bytes("generating", info.grid.checked_bytes(info.scalar, name)?);
     let sb = info.slice_bytes() as u64;
-    brickvol_synthetic::write_dataset(reader.as_mut(), output, 16, &mut |done, _| {
+    brickvol_synthetic::write_dataset(reader.as_mut(), out.begin()?, 16, &mut |done, _| {
         bar.set(done as u64 * sb, 0)
     })
-    .with_context(|| format!("writing {}", output.display()))?;
+    .with_context(|| format!("cannot write {}", output.display()))?;
+    out.commit()?;
     bar.finish();
     eprintln!(
         "wrote {} ({}×{}×{} {}, {:.1} MB)",

@@ -8,6 +8,7 @@ use brickvol_store::StoreOptions;
 use brickvol_volume::Region;
 
 use crate::cli::{Axis, SliceArgs};
+use crate::output::{Output, Rules};
 
 pub fn run(args: &SliceArgs) -> Result<ExitCode> {
     slice_png(
@@ -29,6 +30,21 @@ pub fn slice_png(
     window: Option<(f64, f64)>,
     output: &Path,
 ) -> Result<()> {
+    let out = Output::prepare(
+        output,
+        &Rules {
+            flag: "-o",
+            replace: true,
+            replace_hint: "",
+            stores: &[path],
+            neighbours: &[],
+        },
+    )?;
+    let format = image::ImageFormat::from_path(output)
+        .ok()
+        .filter(|f| f.writing_enabled())
+        .with_context(|| format!("{}: name the image .png", output.display()))?;
+
     let store = super::open_store(path, StoreOptions::default().cache_bytes)?;
     super::check_level(&store, path, level)?;
     let d = store.level(level).dims;
@@ -72,11 +88,16 @@ pub fn slice_png(
         // the index-space convention of DICOM viewers.
         img.put_pixel(x as u32, y as u32, image::Luma([g.round() as u8]));
     }
-    if let Some(parent) = output.parent() {
-        std::fs::create_dir_all(parent).ok();
-    }
-    img.save(output)
-        .with_context(|| format!("writing {}", output.display()))?;
+    // Written under a temporary name, synced, then renamed over whatever was at -o.
+    let temp = out.begin()?;
+    let write = || -> std::io::Result<()> {
+        let mut w = std::io::BufWriter::new(std::fs::File::create(temp)?);
+        img.write_to(&mut w, format)
+            .map_err(std::io::Error::other)?;
+        w.into_inner().map_err(|e| e.into_error())?.sync_all()
+    };
+    write().with_context(|| format!("cannot write {}", output.display()))?;
+    out.commit()?;
     eprintln!(
         "wrote {} ({}×{} slice {} = {i} of level {level}, window {c},{width})",
         output.display(),

@@ -54,7 +54,7 @@ pub fn run(
         .context("unknown dataset")?;
     let input = out.join(format!("{dataset}-{}x{}x{}.raw", dims[0], dims[1], dims[2]));
     if !input.exists() {
-        crate::cmd::generate::gen_file(dataset, Some(dims), 0, &input)?;
+        crate::cmd::generate::gen_file(dataset, Some(dims), 0, &input, false)?;
     }
     let exe = std::env::current_exe()?;
     // The library's defaults first, then (with --sweep) the alternatives README compares.
