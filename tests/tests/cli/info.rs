@@ -113,6 +113,75 @@ fn info_json_counts_nan_and_inf() {
     assert_eq!(j["levels"], level_dims(dims, 4).len(), "{j}");
 }
 
+/// A volume without a single finite value is not "every voxel is NaN": all +Inf, and a mix of
+/// NaN and ±Inf, are reported as they are, in the text and in JSON.
+#[test]
+fn info_reports_a_volume_without_finite_values() {
+    let dir = tempfile::tempdir().unwrap();
+    let dims = [6, 5, 4];
+    let n = 6 * 5 * 4;
+    for (name, f, nan, inf) in [
+        (
+            "inf",
+            (|_, _, _| f64::INFINITY) as fn(usize, usize, usize) -> f64,
+            0,
+            n,
+        ),
+        (
+            "mix",
+            |x, _, _| {
+                if x % 2 == 0 {
+                    f64::NAN
+                } else {
+                    f64::NEG_INFINITY
+                }
+            },
+            n / 2,
+            n / 2,
+        ),
+        ("nan", |_, _, _| f64::NAN, n, 0),
+    ] {
+        let vol = Vol::from_fn(Ty::F32, dims, f);
+        let input = dir.path().join(format!("{name}.raw"));
+        vol.write_raw(&input);
+        let store = dir.path().join(format!("{name}.bvol"));
+        ok(&[
+            "build",
+            s(&input),
+            "--dims",
+            "6,5,4",
+            "--type",
+            "f32",
+            "-o",
+            s(&store),
+            "--brick",
+            "4",
+        ]);
+        let j = info_json(&store);
+        assert_eq!(j["value_range"], serde_json::Value::Null, "{name}: {j}");
+        assert_eq!(j["nan_voxels"], nan, "{name}: {j}");
+        assert_eq!(j["inf_voxels"], inf, "{name}: {j}");
+        assert_eq!(j["finite_voxels"], 0, "{name}: {j}");
+        let text = ok(&["info", s(&store)]).stdout;
+        let range = text.lines().find(|l| l.starts_with("range")).unwrap();
+        assert!(range.contains("no finite value"), "{name}: {range}");
+        assert!(
+            range.contains(&format!("NaN voxels {nan}")),
+            "{name}: {range}"
+        );
+        assert!(
+            range.contains(&format!("Inf voxels {inf}")),
+            "{name}: {range}"
+        );
+        assert_eq!(
+            range.contains("every voxel is NaN"),
+            nan == n,
+            "{name}: {range}"
+        );
+        ok(&["verify", s(&store)]);
+    }
+}
+
 /// `brickvol info STORE | head` ends quietly when the reader goes away (no broken-pipe panic).
 #[test]
 fn info_into_a_closed_pipe_exits_quietly() {

@@ -11,6 +11,7 @@ use crate::outln;
 pub fn run(path: &Path, json: bool) -> Result<ExitCode> {
     let store = super::open_store(path, StoreOptions::default().cache_bytes)?;
     let m = store.manifest();
+    let voxels = m.dims.iter().map(|&d| d as u64).product::<u64>();
     if json {
         let v = serde_json::json!({
             "path": path,
@@ -24,6 +25,7 @@ pub fn run(path: &Path, json: bool) -> Result<ExitCode> {
             "value_range": m.value_range,
             "nan_voxels": m.nan_voxels,
             "inf_voxels": m.inf_voxels,
+            "finite_voxels": voxels.saturating_sub(m.nan_voxels + m.inf_voxels),
             "brick": m.brick,
             "apron": m.apron,
             "filter": m.filter,
@@ -55,7 +57,19 @@ pub fn run(path: &Path, json: bool) -> Result<ExitCode> {
             m.nan_voxels,
             m.inf_voxels
         ),
-        None => outln!("range      none (every voxel is NaN)"),
+        // No finite value: say what the voxels are (NaN, ±Inf or both), not "all NaN".
+        None => outln!(
+            "range      no finite value   NaN voxels {}   Inf voxels {}{}",
+            m.nan_voxels,
+            m.inf_voxels,
+            if m.nan_voxels == voxels {
+                "   (every voxel is NaN)"
+            } else if m.inf_voxels == voxels {
+                "   (every voxel is ±Inf)"
+            } else {
+                ""
+            }
+        ),
     }
     outln!(
         "bricks     {}³ + apron {} ({}³ payloads, {:.1}% overhead), {} {}, filter {:?}",
