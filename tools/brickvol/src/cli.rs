@@ -12,7 +12,12 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 #[command(
     name = "brickvol",
     version,
-    about = "Bricked multiresolution volumes far larger than memory"
+    about = "Bricked multiresolution volumes far larger than memory",
+    after_help = "Exit status: 0 on success. 1 when `verify` (or `demo`) finds the store damaged: \
+                  STORE is a directory but not a good store (every problem is printed). 2 for \
+                  every error, with one `error:` line saying what, where and what to do: bad \
+                  arguments, a path that does not exist (`verify` of a missing path included), \
+                  unreadable input, an output that is refused."
 )]
 pub struct Cli {
     #[command(subcommand)]
@@ -40,7 +45,8 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
-    /// Check every checksum, index bound and brick min/max; exit 1 if anything is wrong.
+    /// Check every checksum, index bound and brick min/max: exit 1 if the store is damaged, 2 if
+    /// STORE does not exist or is not a directory.
     Verify {
         store: PathBuf,
         /// Check min/max of every N-th brick (1 = all).

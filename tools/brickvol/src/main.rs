@@ -5,6 +5,7 @@
 
 mod cli;
 mod cmd;
+mod errors;
 mod output;
 mod progress;
 
@@ -35,8 +36,9 @@ fn main() -> ExitCode {
     let cli = cli::Cli::parse();
     match cmd::run(cli.command) {
         Ok(code) => code,
+        // Every error exits 2; `verify` (and `demo`) return 1 themselves for a damaged store.
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", errors::render(&e));
             ExitCode::from(2)
         }
     }

@@ -143,8 +143,8 @@ impl Output {
             && !a.is_dir()
         {
             bail!(
-                "{flag} {shown}: {} is not a directory, so nothing can be written under it",
-                a.display()
+                "{flag} {shown}: '{}' is a file, not a directory, so nothing can be written under it",
+                a.file_name().unwrap_or(a.as_os_str()).to_string_lossy()
             );
         }
         let mut finals = vec![target.clone()];

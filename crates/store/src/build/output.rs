@@ -107,6 +107,22 @@ pub fn check(out: &Path, input: &Path, overwrite: bool) -> Result<bool> {
             ));
         }
     }
+    // A file where a parent directory should be: say so rather than "File exists".
+    if let Some(a) = out
+        .ancestors()
+        .skip(1)
+        .filter(|a| !a.as_os_str().is_empty())
+        .find(|a| std::fs::symlink_metadata(a).is_ok())
+        && !a.is_dir()
+    {
+        return Err(bad(
+            out,
+            format!(
+                "'{}' is a file, not a directory, so the store cannot be created under it",
+                a.file_name().unwrap_or(a.as_os_str()).to_string_lossy()
+            ),
+        ));
+    }
     let meta = match std::fs::symlink_metadata(out) {
         Ok(m) => m,
         Err(e) if e.kind() == ErrorKind::NotFound => return Ok(false),
