@@ -183,9 +183,11 @@ fn info_reports_a_volume_without_finite_values() {
 }
 
 /// `brickvol info STORE | head` ends quietly when the reader goes away (no broken-pipe panic).
+/// The read end is closed before the child starts, so every write it makes fails with EPIPE:
+/// deterministic, where reading a few bytes and then closing raced with the child finishing
+/// its output into the pipe buffer.
 #[test]
 fn info_into_a_closed_pipe_exits_quietly() {
-    use std::io::Read;
     let dir = tempfile::tempdir().unwrap();
     let store = dir.path().join("s.bvol");
     ok(&[
@@ -196,28 +198,18 @@ fn info_into_a_closed_pipe_exits_quietly() {
         "-o",
         s(&store),
     ]);
-    let mut child = std::process::Command::new(bin())
-        .args(["info", s(&store)])
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut first = [0u8; 16];
-    child
-        .stdout
-        .as_mut()
-        .unwrap()
-        .read_exact(&mut first)
-        .unwrap();
-    drop(child.stdout.take());
-    let mut err = String::new();
-    child
-        .stderr
-        .take()
-        .unwrap()
-        .read_to_string(&mut err)
-        .unwrap();
-    let status = child.wait().unwrap();
-    assert!(!err.contains("panicked"), "{err}");
-    assert!(status.success(), "exit {status:?}: {err}");
+    for json in [false, true] {
+        let (reader, writer) = std::io::pipe().unwrap();
+        drop(reader);
+        let mut cmd = std::process::Command::new(bin());
+        cmd.args(["info", s(&store)]);
+        if json {
+            cmd.arg("--json");
+        }
+        let out = cmd.stdout(writer).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!err.contains("panicked"), "{err}");
+        assert!(out.status.success(), "exit {:?}: {err}", out.status);
+        assert!(err.is_empty(), "nothing on stderr: {err}");
+    }
 }

@@ -1,5 +1,9 @@
 //! The build's memory budget holds: `--memory` is enforced before anything is allocated, and the
 //! measured peak resident memory of the whole process stays under it.
+//!
+//! The build's estimate grows with its worker threads (a chunk of bricks in flight per thread),
+//! so the test fixes `--threads 2`: with the default of one thread per core a 16-core machine
+//! needs more than 64 MiB and the build rightly refuses to start.
 
 use crate::common::*;
 
@@ -18,6 +22,8 @@ fn peak_memory_stays_under_the_budget() {
         s(&store),
         "--force",
         "--json",
+        "--threads",
+        "2",
     ];
     let o = ok(&[&common[..], &["--memory", "64"]].concat());
     let v: serde_json::Value = serde_json::from_str(&o.stdout).unwrap();
