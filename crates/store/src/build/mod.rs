@@ -317,57 +317,11 @@ pub fn partial_path(out: &Path) -> PathBuf {
     PathBuf::from(p)
 }
 
-/// Moves the finished build in `partial` to `out`. With `replace`, the store at `out` is marked
-/// as the build's, exchanged with `partial` (atomic; or, where that is unavailable, moved to
-/// `OUT.old` before `partial` moves in) and then removed. Returns warnings for what could not be
-/// cleaned up after the new store was in place. On error `partial` holds the new build and `out`
-/// whatever it held before.
+/// Moves the finished build in `partial` to `out`, replacing the store there when `replace`
+/// (see [`output::install`]). Returns warnings for what could not be cleaned up after the new
+/// store was in place; on error `partial` holds the new build and `out` what it held before.
 fn finish_rename(partial: &Path, out: &Path, replace: bool) -> Result<Vec<String>> {
-    let mut warnings = Vec::new();
-    let old = if replace {
-        output::mark(out, "a store being replaced by a new build")?;
-        if output::exchange(partial, out).inspect_err(|_| output::unmark(out))? {
-            partial.to_path_buf()
-        } else {
-            let old = output::old_path(out);
-            output::clear_leftover(&old).inspect_err(|_| output::unmark(out))?;
-            std::fs::rename(out, &old).map_err(|e| {
-                output::unmark(out);
-                StoreError::io(out, e)
-            })?;
-            if let Err(e) = std::fs::rename(partial, out) {
-                // Put the old store back; if even that fails, unmark it so no build deletes it.
-                if std::fs::rename(&old, out).is_ok() {
-                    output::unmark(out);
-                } else {
-                    output::unmark(&old);
-                }
-                return Err(StoreError::io(out, e));
-            }
-            old
-        }
-    } else {
-        output::rename_new(partial, out)?;
-        partial.to_path_buf()
-    };
-    output::unmark(out);
-    if let Some(parent) = out.parent() {
-        let parent = if parent.as_os_str().is_empty() {
-            Path::new(".")
-        } else {
-            parent
-        };
-        if let Ok(dir) = File::open(parent) {
-            let _ = dir.sync_all();
-        }
-    }
-    if replace && let Err(e) = output::remove_marked(&old) {
-        warnings.push(format!(
-            "the replaced store at {} could not be removed ({e}); the next build removes it",
-            old.display()
-        ));
-    }
-    Ok(warnings)
+    output::install(partial, out, replace, output::exchange)
 }
 
 /// Shared build state: options, records, writer channel, level-0 facts.

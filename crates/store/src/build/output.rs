@@ -15,6 +15,7 @@
 //!   to `OUT.old` and the new one into place: between those two renames `OUT` is briefly absent,
 //!   and a kill there leaves the old store at `OUT.old` (marked) and the new one at `OUT.partial`.
 
+use std::fs::File;
 use std::io::ErrorKind;
 use std::path::{Component, Path, PathBuf};
 
@@ -312,6 +313,66 @@ pub fn rename_new(from: &Path, to: &Path) -> Result<()> {
     std::fs::rename(from, to).map_err(|e| StoreError::io(to, e))
 }
 
+/// Moves the finished build in `partial` to `out`. With `replace`, the store at `out` is marked
+/// as the build's, exchanged with `partial` by `exchange` (atomic; or, where that returns
+/// `false`, moved to `OUT.old` before `partial` moves in) and then removed. Returns warnings for
+/// what could not be cleaned up after the new store was in place. On error `partial` holds the
+/// new build and `out` whatever it held before.
+pub fn install(
+    partial: &Path,
+    out: &Path,
+    replace: bool,
+    exchange: fn(&Path, &Path) -> Result<bool>,
+) -> Result<Vec<String>> {
+    let mut warnings = Vec::new();
+    let old = if replace {
+        // Best effort: without the mark a kill after the exchange leaves the old store at
+        // OUT.partial unmarked, which the next build refuses to delete rather than deletes.
+        let _ = mark(out, "a store being replaced by a new build");
+        if exchange(partial, out).inspect_err(|_| unmark(out))? {
+            partial.to_path_buf()
+        } else {
+            let old = old_path(out);
+            clear_leftover(&old).inspect_err(|_| unmark(out))?;
+            std::fs::rename(out, &old).map_err(|e| {
+                unmark(out);
+                StoreError::io(out, e)
+            })?;
+            if let Err(e) = std::fs::rename(partial, out) {
+                // Put the old store back; if even that fails, unmark it so no build deletes it.
+                if std::fs::rename(&old, out).is_ok() {
+                    unmark(out);
+                } else {
+                    unmark(&old);
+                }
+                return Err(StoreError::io(out, e));
+            }
+            old
+        }
+    } else {
+        rename_new(partial, out)?;
+        partial.to_path_buf()
+    };
+    unmark(out);
+    if let Some(parent) = out.parent() {
+        let parent = if parent.as_os_str().is_empty() {
+            Path::new(".")
+        } else {
+            parent
+        };
+        if let Ok(dir) = File::open(parent) {
+            let _ = dir.sync_all();
+        }
+    }
+    if replace && let Err(e) = remove_marked(&old) {
+        warnings.push(format!(
+            "the replaced store at {} could not be removed ({e}); the next build removes it",
+            old.display()
+        ));
+    }
+    Ok(warnings)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -346,6 +407,68 @@ mod tests {
         std::os::unix::fs::symlink(real.join("a"), real.join("l")).unwrap();
         assert_eq!(resolve(&real.join("l/x/y")), real.join("a/x/y"));
         assert_eq!(resolve(&real.join("l/x/../z")), real.join("a/z"));
+    }
+
+    /// A directory standing in for a store: one file saying which build it is.
+    fn fake_store(p: &Path, tag: &str) {
+        std::fs::create_dir(p).unwrap();
+        std::fs::write(p.join("manifest.json"), tag).unwrap();
+    }
+
+    fn no_exchange(_: &Path, _: &Path) -> Result<bool> {
+        Ok(false)
+    }
+
+    #[test]
+    fn install_replaces_with_and_without_the_exchange() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("s.bvol");
+        let partial = dir.path().join("s.bvol.partial");
+        for (round, exchange) in [exchange as fn(&Path, &Path) -> Result<bool>, no_exchange]
+            .into_iter()
+            .enumerate()
+        {
+            // Fresh output.
+            create_work_dir(&partial).unwrap();
+            std::fs::write(partial.join("manifest.json"), "one").unwrap();
+            assert!(install(&partial, &out, false, exchange).unwrap().is_empty());
+            // Replacement.
+            create_work_dir(&partial).unwrap();
+            std::fs::write(partial.join("manifest.json"), "two").unwrap();
+            assert!(install(&partial, &out, true, exchange).unwrap().is_empty());
+            assert_eq!(
+                std::fs::read(out.join("manifest.json")).unwrap(),
+                b"two",
+                "{round}"
+            );
+            let mut names: Vec<_> = std::fs::read_dir(dir.path())
+                .unwrap()
+                .map(|e| e.unwrap().file_name())
+                .collect();
+            names.sort();
+            assert_eq!(names, ["s.bvol"], "{round}: only the new store is left");
+            assert!(
+                !out.join(MARKER).exists(),
+                "{round}: the new store is unmarked"
+            );
+            std::fs::remove_dir_all(&out).unwrap();
+        }
+        // Without the exchange a user's OUT.old is in the way: refused, nothing changes.
+        fake_store(&out, "old");
+        std::fs::create_dir(dir.path().join("s.bvol.old")).unwrap();
+        create_work_dir(&partial).unwrap();
+        assert!(install(&partial, &out, true, no_exchange).is_err());
+        assert_eq!(std::fs::read(out.join("manifest.json")).unwrap(), b"old");
+        assert!(!out.join(MARKER).exists());
+        assert!(
+            partial.join(MARKER).exists(),
+            "the new build is still in partial"
+        );
+        // A fresh install never replaces something that appeared meanwhile.
+        assert!(matches!(
+            install(&partial, &out, false, exchange),
+            Err(StoreError::OutputExists { .. })
+        ));
     }
 
     #[test]
