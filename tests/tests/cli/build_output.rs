@@ -116,7 +116,9 @@ fn leftover_work_directories_are_removed_only_when_ours() {
         std::fs::remove_dir_all(&user).unwrap();
     }
 
-    // Kill a real build midway: its working directory stays behind, marked as a build's.
+    // Kill a real build midway: its working directory stays behind, marked as a build's. The
+    // input is large (1000 slices) so that on many cores it is still running when data.bin
+    // gets its first 8 MiB chunk; it is killed right then.
     let big = dir.path().join("big.bvol");
     let partial = brickvol_store::build::partial_path(&big);
     let mut child = std::process::Command::new(bin())
@@ -124,7 +126,7 @@ fn leftover_work_directories_are_removed_only_when_ours() {
             "build",
             "synthetic:ct-phantom",
             "--dims",
-            "512,512,300",
+            "512,512,1000",
             "-o",
             s(&big),
         ])
