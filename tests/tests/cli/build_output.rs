@@ -120,7 +120,7 @@ fn leftover_work_directories_are_removed_only_when_ours() {
     // input is large (1000 slices) so that on many cores it is still running when data.bin
     // gets its first 8 MiB chunk; it is killed right then.
     let big = dir.path().join("big.bvol");
-    let partial = brickvol_store::build::partial_path(&big);
+    let partial = brickvol_store::partial_path(&big);
     let mut child = std::process::Command::new(bin())
         .args([
             "build",
@@ -200,10 +200,7 @@ fn output_path_forms() {
     let input = raw_input(dir.path(), "in.raw");
     let slash = format!("{}/", s(&dir.path().join("a.bvol")));
     ok(&build_args(s(&input), &slash, &[]));
-    assert_eq!(
-        names_in(&dir.path().join("a.bvol")),
-        ["data.bin", "index.bin", "manifest.json"]
-    );
+    assert_eq!(names_in(&dir.path().join("a.bvol")), store_files());
     ok(&["verify", s(&dir.path().join("a.bvol"))]);
     let dot = format!("{}/.", s(&dir.path().join("b.bvol")));
     ok(&build_args(s(&input), &dot, &[]));

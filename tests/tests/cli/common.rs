@@ -568,6 +568,14 @@ pub fn small_store(dir: &Path, name: &str) -> PathBuf {
     out
 }
 
+/// The files of a freshly built store (format 1.1), sorted: what a store directory must still
+/// hold, and only that, after a command that must not write into it.
+pub fn store_files() -> Vec<String> {
+    ["data.bin", "histograms.bin", "index.bin", "manifest.json"]
+        .map(String::from)
+        .to_vec()
+}
+
 /// The names in `dir`, sorted.
 pub fn names_in(dir: &Path) -> Vec<String> {
     let mut v: Vec<String> = std::fs::read_dir(dir)

@@ -85,8 +85,8 @@ fn extract_refuses_outputs_inside_a_store() {
     }
     assert_file(&st.join("manifest.json"), &manifest);
     assert_file(&st.join("data.bin"), &data);
-    assert_eq!(names_in(&st), ["data.bin", "index.bin", "manifest.json"]);
-    assert_eq!(names_in(&other), ["data.bin", "index.bin", "manifest.json"]);
+    assert_eq!(names_in(&st), store_files());
+    assert_eq!(names_in(&other), store_files());
     ok(&["verify", s(&st)]);
     ok(&["verify", s(&other)]);
 }
@@ -135,7 +135,7 @@ fn slice_output_is_safe() {
         &["slice", s(&st), "-o", s(&st.join("z.png"))],
         &["inside", "store"],
     );
-    assert_eq!(names_in(&st), ["data.bin", "index.bin", "manifest.json"]);
+    assert_eq!(names_in(&st), store_files());
     let keep = dir.path().join("keep.png");
     std::fs::write(&keep, b"not really a png").unwrap();
     fails(
@@ -178,6 +178,6 @@ fn gen_refuses_to_overwrite_without_force() {
         &["gen", "sphere", "-o", s(&st.join("g.raw")), "--force"],
         &["inside", "store"],
     );
-    assert_eq!(names_in(&st), ["data.bin", "index.bin", "manifest.json"]);
+    assert_eq!(names_in(&st), store_files());
     assert_no_leftovers(dir.path());
 }

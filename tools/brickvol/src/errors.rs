@@ -45,9 +45,15 @@ pub fn render(e: &anyhow::Error) -> String {
 
 /// What to do about the innermost OS error of the chain, when there is a general answer.
 fn hint(e: &anyhow::Error) -> Option<&'static str> {
+    // The store shares its I/O errors behind an Arc, so the cause may be either.
     let io = e
         .chain()
-        .filter_map(|c| c.downcast_ref::<std::io::Error>())
+        .filter_map(|c| {
+            c.downcast_ref::<std::io::Error>().or_else(|| {
+                c.downcast_ref::<std::sync::Arc<std::io::Error>>()
+                    .map(|a| a.as_ref())
+            })
+        })
         .last()?;
     Some(match io.kind() {
         ErrorKind::NotFound => "check the path",

@@ -29,7 +29,7 @@ pub fn run(args: &ExtractArgs) -> Result<ExitCode> {
     WriteFormat::from_path(output)?;
     let store = super::open_store(path, 64 << 20)?;
     super::check_level(&store, path, level)?;
-    let dims = store.level(level).dims;
+    let dims = store.level(level)?.dims;
     let region = match &args.region {
         Some(r) => {
             let r = Region::parse(r)?;

@@ -47,7 +47,7 @@ pub fn slice_png(
 
     let store = super::open_store(path, StoreOptions::default().cache_bytes)?;
     super::check_level(&store, path, level)?;
-    let d = store.level(level).dims;
+    let d = store.level(level)?.dims;
     let a = axis.index();
     let i = index.unwrap_or(d[a] / 2);
     if i >= d[a] {
