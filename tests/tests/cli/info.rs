@@ -113,10 +113,81 @@ fn info_json_counts_nan_and_inf() {
     assert_eq!(j["levels"], level_dims(dims, 4).len(), "{j}");
 }
 
+/// A volume without a single finite value is not "every voxel is NaN": all +Inf, and a mix of
+/// NaN and ±Inf, are reported as they are, in the text and in JSON.
+#[test]
+fn info_reports_a_volume_without_finite_values() {
+    let dir = tempfile::tempdir().unwrap();
+    let dims = [6, 5, 4];
+    let n = 6 * 5 * 4;
+    for (name, f, nan, inf) in [
+        (
+            "inf",
+            (|_, _, _| f64::INFINITY) as fn(usize, usize, usize) -> f64,
+            0,
+            n,
+        ),
+        (
+            "mix",
+            |x, _, _| {
+                if x % 2 == 0 {
+                    f64::NAN
+                } else {
+                    f64::NEG_INFINITY
+                }
+            },
+            n / 2,
+            n / 2,
+        ),
+        ("nan", |_, _, _| f64::NAN, n, 0),
+    ] {
+        let vol = Vol::from_fn(Ty::F32, dims, f);
+        let input = dir.path().join(format!("{name}.raw"));
+        vol.write_raw(&input);
+        let store = dir.path().join(format!("{name}.bvol"));
+        ok(&[
+            "build",
+            s(&input),
+            "--dims",
+            "6,5,4",
+            "--type",
+            "f32",
+            "-o",
+            s(&store),
+            "--brick",
+            "4",
+        ]);
+        let j = info_json(&store);
+        assert_eq!(j["value_range"], serde_json::Value::Null, "{name}: {j}");
+        assert_eq!(j["nan_voxels"], nan, "{name}: {j}");
+        assert_eq!(j["inf_voxels"], inf, "{name}: {j}");
+        assert_eq!(j["finite_voxels"], 0, "{name}: {j}");
+        let text = ok(&["info", s(&store)]).stdout;
+        let range = text.lines().find(|l| l.starts_with("range")).unwrap();
+        assert!(range.contains("no finite value"), "{name}: {range}");
+        assert!(
+            range.contains(&format!("NaN voxels {nan}")),
+            "{name}: {range}"
+        );
+        assert!(
+            range.contains(&format!("Inf voxels {inf}")),
+            "{name}: {range}"
+        );
+        assert_eq!(
+            range.contains("every voxel is NaN"),
+            nan == n,
+            "{name}: {range}"
+        );
+        ok(&["verify", s(&store)]);
+    }
+}
+
 /// `brickvol info STORE | head` ends quietly when the reader goes away (no broken-pipe panic).
+/// The read end is closed before the child starts, so every write it makes fails with EPIPE:
+/// deterministic, where reading a few bytes and then closing raced with the child finishing
+/// its output into the pipe buffer.
 #[test]
 fn info_into_a_closed_pipe_exits_quietly() {
-    use std::io::Read;
     let dir = tempfile::tempdir().unwrap();
     let store = dir.path().join("s.bvol");
     ok(&[
@@ -127,28 +198,18 @@ fn info_into_a_closed_pipe_exits_quietly() {
         "-o",
         s(&store),
     ]);
-    let mut child = std::process::Command::new(bin())
-        .args(["info", s(&store)])
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut first = [0u8; 16];
-    child
-        .stdout
-        .as_mut()
-        .unwrap()
-        .read_exact(&mut first)
-        .unwrap();
-    drop(child.stdout.take());
-    let mut err = String::new();
-    child
-        .stderr
-        .take()
-        .unwrap()
-        .read_to_string(&mut err)
-        .unwrap();
-    let status = child.wait().unwrap();
-    assert!(!err.contains("panicked"), "{err}");
-    assert!(status.success(), "exit {status:?}: {err}");
+    for json in [false, true] {
+        let (reader, writer) = std::io::pipe().unwrap();
+        drop(reader);
+        let mut cmd = std::process::Command::new(bin());
+        cmd.args(["info", s(&store)]);
+        if json {
+            cmd.arg("--json");
+        }
+        let out = cmd.stdout(writer).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!err.contains("panicked"), "{err}");
+        assert!(out.status.success(), "exit {:?}: {err}", out.status);
+        assert!(err.is_empty(), "nothing on stderr: {err}");
+    }
 }

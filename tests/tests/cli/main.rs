@@ -2,11 +2,16 @@
 //! the real binary (see [`common::bin`] for how it is found) on small volumes in its own temp dir.
 
 mod bad_input;
+mod build_flags;
+mod build_output;
 mod common;
 mod crash;
 mod demo;
+mod errors;
 mod info;
 mod memory;
+mod open;
+mod outputs;
 mod roundtrip;
 mod synthetic;
 mod verify;

@@ -33,6 +33,7 @@ use rayon::prelude::*;
 mod encode;
 mod hist;
 mod level;
+mod output;
 mod stats;
 
 use encode::*;
@@ -161,27 +162,43 @@ impl BuildSummary {
 
 /// Validates options against a volume's dims; returns the level shapes.
 fn check_options(opts: &BuildOptions, dims: [usize; 3]) -> Result<Vec<LevelShape>> {
+    let invalid = |option, what, value: String, reason: String| StoreError::InvalidOption {
+        option,
+        what,
+        value,
+        reason,
+    };
     let b = opts.brick;
     if !(4..=256).contains(&b) || !b.is_power_of_two() {
-        return Err(StoreError::Invalid(format!(
-            "--brick {b}: the brick edge must be a power of two from 4 to 256 (64 is a good default)"
-        )));
+        return Err(invalid(
+            "brick",
+            "brick edge",
+            b.to_string(),
+            "must be a power of two from 4 to 256 (64 is a good default)".into(),
+        ));
     }
     if opts.apron > b / 2 {
-        return Err(StoreError::Invalid(format!(
-            "--apron {}: the apron must be at most half the brick edge ({})",
-            opts.apron,
-            b / 2
-        )));
+        return Err(invalid(
+            "apron",
+            "apron",
+            opts.apron.to_string(),
+            format!("must be at most half the brick edge ({})", b / 2),
+        ));
     }
     if opts.max_levels == Some(0) {
-        return Err(StoreError::Invalid(
-            "--levels 0: a store needs at least one level".into(),
+        return Err(invalid(
+            "max_levels",
+            "levels",
+            "0".into(),
+            "a store needs at least one level".into(),
         ));
     }
     if opts.threads == Some(0) {
-        return Err(StoreError::Invalid(
-            "--threads 0: use at least one thread".into(),
+        return Err(invalid(
+            "threads",
+            "threads",
+            "0".into(),
+            "use at least one worker thread".into(),
         ));
     }
     Ok(crate::layout::level_shapes(dims, b, opts.max_levels))
@@ -244,9 +261,13 @@ const WRITE_QUEUE: usize = 32;
 
 /// Builds a store at `out` (a directory, conventionally `NAME.bvol`) from `reader`.
 ///
-/// Writes into `out.partial/` and renames it into place only after every file is complete and
+/// Writes into `out.partial/` and moves it into place only after every file is complete and
 /// synced; on any error (or cancellation) the partial directory is removed, so a failed build never
-/// leaves something that opens as a store.
+/// leaves something that opens as a store. `out` is normalized (trailing `/` and `.` dropped);
+/// names ending in `.partial` or `.old`, an output that is or contains the input, and (with
+/// [`BuildOptions::overwrite`]) anything at `out` that is not a store are refused. Replacing a
+/// store leaves a store at `out` at every instant on Linux; see the `output` module for the
+/// details and the fallback elsewhere.
 pub fn build(
     reader: &mut dyn VolumeReader,
     out: &Path,
@@ -257,43 +278,53 @@ pub fn build(
     let shapes = check_options(opts, info.grid.dims)?;
     let estimate = estimate_memory(info.grid.dims, info.scalar, opts)?;
     if estimate > opts.memory {
-        return Err(StoreError::Invalid(format!(
-            "building {:?} {} with {}³ bricks needs about {} MiB of buffers, over the --memory budget of {} MiB; \
-             raise --memory or use a smaller --brick",
-            info.grid.dims,
-            info.scalar,
-            opts.brick,
-            estimate >> 20,
-            opts.memory >> 20
-        )));
+        return Err(StoreError::InvalidOption {
+            option: "memory",
+            what: "memory budget",
+            value: format!("{} MiB", opts.memory >> 20),
+            reason: format!(
+                "building {:?} {} with {}³ bricks needs about {} MiB of buffers; \
+                 raise the budget or use a smaller brick edge",
+                info.grid.dims,
+                info.scalar,
+                opts.brick,
+                estimate >> 20,
+            ),
+        });
     }
-    if out.exists() && !opts.overwrite {
-        return Err(StoreError::Invalid(format!(
-            "{} already exists; remove it or pass --force to replace it",
-            out.display()
-        )));
-    }
+    let out = &output::normalize(out)?;
+    let replace = output::check(out, &info.path, opts.overwrite)?;
     let partial = partial_path(out);
-    if partial.exists() {
-        std::fs::remove_dir_all(&partial).map_err(|e| StoreError::io(&partial, e))?;
+    output::clear_leftover(&partial)?;
+    if replace {
+        // Only in the way where the directories cannot be exchanged, but a user's OUT.old is
+        // refused (not deleted) up front rather than after the whole build.
+        output::clear_leftover(&output::old_path(out))?;
     }
-    std::fs::create_dir_all(&partial).map_err(|e| StoreError::io(&partial, e))?;
+    output::create_work_dir(&partial)?;
 
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(opts.threads.unwrap_or(0))
         .build()
-        .map_err(|e| StoreError::Invalid(format!("cannot start worker threads: {e}")))?;
-    let result = pool.install(|| {
-        with_scalar!(info.scalar, T => build_typed::<T>(reader, &partial, opts, &shapes, progress, estimate))
+        .map_err(|e| StoreError::Invalid(format!("cannot start worker threads: {e}")));
+    let result = pool.and_then(|pool| {
+        pool.install(|| {
+            with_scalar!(info.scalar, T => build_typed::<T>(reader, &partial, opts, &shapes, progress, estimate))
+        })
     });
-    match result {
-        Ok(mut summary) => {
-            finish_rename(&partial, out, opts.overwrite)?;
+    match result.and_then(|summary| {
+        let warnings = finish_rename(&partial, out, replace)?;
+        Ok((summary, warnings))
+    }) {
+        Ok((mut summary, warnings)) => {
             summary.path = out.to_path_buf();
+            summary.warnings.extend(warnings);
             Ok(summary)
         }
         Err(e) => {
-            let _ = std::fs::remove_dir_all(&partial);
+            // On every error path `partial` still holds this build's own work, never the store
+            // being replaced (see finish_rename).
+            let _ = output::remove_marked(&partial);
             Err(e)
         }
     }
@@ -306,33 +337,11 @@ pub fn partial_path(out: &Path) -> PathBuf {
     PathBuf::from(p)
 }
 
-fn finish_rename(partial: &Path, out: &Path, overwrite: bool) -> Result<()> {
-    let mut old = None;
-    if out.exists() && overwrite {
-        let mut o = out.as_os_str().to_owned();
-        o.push(".old");
-        let o = PathBuf::from(o);
-        if o.exists() {
-            std::fs::remove_dir_all(&o).map_err(|e| StoreError::io(&o, e))?;
-        }
-        std::fs::rename(out, &o).map_err(|e| StoreError::io(out, e))?;
-        old = Some(o);
-    }
-    std::fs::rename(partial, out).map_err(|e| StoreError::io(out, e))?;
-    if let Some(parent) = out.parent() {
-        let parent = if parent.as_os_str().is_empty() {
-            Path::new(".")
-        } else {
-            parent
-        };
-        if let Ok(dir) = File::open(parent) {
-            let _ = dir.sync_all();
-        }
-    }
-    if let Some(o) = old {
-        std::fs::remove_dir_all(&o).map_err(|e| StoreError::io(&o, e))?;
-    }
-    Ok(())
+/// Moves the finished build in `partial` to `out`, replacing the store there when `replace`
+/// (see [`output::install`]). Returns warnings for what could not be cleaned up after the new
+/// store was in place; on error `partial` holds the new build and `out` what it held before.
+fn finish_rename(partial: &Path, out: &Path, replace: bool) -> Result<Vec<String>> {
+    output::install(partial, out, replace, output::exchange)
 }
 
 /// Shared build state: options, records, writer channel, level-0 facts.
