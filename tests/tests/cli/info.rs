@@ -213,3 +213,67 @@ fn info_into_a_closed_pipe_exits_quietly() {
         assert!(err.is_empty(), "nothing on stderr: {err}");
     }
 }
+
+/// `info` reports the per-brick histogram table, and `--brick` one brick's record and histogram:
+/// a brick of one value puts all its voxels in that value's bin.
+#[test]
+fn info_shows_brick_histograms() {
+    let dir = tempfile::tempdir().unwrap();
+    let dims = [32, 16, 16];
+    // x < 16: 100; x ≥ 16: 1000 + x. Brick (0,0,0) of 16³ is all 100.
+    let vol = Vol::from_fn(Ty::U16, dims, |x, _, _| {
+        if x < 16 { 100.0 } else { 1000.0 + x as f64 }
+    });
+    let input = dir.path().join("v.raw");
+    vol.write_raw(&input);
+    let store = dir.path().join("v.bvol");
+    ok(&[
+        "build",
+        s(&input),
+        "--dims",
+        "32,16,16",
+        "--type",
+        "u16",
+        "-o",
+        s(&store),
+        "--brick",
+        "16",
+    ]);
+    let j = info_json(&store);
+    assert_eq!(j["format_version"], "1.1", "{j}");
+    assert_eq!(j["brick_histograms"]["bins"], 64, "{j}");
+    assert_eq!(
+        j["brick_histograms"]["range"],
+        serde_json::json!([100.0, 1031.0])
+    );
+    let out = ok(&["info", s(&store), "--json", "--brick", "0,0,0,0"]).stdout;
+    let b: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let h: Vec<f64> = b["selected_brick"]["histogram"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert_eq!(h[0], 4096.0, "all 16³ voxels of value 100 in bin 0: {h:?}");
+    assert_eq!(h.iter().sum::<f64>(), 4096.0);
+    // The coarse brick holds both halves: 16·16·16 voxels of 100, the rest above 1000.
+    let out = ok(&["info", s(&store), "--json", "--brick", "1,0,0,0"]).stdout;
+    let b: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let h: Vec<f64> = b["selected_brick"]["histogram"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert_eq!((h[0], h.iter().sum::<f64>()), (4096.0, 8192.0), "{h:?}");
+    let text = ok(&["info", s(&store), "--brick", "0,1,0,0"]).stdout;
+    assert!(
+        text.contains("level 0 brick (1,0,0)") && text.contains("histogram"),
+        "{text}"
+    );
+    fails(
+        &["info", s(&store), "--brick", "0,2,0,0"],
+        &["does not exist", "2×1×1"],
+    );
+    fails(&["info", s(&store), "--brick", "0,1"], &["LEVEL,X,Y,Z"]);
+}

@@ -44,6 +44,9 @@ pub enum Command {
         store: PathBuf,
         #[arg(long)]
         json: bool,
+        /// Also show one brick: its record and its value histogram (LEVEL,X,Y,Z).
+        #[arg(long, value_parser = parse_brick)]
+        brick: Option<[u32; 4]>,
     },
     /// Check every checksum, index bound and brick min/max: exit 1 if the store is damaged, 2 if
     /// STORE does not exist or is not a directory.
@@ -260,6 +263,16 @@ pub enum BenchCommand {
         #[arg(long)]
         threads: Option<usize>,
     },
+}
+
+/// `LEVEL,X,Y,Z` of a brick.
+pub fn parse_brick(s: &str) -> Result<[u32; 4], String> {
+    let bad = || format!("'{s}' is not LEVEL,X,Y,Z (four non-negative integers)");
+    let v: Vec<u32> = s
+        .split(',')
+        .map(|t| t.trim().parse::<u32>().map_err(|_| bad()))
+        .collect::<Result<_, _>>()?;
+    v.try_into().map_err(|_| bad())
 }
 
 pub fn parse_dims(s: &str) -> Result<[usize; 3], String> {

@@ -32,7 +32,7 @@ pub fn run(out: &Path, dims: [usize; 3]) -> Result<ExitCode> {
     };
     super::build::build_store(reader.as_mut(), &store, &opts, false)?;
     eprintln!("3/4 info");
-    super::info::run(&store, false)?;
+    super::info::run(&store, false, None)?;
     eprintln!("4/4 slices");
     let slice = super::slice::slice_png;
     for (axis, name) in [(Axis::Z, "slice-z.png"), (Axis::Y, "slice-y.png")] {

@@ -39,16 +39,11 @@ pub fn run(args: &ExtractArgs) -> Result<ExitCode> {
         }
         None => Region::whole(dims),
     };
-    let m = store.manifest();
-    let f = (1usize << level) as f64;
-    let grid = brickvol_volume::Grid {
-        dims: region.dims(),
-        spacing: m.spacing.map(|s| s * f),
-        // Level-l voxel i sits at level-0 coordinate 2^l·i + (2^l − 1)/2.
-        origin: std::array::from_fn(|a| {
-            m.origin[a] + ((region.lo[a] as f64) * f + (f - 1.0) / 2.0) * m.spacing[a]
-        }),
-    };
+    // Level-l voxel i sits at level-0 coordinate 2^l·i + (2^l − 1)/2 (the layout's transform).
+    let grid = store
+        .layout()
+        .region_grid(level, region)
+        .context("the level was checked")?;
     let mut writer = create_writer(out.begin()?, grid, store.scalar())?;
     let bar = progress::Bar::bytes("extracting", grid.checked_bytes(store.scalar(), "extract")?);
     let mut done = 0u64;

@@ -1,17 +1,44 @@
-//! `brickvol info`: a store's manifest, level table and histogram, as text or JSON.
+//! `brickvol info`: a store's manifest, level table and histogram, its per-brick histogram table,
+//! and on request one brick's record and histogram, as text or JSON.
 
 use std::path::Path;
 use std::process::ExitCode;
 
-use anyhow::Result;
-use brickvol_store::StoreOptions;
+use anyhow::{Result, bail};
+use brickvol_store::{BrickKey, Store, StoreOptions};
 
 use crate::outln;
 
-pub fn run(path: &Path, json: bool) -> Result<ExitCode> {
+pub fn run(path: &Path, json: bool, brick: Option<[u32; 4]>) -> Result<ExitCode> {
     let store = super::open_store(path, StoreOptions::default().cache_bytes)?;
     let m = store.manifest();
     let voxels = m.dims.iter().map(|&d| d as u64).product::<u64>();
+    let key = brick.map(|[l, x, y, z]| BrickKey::new(l, [x, y, z]));
+    if let Some(k) = key
+        && !store.layout().contains(k)
+    {
+        match store.layout().level(k.level as usize) {
+            Some(s) => bail!(
+                "{k} does not exist: level {} has {}×{}×{} bricks",
+                k.level,
+                s.bricks[0],
+                s.bricks[1],
+                s.bricks[2]
+            ),
+            None => bail!(
+                "level {} does not exist; this store has levels 0..={}",
+                k.level,
+                store.level_count() - 1
+            ),
+        }
+    }
+    let tables = store.brick_histograms().map(|h| {
+        serde_json::json!({
+            "file": brickvol_store::format::HIST_FILE,
+            "bins": h.bins(),
+            "range": h.range(),
+        })
+    });
     if json {
         let v = serde_json::json!({
             "path": path,
@@ -37,6 +64,8 @@ pub fn run(path: &Path, json: bool) -> Result<ExitCode> {
             "format_version": format!("{}.{}", m.format_major, m.format_minor),
             "tool_version": m.tool_version,
             "source": m.source,
+            "brick_histograms": tables,
+            "selected_brick": key.map(|k| brick_json(&store, k)),
         });
         outln!("{}", serde_json::to_string_pretty(&v)?);
         return Ok(ExitCode::SUCCESS);
@@ -88,6 +117,16 @@ pub fn run(path: &Path, json: bool) -> Result<ExitCode> {
         m.format_major,
         m.format_minor
     );
+    match store.brick_histograms() {
+        Some(h) => outln!(
+            "histograms {} bins per brick over [{}, {}] ({})",
+            h.bins(),
+            h.range()[0],
+            h.range()[1],
+            brickvol_store::format::HIST_FILE
+        ),
+        None => outln!("histograms none (a format 1.0 store)"),
+    }
     outln!("\nlevel  dims                 bricks          uniform   payload MB  error bound");
     for l in &m.levels {
         outln!(
@@ -131,5 +170,83 @@ pub fn run(path: &Path, json: bool) -> Result<ExitCode> {
             c
         );
     }
+    if let Some(k) = key {
+        print_brick(&store, k);
+    }
     Ok(ExitCode::SUCCESS)
+}
+
+fn brick_json(store: &Store, k: BrickKey) -> serde_json::Value {
+    let r = store.record(k).expect("checked");
+    let lay = store.layout();
+    let core = lay.core(k);
+    let f = lay.footprint(k.level as usize, core);
+    serde_json::json!({
+        "level": k.level,
+        "coord": k.coord,
+        "core": [core.lo, core.hi],
+        "footprint": [f.lo, f.hi],
+        "min": r.min,
+        "max": r.max,
+        "error_max": r.error_max,
+        "error_rms": r.error_rms,
+        "flags": {
+            "uniform": r.is_uniform(),
+            "all_nan": r.is_all_nan(),
+            "has_nan": r.has_nan(),
+            "has_inf": r.has_inf(),
+        },
+        "payload_bytes": r.length,
+        "histogram": store.histogram(k),
+    })
+}
+
+fn print_brick(store: &Store, k: BrickKey) {
+    let r = store.record(k).expect("checked");
+    let lay = store.layout();
+    let core = lay.core(k);
+    let f = lay.footprint(k.level as usize, core);
+    outln!(
+        "\n{k}: core {:?}..{:?} (level-0 voxels {:?}..{:?})",
+        core.lo,
+        core.hi,
+        f.lo,
+        f.hi
+    );
+    outln!(
+        "  footprint range [{}, {}], error bound {}, RMS {}, {}{}{}{}",
+        r.min,
+        r.max,
+        r.error_max,
+        r.error_rms,
+        if r.is_uniform() {
+            format!("uniform (value {})", r.uniform_value)
+        } else {
+            format!("payload {} bytes", r.length)
+        },
+        if r.is_all_nan() { ", all NaN" } else { "" },
+        if r.has_nan() && !r.is_all_nan() {
+            ", holds NaN"
+        } else {
+            ""
+        },
+        if r.has_inf() { ", holds ±Inf" } else { "" },
+    );
+    let (Some(h), Some(t)) = (store.histogram(k), store.brick_histograms()) else {
+        outln!("  no histogram (a format 1.0 store)");
+        return;
+    };
+    let peak = h.iter().copied().fold(0f32, f32::max).max(1.0);
+    outln!(
+        "  histogram of its level-0 voxels ({} bins, linear scale, empty bins left out)",
+        h.len()
+    );
+    for (j, &c) in h.iter().enumerate() {
+        if c == 0.0 {
+            continue;
+        }
+        let (a, b) = t.bin_edges(j);
+        let bar = ((c / peak) * 50.0).ceil() as usize;
+        outln!("  {a:>12.1} .. {b:<12.1} {:<50} {c}", "#".repeat(bar));
+    }
 }

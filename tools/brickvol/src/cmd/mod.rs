@@ -22,7 +22,7 @@ pub fn run(command: Command) -> Result<ExitCode> {
         Command::Demo { out, dims } => demo::run(&out, dims),
         Command::Gen(args) => generate::run(&args),
         Command::Build(args) => build::run(&args),
-        Command::Info { store, json } => info::run(&store, json),
+        Command::Info { store, json, brick } => info::run(&store, json, brick),
         Command::Verify {
             store,
             sample,
