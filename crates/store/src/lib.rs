@@ -4,7 +4,7 @@
 //! - [`build`] streams a [`brickvol_volume::VolumeReader`] once into `NAME.bvol/`: bricks of
 //!   `B³` voxels plus an apron, LOD levels down to one brick, per-brick footprint min/max and a
 //!   guaranteed error bound ([`BrickRecord`]), LZ4 payloads, a fixed-layout index and a sealed
-//!   JSON [`Manifest`] written last (format v1, specified in [`format`]).
+//!   JSON [`Manifest`] written last (format v1.1, specified in [`format`](mod@format)).
 //! - [`Store`] opens and validates a store and maps it read-only. [`Layout`] owns its geometry:
 //!   level ↔ level-0 ↔ world transforms, the core and payload of a brick ([`BrickKey`]), parents,
 //!   children and neighbours. [`Store::brick`] decodes through a concurrent [`BrickCache`] with a
@@ -42,6 +42,22 @@
 //! let view = brick.view::<u16>().unwrap();
 //! assert_eq!(view.sample([1.0, 1.0, 1.0]), 800.0); // payload-local: level x = 8 − apron + 1
 //! ```
+//!
+//! ## The public API
+//! | item | what it is |
+//! |---|---|
+//! | [`build`], [`BuildOptions`], [`Progress`], [`NoProgress`], [`BuildSummary`], [`LevelSummary`], [`Phases`], [`estimate_memory`], [`partial_path`] | the streaming build and what it reports |
+//! | [`Store`], [`StoreOptions`] | an opened store: manifest, layout, records, bricks, regions, cuts |
+//! | [`Layout`], [`LevelShape`], [`BrickKey`] | geometry: levels, bricks, transforms, octree links |
+//! | [`Brick`], [`BrickPlace`], [`BrickView`], [`lerp`] | decoded bricks and the typed views kernels use |
+//! | [`Accessor`] | sampling a level across bricks |
+//! | [`BrickCache`], [`CacheStats`] | the cache behind [`Store::brick`] |
+//! | [`Prefetcher`] | prioritized, frame-stamped decoding on threads |
+//! | [`Cut`], [`Visit`], [`LevelTable`] | working sets from the index; dense per-level records |
+//! | [`BrickHistograms`] | per-brick value histograms (format 1.1) |
+//! | [`BrickRecord`], [`Manifest`], [`LevelInfo`], [`Histogram`], [`Filter`], [`format`](mod@format) | format v1.1, read in place |
+//! | [`verify`], [`VerifyReport`], [`Problem`] | the validator |
+//! | [`StoreError`], [`Result`] | typed, cloneable errors |
 #![warn(missing_docs)]
 
 mod accessor;
