@@ -43,8 +43,9 @@ pub(crate) fn interp<T: Scalar>(
     lerp(lerp(c00, c10, t[1]), lerp(c01, c11, t[1]), t[2])
 }
 
-/// Trilinear sample at payload-local `p` of a payload of edge `e`, clamped into `[0, e − 1]` per
-/// axis (NaN → 0). Corners `floor(p)` and `floor(p) + 1`, the same voxel at the last one.
+/// Trilinear sample at payload-local `p` of a payload of edge `e` (`top = e − 1`), clamped into
+/// `[0, top]` per axis (NaN → 0). Corners `floor(p)` and `floor(p) + 1`, the same voxel at the
+/// last one.
 #[inline(always)]
 pub(crate) fn sample<T: Scalar>(s: &[T], e: usize, top: f32, p: [f32; 3]) -> f32 {
     // max/min (not clamp) so that NaN becomes 0.
@@ -61,18 +62,21 @@ pub(crate) fn sample<T: Scalar>(s: &[T], e: usize, top: f32, p: [f32; 3]) -> f32
             c[2].to_int_unchecked::<i32>() as usize,
         ]
     };
+    #[cfg(target_arch = "x86_64")]
+    if T::TYPE != ScalarType::F32 && c[1] < top && c[2] < top {
+        // Integers: at x = top take the cell below with weight 1, `a + (b − a)·1 = b` exactly
+        // (integer values are exact in f32), so every sample has a full x pair in the payload.
+        let fx = f[0].min(e - 2);
+        let t = [c[0] - fx as f32, c[1] - f[1] as f32, c[2] - f[2] as f32];
+        return sse2::interp_pairs(s, (f[2] * e + f[1]) * e + fx, e, e * e, t);
+    }
     let t = [c[0] - f[0] as f32, c[1] - f[1] as f32, c[2] - f[2] as f32];
     let base = (f[2] * e + f[1]) * e + f[0];
-    // Inside the payload (almost always on a ray): all three upper corners exist.
-    let step = if c[0] < top && c[1] < top && c[2] < top {
-        [1, e, e * e]
-    } else {
-        [
-            (f[0] + 1 < e) as usize,
-            (f[1] + 1 < e) as usize * e,
-            (f[2] + 1 < e) as usize * e * e,
-        ]
-    };
+    let step = [
+        (f[0] + 1 < e) as usize,
+        (f[1] + 1 < e) as usize * e,
+        (f[2] + 1 < e) as usize * e * e,
+    ];
     interp(s, base, step, t)
 }
 
