@@ -183,6 +183,12 @@ impl VolumeReader for MappedReader {
 
 /// Voxels read front to back from a byte stream (gzip-compressed NRRD and NIfTI). Holds one read's
 /// worth of source bytes at a time.
+///
+/// When the last slice has been read, the stream is read on to its end, so a stream that checks
+/// itself at the end (a [`crate::formats::gzip::GzipReader`] compares every member's CRC-32 and
+/// length with its trailer) has checked every byte before the read that delivers the last slice
+/// returns; an error found there is that read's error. Decompressed bytes after the voxels are
+/// counted and reported as a warning.
 pub struct StreamReader {
     info: VolumeInfo,
     stream: Box<dyn Read + Send>,
@@ -190,6 +196,8 @@ pub struct StreamReader {
     next_z: usize,
     scratch: Vec<u8>,
     lost: u64,
+    /// Bytes the stream held after the last voxel.
+    trailing: u64,
 }
 
 impl StreamReader {
@@ -215,6 +223,7 @@ impl StreamReader {
             next_z: 0,
             scratch: Vec::new(),
             lost: 0,
+            trailing: 0,
         })
     }
 
@@ -235,10 +244,23 @@ impl StreamReader {
                 }
                 Ok(k) => filled += k,
                 Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-                Err(e) => return Err(VolumeError::io(&self.info.path, e)),
+                Err(e) => return Err(crate::formats::util::read_error(&self.info.path, e)),
             }
         }
         Ok(())
+    }
+
+    /// Reads the stream to its end after the last voxel (see the type's documentation).
+    fn finish(&mut self) -> Result<()> {
+        let mut buf = [0u8; 64 * 1024];
+        loop {
+            match self.stream.read(&mut buf) {
+                Ok(0) => return Ok(()),
+                Ok(k) => self.trailing += k as u64,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                Err(e) => return Err(crate::formats::util::read_error(&self.info.path, e)),
+            }
+        }
     }
 }
 
@@ -267,11 +289,23 @@ impl VolumeReader for StreamReader {
         self.scratch = scratch;
         self.lost += r?;
         self.next_z += n;
+        if self.next_z == self.info.grid.dims[2] {
+            self.finish()?;
+        }
         Ok(())
     }
 
     fn warnings(&self) -> Vec<String> {
-        lost_warning(&self.info, self.lost)
+        let mut w = lost_warning(&self.info, self.lost);
+        if self.trailing > 0 {
+            w.push(format!(
+                "{}: the compressed data holds {} bytes after the voxels the header describes; \
+                 they were ignored (check the header's sizes and type)",
+                self.info.path.display(),
+                self.trailing
+            ));
+        }
+        w
     }
 }
 
@@ -347,8 +381,17 @@ impl RawLayout {
     }
 }
 
-/// Opens a raw file with an explicit layout.
+/// Opens a raw file with an explicit layout. Raw voxels are mapped as they are, so a file named
+/// `.gz` is refused rather than misread as voxels.
 pub fn open_raw(path: &Path, layout: &RawLayout) -> Result<MappedReader> {
+    if crate::formats::util::named_gz(path) {
+        return Err(VolumeError::format(
+            path,
+            "a raw file named .gz is compressed, and raw voxels are read as they are: gunzip it \
+             first, or describe it with a detached NRRD header (NAME.nhdr with 'data file: NAME.gz' \
+             and 'encoding: gzip'), which streams it",
+        ));
+    }
     MappedReader::open(
         path,
         layout.grid(),

@@ -362,3 +362,263 @@ proptest! {
         }
     }
 }
+
+// ---------------------------------------------------------------------------------------------
+// Gzip: every member's CRC-32 and ISIZE are checked, whichever path the gzip data comes through.
+
+/// One gzip member per part, concatenated (a multi-member gzip file, as `cat a.gz b.gz` makes).
+fn gz_members(parts: &[&[u8]]) -> Vec<u8> {
+    parts.iter().flat_map(|p| gz(p)).collect()
+}
+
+/// What is done to a gzip file's last member (or appended after it).
+#[derive(Clone, Copy, Debug)]
+enum Damage {
+    /// A flipped bit in the CRC-32 of the last member.
+    Crc,
+    /// A wrong ISIZE (uncompressed length mod 2^32) in the last member.
+    Isize,
+    /// The last `n` bytes of the 8-byte trailer cut off.
+    Cut(usize),
+    /// Bytes after the last member that are neither a member nor zero padding.
+    Garbage,
+}
+
+impl Damage {
+    const ALL: [Damage; 11] = [
+        Damage::Crc,
+        Damage::Isize,
+        Damage::Cut(1),
+        Damage::Cut(2),
+        Damage::Cut(3),
+        Damage::Cut(4),
+        Damage::Cut(5),
+        Damage::Cut(6),
+        Damage::Cut(7),
+        Damage::Cut(8),
+        Damage::Garbage,
+    ];
+
+    fn apply(self, mut gz: Vec<u8>) -> Vec<u8> {
+        let n = gz.len();
+        match self {
+            Damage::Crc => gz[n - 8] ^= 0x01,
+            Damage::Isize => gz[n - 4] = gz[n - 4].wrapping_add(1),
+            Damage::Cut(k) => gz.truncate(n - k),
+            Damage::Garbage => gz.extend_from_slice(b"garbage!"),
+        }
+        gz
+    }
+
+    /// A word the error message must contain.
+    fn says(self) -> &'static str {
+        match self {
+            Damage::Crc => "CRC-32",
+            Damage::Isize => "ISIZE",
+            Damage::Cut(_) => "trailer",
+            Damage::Garbage => "not a gzip member",
+        }
+    }
+}
+
+/// A 2×3×4 i16 volume: its values, their little-endian bytes and a NIfTI-1 header for them.
+fn gzip_volume() -> (Vec<i16>, Vec<u8>, Vec<u8>) {
+    let (nii, vals) = nifti_file(b"n+1\0");
+    let data = nii[352..].to_vec();
+    (vals, data, nii[..352].to_vec())
+}
+
+const NRRD_GZ_HEAD: &str =
+    "NRRD0004\ntype: short\ndimension: 3\nsizes: 2 3 4\nendian: little\nencoding: gzip\n";
+
+/// Writes one input whose voxels (`data`, 48 bytes) go through gzip, with `wrap` applied to the
+/// gzip bytes of the file that holds the last slice, and returns (the path to open, the name of
+/// the damaged file). `kind` picks the path: NRRD attached, NRRD detached, NRRD per-slice LIST,
+/// `.nii.gz`, `.hdr` + `.img.gz`.
+fn gzip_input(
+    dir: &Path,
+    kind: usize,
+    data: &[u8],
+    header: &[u8],
+    wrap: &dyn Fn(Vec<u8>) -> Vec<u8>,
+) -> (std::path::PathBuf, &'static str) {
+    // Two members for the whole-volume paths, so member boundaries are crossed too.
+    let two = |bytes: &[u8]| wrap(gz_members(&[&bytes[..20], &bytes[20..]]));
+    match kind {
+        0 => {
+            let p = dir.join("att.nrrd");
+            let mut f = format!("{NRRD_GZ_HEAD}\n").into_bytes();
+            f.extend(two(data));
+            std::fs::write(&p, f).unwrap();
+            (p, "att.nrrd")
+        }
+        1 => {
+            let p = dir.join("det.nhdr");
+            std::fs::write(&p, format!("{NRRD_GZ_HEAD}data file: det.raw.gz\n")).unwrap();
+            std::fs::write(dir.join("det.raw.gz"), two(data)).unwrap();
+            (p, "det.raw.gz")
+        }
+        2 => {
+            let p = dir.join("list.nhdr");
+            std::fs::write(
+                &p,
+                format!("{NRRD_GZ_HEAD}data file: LIST\nz0.gz\nz1.gz\nz2.gz\nz3.gz\n"),
+            )
+            .unwrap();
+            for z in 0..4 {
+                let part = gz(&data[z * 12..(z + 1) * 12]);
+                let part = if z == 3 { wrap(part) } else { part };
+                std::fs::write(dir.join(format!("z{z}.gz")), part).unwrap();
+            }
+            (p, "z3.gz")
+        }
+        3 => {
+            let p = dir.join("v.nii.gz");
+            let mut f = header.to_vec();
+            f.extend_from_slice(data);
+            std::fs::write(&p, two(&f)).unwrap();
+            (p, "v.nii.gz")
+        }
+        _ => {
+            let mut h = header[..348].to_vec();
+            h[344..348].copy_from_slice(b"ni1\0");
+            h[108..112].copy_from_slice(&0f32.to_le_bytes());
+            let p = dir.join("pair.hdr");
+            std::fs::write(&p, h).unwrap();
+            std::fs::write(dir.join("pair.img.gz"), two(data)).unwrap();
+            (p, "pair.img.gz")
+        }
+    }
+}
+
+const GZIP_KINDS: usize = 5;
+
+/// Reads every slice, either in one call or one slice per call; returns the voxels or the error.
+fn read_volume(path: &Path, one_call: bool) -> Result<Vec<u8>, String> {
+    let mut r = open(path, &OpenOptions::default()).map_err(|e| e.to_string())?;
+    if one_call {
+        return read_all(r.as_mut()).map_err(|e| e.to_string());
+    }
+    let sb = r.info().slice_bytes();
+    let nz = r.info().grid.dims[2];
+    let mut out = vec![0u8; sb * nz];
+    for z in 0..nz {
+        r.read_slices(z, &mut out[z * sb..(z + 1) * sb])
+            .map_err(|e| format!("slice {z}: {e}"))?;
+    }
+    Ok(out)
+}
+
+#[test]
+fn gzip_trailers_are_verified_on_every_gzip_path() {
+    let (vals, data, header) = gzip_volume();
+    let want: Vec<u8> = bytemuck::cast_slice(&vals).to_vec();
+    for kind in 0..GZIP_KINDS {
+        for one_call in [true, false] {
+            // Intact files read, with several members and with zero padding after the last one
+            // (which gzip and Python's gzip module accept).
+            for pad in [0usize, 7] {
+                let dir = tempfile::tempdir().unwrap();
+                let padded = move |mut g: Vec<u8>| {
+                    g.resize(g.len() + pad, 0);
+                    g
+                };
+                let (p, _) = gzip_input(dir.path(), kind, &data, &header, &padded);
+                let got = read_volume(&p, one_call)
+                    .unwrap_or_else(|e| panic!("kind {kind} pad {pad}: {e}"));
+                assert_eq!(got, want, "kind {kind} pad {pad}");
+            }
+            for damage in Damage::ALL {
+                let dir = tempfile::tempdir().unwrap();
+                let (p, bad) = gzip_input(dir.path(), kind, &data, &header, &|g| damage.apply(g));
+                let err = read_volume(&p, one_call).expect_err(&format!(
+                    "kind {kind} {damage:?} one_call {one_call}: read without error"
+                ));
+                assert!(
+                    err.contains(bad) && err.contains(damage.says()),
+                    "kind {kind} {damage:?}: {err:?} lacks {bad:?} or {:?}",
+                    damage.says()
+                );
+                if !one_call {
+                    // Found at the end of the stream: the read of the last slice fails.
+                    assert!(err.starts_with("slice 3:"), "kind {kind} {damage:?}: {err}");
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn gzip_members_before_the_last_are_verified_too() {
+    let (_, data, header) = gzip_volume();
+    for kind in [0, 1, 3, 4] {
+        let dir = tempfile::tempdir().unwrap();
+        // Flip the CRC of the first of two members.
+        let first_bad = |_: Vec<u8>| {
+            let mut a = gz(&data_or_file(kind, &data, &header)[..20]);
+            let n = a.len();
+            a[n - 8] ^= 0x80;
+            a.extend(gz(&data_or_file(kind, &data, &header)[20..]));
+            a
+        };
+        let (p, bad) = gzip_input(dir.path(), kind, &data, &header, &first_bad);
+        let err = read_volume(&p, true).unwrap_err();
+        assert!(
+            err.contains(bad) && err.contains("CRC-32"),
+            "kind {kind}: {err}"
+        );
+        assert!(err.contains("member 1"), "kind {kind}: {err}");
+    }
+}
+
+/// The bytes that a whole-volume gzip path compresses: the NIfTI file for `.nii.gz`, else data.
+fn data_or_file(kind: usize, data: &[u8], header: &[u8]) -> Vec<u8> {
+    if kind == 3 {
+        let mut f = header.to_vec();
+        f.extend_from_slice(data);
+        f
+    } else {
+        data.to_vec()
+    }
+}
+
+#[test]
+fn gzip_named_or_declared_files_that_are_not_gzip_are_refused() {
+    let (_, data, header) = gzip_volume();
+    for kind in 0..GZIP_KINDS {
+        let dir = tempfile::tempdir().unwrap();
+        // Not compressed at all: the raw bytes where gzip belongs.
+        let plain = |_: Vec<u8>| {
+            if kind == 2 {
+                data[36..].to_vec()
+            } else {
+                data_or_file(kind, &data, &header)
+            }
+        };
+        let (p, bad) = gzip_input(dir.path(), kind, &data, &header, &plain);
+        let err = read_volume(&p, true).unwrap_err();
+        assert!(
+            err.contains(bad) && err.contains("not gzip") && err.contains("1f 8b"),
+            "kind {kind}: {err}"
+        );
+    }
+    // A raw file named .gz (with a sidecar or an explicit layout) is refused, not mapped as if
+    // its bytes were voxels.
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("v.raw.gz");
+    std::fs::write(&p, gz(&data)).unwrap();
+    let layout = brickvol_volume::RawLayout::new([2, 3, 4], brickvol_volume::SourceType::I16);
+    layout
+        .write_sidecar(&dir.path().join("v.raw.gz.json"))
+        .unwrap();
+    let explicit = OpenOptions {
+        raw: Some(layout.clone()),
+    };
+    for options in [OpenOptions::default(), explicit] {
+        let err = open(&p, &options)
+            .err()
+            .expect("raw .gz opened")
+            .to_string();
+        assert!(err.contains("v.raw.gz") && err.contains("gunzip"), "{err}");
+    }
+}

@@ -389,3 +389,42 @@ fn unknown_synthetic_dataset() {
         &["nonesuch", "sphere"],
     );
 }
+
+/// A gzip NRRD whose voxels decompress fine but whose trailer does not match them: the build
+/// must fail (the CRC-32 and ISIZE are checked after the last voxel) and leave no store.
+#[test]
+fn gzip_with_a_wrong_trailer_fails_the_build() {
+    use std::io::Write;
+    let dir = tempfile::tempdir().unwrap();
+    let voxels: Vec<u8> = (0..16 * 16 * 16).map(|i| (i % 251) as u8).collect();
+    let mut e = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
+    e.write_all(&voxels).unwrap();
+    let good = e.finish().unwrap();
+    let n = good.len();
+    let head = b"NRRD0004\ntype: uchar\ndimension: 3\nsizes: 16 16 16\nencoding: gzip\n\n";
+    for (what, gz, says) in [
+        (
+            "crc",
+            [&good[..n - 8], &[good[n - 8] ^ 1], &good[n - 7..]].concat(),
+            "CRC-32",
+        ),
+        (
+            "isize",
+            [&good[..n - 1], &[good[n - 1] ^ 1]].concat(),
+            "ISIZE",
+        ),
+        ("cut", good[..n - 4].to_vec(), "trailer"),
+        ("junk", [&good[..], b"junk"].concat(), "not a gzip member"),
+        ("plain", voxels.clone(), "not gzip"),
+    ] {
+        let p = dir.path().join(format!("{what}.nrrd"));
+        std::fs::write(&p, [&head[..], &gz].concat()).unwrap();
+        let out = dir.path().join(format!("{what}.bvol"));
+        fails_midway(
+            &["build", s(&p), "-o", s(&out), "--brick", "8"],
+            &[&format!("{what}.nrrd"), says],
+        );
+        assert!(!out.exists(), "{what}: a store was left");
+        assert!(!dir.path().join(format!("{what}.bvol.partial")).exists());
+    }
+}

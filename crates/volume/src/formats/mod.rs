@@ -2,7 +2,8 @@
 //!
 //! Each format lives in its own module whose header says which subset it reads and writes. All
 //! readers deliver z-slices through [`VolumeReader`]: uncompressed data is memory-mapped
-//! ([`crate::MappedReader`]), gzip streams front to back ([`crate::StreamReader`]), text is parsed
+//! ([`crate::MappedReader`]), gzip streams front to back ([`crate::StreamReader`] over a verifying
+//! [`gzip::GzipReader`]), text is parsed
 //! token by token ([`text::TextReader`]) and slice stacks decode one image per slice.
 
 use std::path::Path;
@@ -13,11 +14,12 @@ use crate::reader::{VolumeInfo, VolumeReader};
 use crate::scalar::ScalarType;
 use crate::writer::VolumeWriter;
 
+pub mod gzip;
 pub mod nifti;
 pub mod nrrd;
 pub mod slices;
 pub mod text;
-mod util;
+pub(crate) mod util;
 pub mod vtk;
 
 /// Opens a NRRD file: attached (`.nrrd`) or detached (`.nhdr` + data file(s)), raw, gzip or ASCII.

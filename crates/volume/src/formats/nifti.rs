@@ -3,7 +3,9 @@
 //! Supported subset:
 //! - single files `.nii` (memory-mapped at `vox_offset`) and `.nii.gz` (the 348-byte header is
 //!   parsed from the decompressed stream, the bytes up to `vox_offset` (extensions) are skipped,
-//!   then voxels stream front to back). Gzip is recognised by its magic bytes, whatever the name.
+//!   then voxels stream front to back). Gzip is recognised by its magic bytes, whatever the name;
+//!   a file named `.gz` must be gzip. Every gzip member's CRC-32 and ISIZE are verified: the read
+//!   of the last slice fails if they do not match.
 //! - `.hdr`/`.img` pairs (magic `ni1`; the image may be `.img` or `.img.gz`).
 //! - either byte order, told apart by `sizeof_hdr` (348 read as little or big endian).
 //! - `datatype` 2 (u8), 4 (i16), 8 (i32), 16 (f32), 64 (f64), 256 (i8), 512 (u16), 768 (u32),
@@ -26,7 +28,10 @@ use std::path::{Path, PathBuf};
 
 use crate::error::{Result, VolumeError};
 use crate::formats::Annotated;
-use crate::formats::util::{check_gzip_plausible, file_len, is_gzip, skip_bytes};
+use crate::formats::gzip::GzipReader;
+use crate::formats::util::{
+    check_gzip_plausible, file_len, is_gzip, named_gz, open_gzip, read_error, skip_bytes,
+};
 use crate::grid::Grid;
 use crate::reader::{MappedReader, StreamReader, VolumeReader};
 use crate::scalar::{Decoder, Endian, SourceType};
@@ -262,28 +267,26 @@ fn read_exact_or(stream: &mut dyn Read, buf: &mut [u8], path: &Path) -> Result<(
             }
             Ok(k) => got += k,
             Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-            Err(e) => return Err(VolumeError::io(path, e)),
+            Err(e) => return Err(read_error(path, e)),
         }
     }
     Ok(())
 }
 
-type GzStream = flate2::read::MultiGzDecoder<BufReader<File>>;
+type GzStream = GzipReader<BufReader<File>>;
 
-fn open_gz(path: &Path) -> Result<GzStream> {
-    let file = File::open(path).map_err(|e| VolumeError::io(path, e))?;
-    Ok(flate2::read::MultiGzDecoder::new(BufReader::with_capacity(
-        256 * 1024,
-        file,
-    )))
+/// Whether `path` is read through gzip: its bytes start with the gzip magic, or its name ends in
+/// `.gz` (then bytes that are not gzip are an error, not a misread).
+fn gzipped(path: &Path) -> Result<bool> {
+    Ok(named_gz(path) || is_gzip(path)?)
 }
 
 /// Reads the header of `path` (gzip or not). With gzip, also returns the stream positioned just
 /// after the header.
 fn read_header(path: &Path) -> Result<(NiftiHeader, Option<GzStream>)> {
     let mut buf = [0u8; HEADER_SIZE];
-    if is_gzip(path)? {
-        let mut gz = open_gz(path)?;
+    if gzipped(path)? {
+        let mut gz = open_gzip(path, 0)?;
         read_exact_or(&mut gz, &mut buf, path)?;
         Ok((parse_header(&buf, path)?, Some(gz)))
     } else {
@@ -338,13 +341,13 @@ pub fn open(path: &Path) -> Result<Box<dyn VolumeReader>> {
     let notes = header.notes.clone();
     let reader: Box<dyn VolumeReader> = if header.pair {
         let img = image_file(path)?;
-        if is_gzip(&img)? {
+        if gzipped(&img)? {
             check_gzip_plausible(
                 &img,
                 file_len(&img)?,
                 data_bytes.saturating_add(header.vox_offset),
             )?;
-            let mut stream = open_gz(&img)?;
+            let mut stream = open_gzip(&img, 0)?;
             skip_bytes(&mut stream, header.vox_offset, &img, "vox_offset")?;
             Box::new(StreamReader::new(
                 &img,

@@ -9,8 +9,9 @@
 //! - `type`: every NRRD scalar type name (`block` is rejected); `dimension` 1–3, or 4 and more
 //!   when all axes beyond three have size 1 (e.g. a leading size-1 component axis), which are
 //!   dropped; `sizes`; `endian` (required for multi-byte types with binary encodings).
-//! - `encoding`: `raw` (memory-mapped), `gzip`/`gz` (streamed), `ascii`/`text`/`txt` (parsed
-//!   token by token). `hex`, `bzip2`/`bz2` and `zrl` are refused with a hint to convert.
+//! - `encoding`: `raw` (memory-mapped), `gzip`/`gz` (streamed; every member's CRC-32 and ISIZE
+//!   are verified, so the read of the last slice fails on damaged data), `ascii`/`text`/`txt`
+//!   (parsed token by token). `hex`, `bzip2`/`bz2` and `zrl` are refused with a hint to convert.
 //! - geometry: `space directions` (per axis, `none` for non-spatial axes; the spacing of an axis
 //!   is the length of its vector, so rotations and flips are dropped), else `spacings` (sign
 //!   dropped, `nan` = 1), else unit spacing; `space origin`, else `axis mins`, else zero.
@@ -27,6 +28,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use crate::error::{Result, VolumeError};
+use crate::formats::gzip::GzipReader;
 use crate::formats::text::TextReader;
 use crate::formats::util::{
     LineReader, check_gzip_plausible, check_text_plausible, file_len, fmt_f64, open_at, parse_num,
@@ -505,8 +507,8 @@ fn open_piece(
             let compressed = file_len(path)?.saturating_sub(start);
             check_gzip_plausible(path, compressed, bytes.saturating_add(skip))?;
             let mut r = open_at(path, start)?;
-            skip_lines(&mut r, spec.line_skip, path)?;
-            let mut gz = flate2::bufread::MultiGzDecoder::new(r);
+            let skipped = skip_lines(&mut r, spec.line_skip, path)?;
+            let mut gz = GzipReader::new(r, start + skipped);
             skip_bytes(&mut gz, skip, path, "byte skip")?;
             Ok(Box::new(StreamReader::new(
                 path,

@@ -1,11 +1,12 @@
 //! Helpers shared by the header parsers: bounded line reading with byte offsets, skipping stream
-//! bytes, gzip plausibility checks and number formatting for writers.
+//! bytes, opening gzip streams and checking their plausibility, and number formatting for writers.
 
 use std::fs::File;
 use std::io::{BufRead, BufReader, Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 
 use crate::error::{Result, VolumeError};
+use crate::formats::gzip::GzipReader;
 
 /// Reads text lines from the start of a file without ever buffering more than `max_line` bytes of
 /// one line, and remembers the byte offset just past the last line returned (where data begins).
@@ -69,10 +70,33 @@ impl LineReader {
     }
 }
 
+/// Turns an error from reading `path` into a [`VolumeError`]: damaged or cut-short data (what
+/// [`GzipReader`] reports, kinds `InvalidData` and `UnexpectedEof`) is a format error, anything
+/// else (permissions, a failing disk) an I/O error.
+pub(crate) fn read_error(path: &Path, e: std::io::Error) -> VolumeError {
+    match e.kind() {
+        std::io::ErrorKind::InvalidData | std::io::ErrorKind::UnexpectedEof => {
+            VolumeError::format(path, e.to_string())
+        }
+        _ => VolumeError::io(path, e),
+    }
+}
+
+/// A verifying gzip stream over `path` from byte `offset` (see [`GzipReader`]).
+pub(crate) fn open_gzip(path: &Path, offset: u64) -> Result<GzipReader<BufReader<File>>> {
+    Ok(GzipReader::new(open_at(path, offset)?, offset))
+}
+
+/// Whether the file name ends in `.gz` (any case): its bytes must then be gzip.
+pub(crate) fn named_gz(path: &Path) -> bool {
+    path.file_name()
+        .is_some_and(|n| n.to_string_lossy().to_ascii_lowercase().ends_with(".gz"))
+}
+
 /// Reads and discards exactly `n` bytes of `stream`; a short stream is a truncation error.
 pub(crate) fn skip_bytes(stream: &mut dyn Read, n: u64, path: &Path, what: &str) -> Result<()> {
     let copied = std::io::copy(&mut stream.take(n), &mut std::io::sink())
-        .map_err(|e| VolumeError::io(path, e))?;
+        .map_err(|e| read_error(path, e))?;
     if copied < n {
         return Err(VolumeError::format(
             path,
