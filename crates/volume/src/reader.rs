@@ -171,7 +171,10 @@ impl VolumeReader for MappedReader {
             crate::mmap::will_need(&self.map, from, READ_AHEAD);
             self.ahead = from + READ_AHEAD;
         }
-        self.lost += self.decoder.decode(&self.map[start..end], dst)?;
+        let first = (z0 * self.info.grid.slice_voxels()) as u64;
+        self.lost += self
+            .decoder
+            .decode_at(&self.map[start..end], dst, &self.info.path, first)?;
         crate::mmap::release(&self.map, start, len);
         Ok(())
     }
@@ -285,7 +288,10 @@ impl VolumeReader for StreamReader {
         }
         self.read_source(n * src_slice)?;
         let scratch = std::mem::take(&mut self.scratch);
-        let r = self.decoder.decode(&scratch, dst);
+        let first = (z0 * self.info.grid.slice_voxels()) as u64;
+        let r = self
+            .decoder
+            .decode_at(&scratch, dst, &self.info.path, first);
         self.scratch = scratch;
         self.lost += r?;
         self.next_z += n;

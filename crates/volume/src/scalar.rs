@@ -1,6 +1,8 @@
 //! Scalar types: the four a store keeps ([`ScalarType`]), the wider set files may hold ([`SourceType`]),
 //! and the one conversion path between them ([`Decoder`]).
 
+use std::path::Path;
+
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, VolumeError};
@@ -146,6 +148,21 @@ impl SourceType {
         }
     }
 
+    /// The smallest and largest value of an integer type; `None` for f32 and f64.
+    pub fn integer_range(self) -> Option<(f64, f64)> {
+        Some(match self {
+            SourceType::U8 => (0.0, u8::MAX as f64),
+            SourceType::I8 => (i8::MIN as f64, i8::MAX as f64),
+            SourceType::U16 => (0.0, u16::MAX as f64),
+            SourceType::I16 => (i16::MIN as f64, i16::MAX as f64),
+            SourceType::U32 => (0.0, u32::MAX as f64),
+            SourceType::I32 => (i32::MIN as f64, i32::MAX as f64),
+            SourceType::U64 => (0.0, u64::MAX as f64),
+            SourceType::I64 => (i64::MIN as f64, i64::MAX as f64),
+            SourceType::F32 | SourceType::F64 => return None,
+        })
+    }
+
     /// Whether converting to [`SourceType::stored`] can change a value.
     pub fn may_lose_precision(self) -> bool {
         matches!(
@@ -273,6 +290,16 @@ macro_rules! with_scalar {
     };
 }
 
+/// A number for messages: plain when moderate, else in scientific notation with 5 digits
+/// (`1e38` read from an f32 field prints as `1.0000e38`, not 39 digits).
+pub(crate) fn short_num(v: f64) -> String {
+    if v == 0.0 || !v.is_finite() || (1e-4..1e9).contains(&v.abs()) {
+        format!("{v}")
+    } else {
+        format!("{v:.4e}")
+    }
+}
+
 /// Converts voxels as a file holds them (type, byte order, optional linear scaling such as NIfTI's
 /// `scl_slope`/`scl_inter`) into the stored type in native byte order. Every reader goes through it.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -292,7 +319,9 @@ impl Decoder {
         }
     }
 
-    /// Adds a linear scaling; an identity (1, 0) or a zero slope (NIfTI's "no scaling") is ignored.
+    /// Adds a linear scaling; an identity (1, 0) or a zero slope (NIfTI's "no scaling") is ignored,
+    /// and so is a non-finite slope or intercept: callers that read scale factors from a file
+    /// validate them first and refuse the ones that make no sense (see the NIfTI reader).
     pub fn with_scale(mut self, slope: f64, inter: f64) -> Self {
         if slope != 0.0 && slope.is_finite() && inter.is_finite() && (slope != 1.0 || inter != 0.0)
         {
@@ -318,8 +347,20 @@ impl Decoder {
     }
 
     /// Decodes `src` (whole source voxels) into `dst` (the same count of stored voxels, native
-    /// order). Returns how many values changed in the conversion (rounding to f32).
+    /// order). Returns how many values changed in the conversion (rounding to f32). A finite
+    /// voxel that the scaling takes beyond f32's finite range is an error.
     pub fn decode(&self, src: &[u8], dst: &mut [u8]) -> Result<u64> {
+        self.decode_at(src, dst, Path::new("decoded data"), 0)
+    }
+
+    /// [`Decoder::decode`] for voxels `first_voxel..` of the file `path`, which errors name.
+    pub fn decode_at(
+        &self,
+        src: &[u8],
+        dst: &mut [u8],
+        path: &Path,
+        first_voxel: u64,
+    ) -> Result<u64> {
         let n = src.len() / self.source.size();
         if !src.len().is_multiple_of(self.source.size()) || dst.len() != n * self.stored().size() {
             return Err(VolumeError::Invalid(format!(
@@ -366,10 +407,28 @@ impl Decoder {
         match self.stored() {
             ScalarType::F32 => {
                 let out: &mut [f32] = bytemuck::cast_slice_mut(dst);
-                for (o, chunk) in out.iter_mut().zip(src.chunks_exact(ss)) {
+                for (i, (o, chunk)) in out.iter_mut().zip(src.chunks_exact(ss)).enumerate() {
                     let mut v = value(chunk);
                     if let Some((slope, inter)) = self.scale {
+                        let x = v;
                         v = v * slope + inter;
+                        if x.is_finite() && (v as f32).is_infinite() {
+                            return Err(VolumeError::format(
+                                path,
+                                format!(
+                                    "voxel {} holds {}, which the header's scaling ({} * x + \
+                                     {}) turns into {}, beyond f32's finite range (±{:e}) in \
+                                     which scaled voxels are stored; the scale factors do not fit \
+                                     these data",
+                                    first_voxel + i as u64,
+                                    short_num(x),
+                                    short_num(slope),
+                                    short_num(inter),
+                                    short_num(v),
+                                    f32::MAX
+                                ),
+                            ));
+                        }
                     }
                     let f = v as f32;
                     if (f as f64) != v && !v.is_nan() {

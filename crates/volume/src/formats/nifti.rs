@@ -13,8 +13,11 @@
 //! - `dim[0]` 1–7 where every axis beyond the third has size 1 (so 2D images are one z-slice and
 //!   4D files with one volume are read); true time series are refused with a hint.
 //! - `pixdim[1..=3]` as spacing (absolute value; zero or non-finite becomes 1 with a warning);
-//!   `scl_slope`/`scl_inter` through [`Decoder::with_scale`] (slope 0 or NaN means none, as the
-//!   standard says), which makes the volume f32.
+//!   `scl_slope`/`scl_inter` through [`Decoder::with_scale`], which makes the volume f32. The
+//!   standard scales when the slope is nonzero, so slope 0 means none; a NaN slope means none too
+//!   (as in nibabel and nifti1_io). An infinite slope, a non-finite intercept with a real slope,
+//!   or a scaling that takes the source type's range (float data: a voxel) past f32's finite
+//!   range is an error.
 //! - origin: the translation of the sform (`srow_*[3]`) when `sform_code > 0`, else
 //!   `qoffset_x/y/z` when `qform_code > 0`, else zero.
 //!
@@ -34,7 +37,7 @@ use crate::formats::util::{
 };
 use crate::grid::Grid;
 use crate::reader::{MappedReader, StreamReader, VolumeReader};
-use crate::scalar::{Decoder, Endian, SourceType};
+use crate::scalar::{Decoder, Endian, SourceType, short_num};
 
 /// Size of the NIfTI-1 header.
 pub const HEADER_SIZE: usize = 348;
@@ -218,11 +221,7 @@ pub fn parse_header(h: &[u8; HEADER_SIZE], path: &Path) -> Result<NiftiHeader> {
         vox_offset = 352;
     }
 
-    let slope = f32_at(112);
-    let mut inter = f32_at(116);
-    if !inter.is_finite() {
-        inter = 0.0;
-    }
+    let (slope, inter) = scaling(f32_at(112), f32_at(116), source, path)?;
 
     let qform_code = i16_at(252);
     let sform_code = i16_at(254);
@@ -250,6 +249,64 @@ pub fn parse_header(h: &[u8; HEADER_SIZE], path: &Path) -> Result<NiftiHeader> {
         pair,
         notes,
     })
+}
+
+/// The scaling of the voxels: `(scl_slope, scl_inter)`, or `(0, 0)` for none.
+///
+/// NIfTI-1 (`nifti1.h`, "DATA SCALING"): "If the scl_slope field is nonzero, then each voxel value
+/// in the dataset should be scaled as y = scl_slope * x + scl_inter". So slope 0 means no scaling
+/// and the intercept is then unused. A NaN slope is read as no scaling too, as nibabel and
+/// nifti1_io do (nibabel writes NaN into both fields of unscaled images). An infinite slope, or a
+/// non-finite intercept with a real slope, would turn every voxel into ±inf or NaN, and a scaling
+/// that takes the source type's range beyond f32 (scaled voxels are stored as f32) would turn
+/// large voxels into infinities: all three are refused here, instead of storing garbage. Float
+/// sources have no fixed range; their voxels are checked as they are decoded.
+fn scaling(slope: f64, inter: f64, source: SourceType, path: &Path) -> Result<(f64, f64)> {
+    if slope == 0.0 || slope.is_nan() {
+        return Ok((0.0, 0.0));
+    }
+    let fix = "fix the header's scl_slope/scl_inter (e.g. with nibabel: \
+               `img.header.set_slope_inter(slope, inter)`, or `(None, None)` for unscaled data)";
+    if slope.is_infinite() {
+        return Err(VolumeError::format(
+            path,
+            format!(
+                "scl_slope is {slope}: the NIfTI-1 standard scales every voxel by a nonzero \
+                 scl_slope (0 means unscaled), and an infinite one makes every voxel infinite or \
+                 NaN; {fix}"
+            ),
+        ));
+    }
+    if !inter.is_finite() {
+        return Err(VolumeError::format(
+            path,
+            format!(
+                "scl_inter is {inter} while scl_slope is {}: every scaled voxel \
+                 (scl_slope * x + scl_inter) would be {inter}; {fix}",
+                short_num(slope)
+            ),
+        ));
+    }
+    if let Some((lo, hi)) = source.integer_range() {
+        let (a, b) = (lo * slope + inter, hi * slope + inter);
+        let (min, max) = (a.min(b), a.max(b));
+        if min < -(f32::MAX as f64) || max > f32::MAX as f64 {
+            return Err(VolumeError::format(
+                path,
+                format!(
+                    "scl_slope {} and scl_inter {} scale the {} range [{lo}, {hi}] to [{}, {}], \
+                     beyond f32's finite range (±{:e}) in which scaled voxels are stored; {fix}",
+                    short_num(slope),
+                    short_num(inter),
+                    source.name(),
+                    short_num(min),
+                    short_num(max),
+                    f32::MAX
+                ),
+            ));
+        }
+    }
+    Ok((slope, inter))
 }
 
 fn read_exact_or(stream: &mut dyn Read, buf: &mut [u8], path: &Path) -> Result<()> {
@@ -763,6 +820,102 @@ pub(crate) mod tests {
             let msg = r.unwrap_err().to_string();
             assert!(msg.contains("bad.nii.gz"), "{msg}");
         }
+    }
+
+    /// scl_slope/scl_inter as the NIfTI-1 standard defines them ("if scl_slope is nonzero, y =
+    /// scl_slope * x + scl_inter"): slope 0 is no scaling, so is NaN (what nibabel and nifti1_io
+    /// do, and what nibabel writes for unscaled images); an infinite slope, a non-finite
+    /// intercept with a real slope, or a scaling that takes the source type past f32's finite
+    /// range is refused instead of producing infinities.
+    #[test]
+    fn scale_factors_that_break_f32_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("scl.nii");
+        let (vals, data) = i16_data(false);
+        let write = |fx: Fixture, data: &[u8]| {
+            let mut f = fx.bytes();
+            f.extend_from_slice(data);
+            std::fs::write(&p, &f).unwrap();
+        };
+        let scaled = |slope: f32, inter: f32| Fixture {
+            slope,
+            inter,
+            ..Fixture::default()
+        };
+        // No scaling: slope 0 (whatever the intercept) or NaN; i16 stays i16.
+        for (slope, inter) in [
+            (0.0, 0.0),
+            (0.0, 5.0),
+            (0.0, f32::NAN),
+            (0.0, f32::INFINITY),
+            (f32::NAN, f32::NAN),
+            (f32::NAN, 3.0),
+        ] {
+            write(scaled(slope, inter), &data);
+            let mut r = open(&p).unwrap_or_else(|e| panic!("{slope} {inter}: {e}"));
+            assert_eq!(r.info().scalar, ScalarType::I16, "{slope} {inter}");
+            let all = read_all(r.as_mut()).unwrap();
+            assert_eq!(bytemuck::cast_slice::<u8, i16>(&all), &vals[..]);
+        }
+        // Refused at open, naming the field.
+        for (slope, inter, want) in [
+            (f32::INFINITY, 0.0, "scl_slope is inf"),
+            (f32::NEG_INFINITY, 0.0, "scl_slope is -inf"),
+            (2.0, f32::NAN, "scl_inter is NaN"),
+            (2.0, f32::INFINITY, "scl_inter is inf"),
+            (1e38, 0.0, "beyond f32"),
+            (-1e38, 0.0, "beyond f32"),
+            (1e34, 3.0e38, "beyond f32"),
+        ] {
+            write(scaled(slope, inter), &data);
+            let msg = open(&p).err().expect(want).to_string();
+            assert!(
+                msg.contains(want) && msg.contains("scl.nii"),
+                "{msg:?} lacks {want:?}"
+            );
+        }
+        // Large but representable: u8 × 1e36 reaches 2.55e38 < f32::MAX.
+        let fx = Fixture {
+            datatype: 2,
+            slope: 1e36,
+            ..Fixture::default()
+        };
+        write(fx, &[255u8; 24]);
+        let mut r = open(&p).unwrap();
+        let all = read_all(r.as_mut()).unwrap();
+        assert!(
+            bytemuck::cast_slice::<u8, f32>(&all)
+                .iter()
+                .all(|v| v.is_finite())
+        );
+        // Float data: the range depends on the values, so the voxel that overflows is an error
+        // when it is read; the rest of the file reads.
+        let floats = |v: [f32; 24]| -> Vec<u8> { v.iter().flat_map(|x| x.to_le_bytes()).collect() };
+        let mut v = [0.5f32; 24];
+        let fx = || Fixture {
+            datatype: 16,
+            slope: 1e30,
+            ..Fixture::default()
+        };
+        write(fx(), &floats(v));
+        let mut r = open(&p).unwrap();
+        read_all(r.as_mut()).unwrap();
+        v[17] = 1e10;
+        write(fx(), &floats(v));
+        let mut r = open(&p).unwrap();
+        let msg = read_all(r.as_mut()).unwrap_err().to_string();
+        assert!(
+            msg.contains("scl.nii") && msg.contains("voxel 17") && msg.contains("beyond f32"),
+            "{msg}"
+        );
+        // NaN and infinite voxels of float data stay what they are.
+        v[17] = f32::INFINITY;
+        v[3] = f32::NAN;
+        write(fx(), &floats(v));
+        let mut r = open(&p).unwrap();
+        let all = read_all(r.as_mut()).unwrap();
+        let got = bytemuck::cast_slice::<u8, f32>(&all);
+        assert!(got[3].is_nan() && got[17] == f32::INFINITY);
     }
 
     #[test]
