@@ -1,7 +1,8 @@
 //! VTK legacy format (`.vtk`), `DATASET STRUCTURED_POINTS` only: reader and writer.
 //!
 //! Reader, supported subset:
-//! - header `# vtk DataFile Version x.y`, a title line, `ASCII` or `BINARY`.
+//! - header `# vtk DataFile Version x.y` (the first 22 bytes compared exactly, as VTK does; a
+//!   missing version is a warning, as in VTK), a title line, `ASCII` or `BINARY`.
 //! - `DATASET STRUCTURED_POINTS` with `DIMENSIONS nx ny nz` (required), `SPACING` (or the old
 //!   `ASPECT_RATIO`; sign dropped) and `ORIGIN`, in any order (defaults: unit spacing, zero
 //!   origin); then `POINT_DATA n` (n must equal nx·ny·nz) and the first attribute
@@ -40,6 +41,8 @@ use crate::reader::{MappedReader, VolumeReader};
 use crate::scalar::{Decoder, Endian, ScalarType, SourceType};
 use crate::writer::VolumeWriter;
 
+/// The start of every VTK legacy file's first line.
+const MAGIC: &str = "# vtk DataFile Version";
 const MAX_LINE: usize = 4096;
 /// Lines read before the scalars must have started.
 const MAX_HEADER_LINES: usize = 1000;
@@ -80,16 +83,16 @@ struct Header {
     /// `COLOR_SCALARS` with one component: bytes in BINARY, values in [0, 1] (byte / 255) in ASCII.
     color: bool,
     data_offset: u64,
+    /// Warnings about the header (a first line without a version).
+    notes: Vec<String>,
 }
 
 fn parse_header(path: &Path) -> Result<Header> {
     let mut lines = LineReader::open(path, MAX_LINE)?;
     let first = lines.next_line("VTK")?.unwrap_or_default();
-    if !first
-        .trim_start()
-        .to_ascii_lowercase()
-        .starts_with("# vtk datafile")
-    {
+    // VTK's vtkDataReader::ReadHeader compares these 22 bytes at the start of the line, case and
+    // spaces included, and only warns when no "major.minor" version follows.
+    let Some(version) = first.strip_prefix(MAGIC) else {
         let shown: String = first
             .chars()
             .take(30)
@@ -101,6 +104,19 @@ fn parse_header(path: &Path) -> Result<Header> {
                 "not a VTK legacy file: the first line must be '# vtk DataFile Version x.y' but \
                  is '{shown}'; XML VTK files (.vti) are not read, convert them to legacy .vtk"
             ),
+        ));
+    };
+    let mut notes = Vec::new();
+    let v = version.split_whitespace().next().unwrap_or("");
+    let numbered = v
+        .split_once('.')
+        .is_some_and(|(a, b)| a.parse::<u32>().is_ok() && b.parse::<u32>().is_ok());
+    if !numbered {
+        let shown: String = version.trim().chars().take(20).collect();
+        notes.push(format!(
+            "{}: the first line gives no file version ('{shown}' after '{MAGIC}'); reading it \
+             like VTK does, as a legacy file of unknown version",
+            path.display()
         ));
     }
     let eof = |what: &str| {
@@ -329,6 +345,7 @@ fn parse_header(path: &Path) -> Result<Header> {
         platform_long,
         color,
         data_offset,
+        notes,
     })
 }
 
@@ -353,7 +370,7 @@ fn peek_starts_with(path: &Path, offset: u64, prefix: &[u8]) -> Result<bool> {
 /// Opens a VTK legacy STRUCTURED_POINTS file.
 pub fn open(path: &Path) -> Result<Box<dyn VolumeReader>> {
     let h = parse_header(path)?;
-    let mut notes = Vec::new();
+    let mut notes = h.notes.clone();
     if !h.binary {
         let n = h.grid.checked_voxels(&path.display().to_string())?;
         check_text_plausible(path, h.data_offset, n)?;
@@ -362,7 +379,7 @@ pub fn open(path: &Path) -> Result<Box<dyn VolumeReader>> {
         if h.color {
             reader = reader.unit_to_byte();
         }
-        return Ok(Box::new(reader));
+        return Ok(Annotated::wrap(Box::new(reader), notes));
     }
     let mut source = h.source;
     if h.platform_long {
@@ -495,6 +512,53 @@ mod tests {
     }
 
     const HEAD: &str = "# vtk DataFile Version 3.0\ntest\n";
+
+    /// The first line must start with `# vtk DataFile Version` exactly, as VTK's
+    /// vtkDataReader::ReadHeader requires (it compares those 22 bytes, case-sensitively); a
+    /// missing version number is a warning there and here.
+    #[test]
+    fn the_magic_line_is_compared_exactly() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("m.vtk");
+        let rest = "title\nASCII\nDATASET STRUCTURED_POINTS\nDIMENSIONS 2 1 1\nPOINT_DATA 2\n\
+                    SCALARS v short 1\nLOOKUP_TABLE default\n1 2\n";
+        for first in [
+            "# vtk DataFlie Version 3.0",
+            "# vkt DataFile Version 3.0",
+            "# vtk DataFile Verison 3.0",
+            "# vtk datafile version 3.0",
+            "# VTK DataFile Version 3.0",
+            " # vtk DataFile Version 3.0",
+            "#vtk DataFile Version 3.0",
+            "# vtk DataFile",
+            "# vtk DataFileVersion 3.0",
+            "",
+        ] {
+            write(&p, &format!("{first}\n{rest}"), &[]);
+            let msg = open(&p).err().expect(first).to_string();
+            assert!(
+                msg.contains("not a VTK legacy file") && msg.contains("m.vtk"),
+                "{first:?}: {msg}"
+            );
+        }
+        for (first, warns) in [
+            ("# vtk DataFile Version 3.0", false),
+            ("# vtk DataFile Version 2.0", false),
+            ("# vtk DataFile Version 5.1 ", false),
+            ("# vtk DataFile Version 4.2\r", false),
+            ("# vtk DataFile Version", true),
+            ("# vtk DataFile Version x", true),
+        ] {
+            write(&p, &format!("{first}\n{rest}"), &[]);
+            let mut r = open(&p).unwrap_or_else(|e| panic!("{first:?}: {e}"));
+            assert_eq!(read_all(r.as_mut()).unwrap(), [1, 0, 2, 0], "{first:?}");
+            let w = r.warnings();
+            assert_eq!(!w.is_empty(), warns, "{first:?}: {w:?}");
+            if warns {
+                assert!(w[0].contains("version"), "{w:?}");
+            }
+        }
+    }
 
     #[test]
     fn binary_big_endian_reads() {
