@@ -375,9 +375,54 @@ pub fn dataset_with(name: &str, options: &DatasetOptions) -> Result<Box<dyn Volu
     })
 }
 
+/// Most bytes one slab buffer of [`write_dataset`] may take, whatever the machine.
+pub const MAX_SLAB_BYTES: u64 = 4 << 30;
+
+/// Bytes one slab buffer of [`write_dataset`] may take on this machine: a quarter of the memory
+/// available now (Linux `MemAvailable`), so the two buffers in flight and the writer's copy of a
+/// slice stay within it, and at most [`MAX_SLAB_BYTES`] (also where the available memory
+/// cannot be read), at least 1 MiB.
+pub fn slab_budget() -> u64 {
+    let available = std::fs::read_to_string("/proc/meminfo").ok().and_then(|m| {
+        m.lines()
+            .find_map(|l| l.strip_prefix("MemAvailable:"))
+            .and_then(|v| v.trim().strip_suffix("kB"))
+            .and_then(|kb| kb.trim().parse::<u64>().ok())
+            .map(|kb| kb.saturating_mul(1024))
+    });
+    available
+        .map_or(MAX_SLAB_BYTES, |a| (a / 4).min(MAX_SLAB_BYTES))
+        .max(1 << 20)
+}
+
+/// Slices per slab: `wanted` (at least 1), cut so a slab of `slice_bytes`-byte slices stays
+/// within `budget`; `None` when not even one slice fits.
+fn slab_slices_for(wanted: usize, slice_bytes: u64, budget: u64) -> Option<usize> {
+    if slice_bytes > budget {
+        return None;
+    }
+    let fit = usize::try_from(budget / slice_bytes.max(1)).unwrap_or(usize::MAX);
+    Some(wanted.max(1).min(fit))
+}
+
+fn gib(bytes: u64) -> String {
+    let g = bytes as f64 / (1u64 << 30) as f64;
+    if g >= 1000.0 {
+        format!("{:.1} TiB", g / 1024.0)
+    } else if g >= 0.1 {
+        format!("{g:.1} GiB")
+    } else {
+        format!("{:.1} MiB", bytes as f64 / (1u64 << 20) as f64)
+    }
+}
+
 /// Writes any volume to `path` (format by extension, see [`create_writer`]) slab by slab:
 /// `slab_slices` slices are generated (or read) while the previous slab is being written.
 /// `progress(done_slices, total_slices)` is called after every slab.
+///
+/// Two slabs are in memory at a time, so a slab is cut to fit [`slab_budget`]; dims whose single
+/// slice does not fit are refused before the output file is created or anything is allocated
+/// (a volume of any depth streams, but one slice must fit in memory).
 pub fn write_dataset(
     reader: &mut dyn VolumeReader,
     path: &Path,
@@ -385,10 +430,33 @@ pub fn write_dataset(
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<()> {
     let info = reader.info().clone();
-    let mut writer = create_writer(path, info.grid, info.scalar)?;
-    let total = info.grid.dims[2];
-    let slab = slab_slices.clamp(1, total);
+    let [nx, ny, total] = info.grid.dims;
+    let size = info.scalar.size() as u64;
+    let budget = slab_budget();
+    let slice_bytes = (nx as u64)
+        .checked_mul(ny as u64)
+        .and_then(|v| v.checked_mul(size));
+    let slab = slice_bytes.and_then(|sb| slab_slices_for(slab_slices.min(total), sb, budget));
+    let Some(slab) = slab else {
+        // The largest square slice that fits, as a suggestion.
+        let side = ((budget / size) as f64).sqrt() as u64;
+        return Err(VolumeError::Size {
+            context: path.display().to_string(),
+            message: format!(
+                "one {nx}x{ny} slice of {} takes {}, but writing keeps two slabs of whole slices in \
+                 memory and may use {} per slab here (a quarter of the available memory, at most \
+                 {}); choose smaller x and y dims (e.g. {side}x{side}; the z size is free, slices \
+                 stream)",
+                info.scalar,
+                slice_bytes.map_or("more than 2^64 bytes".into(), gib),
+                gib(budget),
+                gib(MAX_SLAB_BYTES)
+            ),
+        });
+    };
+    // The slab fits the budget, so these sizes fit in usize.
     let slice_bytes = info.slice_bytes();
+    let mut writer = create_writer(path, info.grid, info.scalar)?;
     std::thread::scope(|s| -> Result<()> {
         let (full_tx, full_rx) = std::sync::mpsc::sync_channel::<Result<(usize, Vec<u8>)>>(1);
         let (empty_tx, empty_rx) = std::sync::mpsc::channel::<Vec<u8>>();
@@ -397,8 +465,23 @@ pub fn write_dataset(
             while z < total {
                 let n = slab.min(total - z);
                 let mut buf = empty_rx.try_recv().unwrap_or_default();
-                buf.resize(n * slice_bytes, 0);
-                let r = reader.read_slices(z, &mut buf).map(|()| (n, buf));
+                let bytes = n * slice_bytes;
+                // Within the budget, but the machine may still refuse: an error, not an abort.
+                let r = buf
+                    .try_reserve_exact(bytes.saturating_sub(buf.len()))
+                    .map_err(|e| VolumeError::Size {
+                        context: info.path.display().to_string(),
+                        message: format!(
+                            "cannot allocate a slab of {n} slices ({}): {e}; free memory or \
+                             choose smaller x and y dims",
+                            gib(bytes as u64)
+                        ),
+                    })
+                    .and_then(|()| {
+                        buf.resize(bytes, 0);
+                        reader.read_slices(z, &mut buf)
+                    })
+                    .map(|()| (n, buf));
                 let failed = r.is_err();
                 if full_tx.send(r).is_err() || failed {
                     return;
@@ -752,6 +835,44 @@ mod tests {
             let frac = nz as f64 / total as f64;
             assert!((0.02..=0.05).contains(&frac), "{t}: {frac}");
         }
+    }
+
+    /// Huge dims are a clear error before anything is allocated or created: a dataset of any
+    /// size is only a description, but writing one holds two slabs of whole slices in memory.
+    #[test]
+    fn write_dataset_refuses_slices_that_cannot_fit_in_memory() {
+        let dir = tempfile::tempdir().unwrap();
+        for dims in [
+            [1_000_000, 1_000_000, 1],
+            [100_000, 100_000, 100_000],
+            [4_000_000_000, 1_000_000_000, 1],
+        ] {
+            // Describing the dataset costs nothing...
+            let mut r = dataset("ct-phantom", Some(dims), 0).unwrap();
+            let path = dir.path().join("x.raw");
+            // ...writing it is refused, saying what and how much, and leaving no file.
+            let msg = write_dataset(r.as_mut(), &path, 16, &mut |_, _| {})
+                .unwrap_err()
+                .to_string();
+            let want = [
+                format!("{}x{}", dims[0], dims[1]),
+                "i16".into(),
+                "memory".into(),
+            ];
+            for w in &want {
+                assert!(msg.contains(w.as_str()), "{dims:?}: {msg:?} lacks {w:?}");
+            }
+            assert!(msg.contains("smaller x and y"), "{msg}");
+            assert!(!path.exists() && !dir.path().join("x.raw.json").exists());
+        }
+        // A slab is cut to what fits the budget.
+        let budget = slab_budget();
+        assert!((1 << 20..=MAX_SLAB_BYTES).contains(&budget), "{budget}");
+        assert_eq!(slab_slices_for(16, budget + 1, budget), None);
+        assert_eq!(slab_slices_for(16, budget, budget), Some(1));
+        assert_eq!(slab_slices_for(16, budget / 2, budget), Some(2));
+        assert_eq!(slab_slices_for(16, 1024, budget), Some(16));
+        assert_eq!(slab_slices_for(0, 1024, budget), Some(1));
     }
 
     #[test]

@@ -428,3 +428,19 @@ fn gzip_with_a_wrong_trailer_fails_the_build() {
         assert!(!dir.path().join(format!("{what}.bvol.partial")).exists());
     }
 }
+
+/// Huge dims for `gen`: exit 2 with what a slice needs and what to do, never an abort on the
+/// allocation, and no output file.
+#[test]
+fn gen_with_dims_whose_slice_cannot_fit_in_memory() {
+    let dir = tempfile::tempdir().unwrap();
+    for dims in ["1000000,1000000,1", "100000,100000,100000"] {
+        let out = dir.path().join("x.raw");
+        let xy = dims.rsplit_once(',').unwrap().0.replace(',', "x");
+        fails(
+            &["gen", "ct-phantom", "--dims", dims, "-o", s(&out)],
+            &[&xy, "memory", "smaller x and y"],
+        );
+        assert!(!out.exists() && !dir.path().join("x.raw.json").exists());
+    }
+}
