@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
-# Fetches real volume files and the values an independent reader (nibabel, pynrrd) sees in them,
-# for `cargo test -p brickvol-volume --test real_files`.
+# Fetches real volume files and what independent readers (nibabel, pynrrd, VTK) see in them, for
+# the real-file tests (ignored by a plain `cargo test`: they need these files):
 #
-#   scripts/fetch-real-data.sh && cargo test -p brickvol-volume --test real_files
+#   scripts/fetch-real-data.sh && cargo test -p brickvol-volume --test real_files -- --ignored
 #
 # Everything goes under data/real/ (git-ignored):
 #   wheels/        the nibabel and nilearn wheels (pip download --no-deps), which ship NIfTI test
@@ -13,9 +13,10 @@
 #                  and VTK legacy files that VTK's vtkStructuredPointsWriter writes (BINARY, ASCII)
 #   venv/          a Python virtual environment with nibabel, numpy, pynrrd and vtk (the real-file
 #                  test also runs it to read back files brickvol's writers made)
-#   expected.json  per file: shape, dtype after scaling, spacing, origin, sum/min/max, NaN count
-#                  and values at fixed indices, as nibabel reads them; or the error brickvol must
-#                  give (4D series, NIfTI-2)
+#   expected.json  per file, as the independent reader (nibabel, pynrrd, VTK) reads it back from
+#                  the file: the reader, the dtype in the file (reader_dtype) and whether it is
+#                  scaled, brickvol's stored type, shape, spacing, origin, sum/min/max, NaN count
+#                  and values at fixed indices; or the error brickvol must give (4D, NIfTI-2)
 # Needs python3 (with venv) and access to PyPI through pip. Safe to re-run.
 set -euo pipefail
 
@@ -103,7 +104,14 @@ def geometry(img):
     return spacing, [float(o) for o in origin]
 
 
-def describe(path, arr, spacing, origin, dtype):
+def ours(dt):
+    """A numpy dtype under brickvol's SourceType name (u8, i8, u16, i16, ..., f32, f64)."""
+    dt = np.dtype(dt)
+    return {"u": "u", "i": "i", "f": "f"}.get(dt.kind, dt.kind) + str(8 * dt.itemsize)
+
+
+def describe(path, arr, spacing, origin, dtype, reader, reader_dtype, scaled=False):
+    """What `reader` saw in `path`: `arr` as it returned it, `reader_dtype` the type in the file."""
     arr = np.asarray(arr)
     while arr.ndim < 3:
         arr = arr[..., np.newaxis]
@@ -120,6 +128,9 @@ def describe(path, arr, spacing, origin, dtype):
     finite = f[np.isfinite(f)]
     return {
         "path": os.path.relpath(path, data),
+        "reader": reader,
+        "reader_dtype": reader_dtype,
+        "scaled": bool(scaled),
         "shape": shape,
         "dtype": dtype,
         "spacing": spacing,
@@ -161,7 +172,7 @@ for base in wanted:
     else:
         dtype = {"u1": "u8", "i1": "i16", "u2": "u16", "i2": "i16"}.get(raw_dtype.str[1:], "f32")
     spacing, origin = geometry(img)
-    entries.append(describe(path, arr, spacing, origin, dtype))
+    entries.append(describe(path, arr, spacing, origin, dtype, "nibabel", ours(raw_dtype), scaled))
     if arr.ndim == 3 and min(arr.shape) > 1:
         volumes.append((base, arr, spacing, origin, dtype))
 
@@ -190,7 +201,11 @@ for base, arr, spacing, origin, dtype in volumes[:4]:
         h = dict(header)
         h.update(extra)
         nrrd.write(out, values, h, detached_header=detached, index_order="F")
-        entries.append(describe(out, a, spacing, origin, dtype))
+        # What pynrrd reads back from the file, not what was handed to it.
+        back, bh = nrrd.read(out, index_order="F")
+        sp = [float(np.linalg.norm(v)) for v in bh["space directions"]]
+        org = [float(v) for v in bh["space origin"]]
+        entries.append(describe(out, back, sp, org, dtype, "pynrrd", ours(back.dtype)))
 
 # 3. The same volumes written by VTK itself (vtkStructuredPointsWriter), BINARY and ASCII.
 try:
@@ -222,7 +237,18 @@ if vtk is not None:
                 w.SetFileTypeToASCII()
             if not w.Write():
                 raise SystemExit(f"VTK could not write {out}")
-            e = describe(out, a, spacing, origin, dtype)
+            # What VTK's own reader (the one ParaView uses) reads back from the file.
+            r = vtk.vtkStructuredPointsReader()
+            r.SetFileName(out)
+            r.Update()
+            img = r.GetOutput()
+            s = img.GetPointData().GetScalars()
+            if s is None:
+                raise SystemExit(f"VTK could not read back {out}")
+            flat = numpy_support.vtk_to_numpy(s)
+            back = flat.reshape(tuple(img.GetDimensions()), order="F")
+            e = describe(out, back, list(img.GetSpacing()), list(img.GetOrigin()), dtype, "vtk",
+                         ours(flat.dtype))
             if mode == "ascii" and dtype == "f32":
                 e["tolerance"] = 1e-5  # VTK prints floats with 6 significant digits
             entries.append(e)

@@ -1,13 +1,16 @@
 //! Real files against an independent reader: every volume that `scripts/fetch-real-data.sh` put
-//! under `data/real/` is read with brickvol and compared with what nibabel (NIfTI) and pynrrd
-//! (NRRD written by pynrrd) saw: shape, stored type, spacing, origin, sum, min, max, NaN count and
-//! values at fixed indices. Files brickvol must refuse (4D series, NIfTI-2) must fail with the
-//! expected message.
+//! under `data/real/` is read with brickvol and compared with what nibabel (NIfTI), pynrrd (NRRD
+//! written by pynrrd) and VTK (legacy files written by VTK) saw when they read the same file:
+//! the type in the file (`reader_dtype`) and the type brickvol stores, shape, spacing, origin,
+//! sum, min, max, NaN count and values at fixed indices. Files brickvol must refuse (4D series,
+//! NIfTI-2) must fail with the expected message. The second test writes volumes with brickvol's
+//! writers and has VTK and pynrrd read them back (type, geometry and values).
 //!
-//! Skipped, with a message, when `data/real/expected.json` is absent:
+//! Both tests need the data, so they are ignored by a plain `cargo test` (which lists them as
+//! ignored) and fail loudly when run without it:
 //!
 //! ```text
-//! scripts/fetch-real-data.sh && cargo test -p brickvol-volume --test real_files -- --nocapture
+//! scripts/fetch-real-data.sh && cargo test -p brickvol-volume --test real_files -- --ignored --nocapture
 //! ```
 
 use std::path::{Path, PathBuf};
@@ -46,8 +49,26 @@ fn check_volume(path: &Path, e: &Value) -> Result<String, String> {
     if info.grid.dims.to_vec() != shape {
         return Err(format!("dims {:?}, nibabel {shape:?}", info.grid.dims));
     }
+    // The type in the file, as the independent reader saw it, and the type brickvol stores
+    // (scaled NIfTI data is f32; u8, u16, i16 stay; i8 widens to i16; the rest becomes f32).
+    let reader = e["reader"].as_str().unwrap_or("?");
+    match e["reader_dtype"].as_str() {
+        Some(t) if t == info.source_type.name() => {}
+        Some(t) => problems.push(format!(
+            "file type {} vs {t} as {reader} reads it",
+            info.source_type.name()
+        )),
+        None => problems.push("expected.json has no reader_dtype: re-run the script".into()),
+    }
     if info.scalar.name() != e["dtype"].as_str().unwrap_or("") {
-        problems.push(format!("type {} vs {}", info.scalar.name(), e["dtype"]));
+        problems.push(format!(
+            "stored type {} vs {}",
+            info.scalar.name(),
+            e["dtype"]
+        ));
+    }
+    if e["scaled"].as_bool() == Some(true) && info.scalar.name() != "f32" {
+        problems.push(format!("{reader} scales the data but brickvol does not"));
     }
     for a in 0..3 {
         let (s, o) = (f(&e["spacing"][a]), f(&e["origin"][a]));
@@ -121,7 +142,8 @@ fn check_volume(path: &Path, e: &Value) -> Result<String, String> {
     }
     if problems.is_empty() {
         Ok(format!(
-            "{:?} {} ({}) sum {sum:.6e} range [{min}, {max}], {} samples equal",
+            "{:?} {} (file {}, as {reader} reads it) sum {sum:.6e} range [{min}, {max}], {} \
+             samples equal",
             info.grid.dims,
             info.scalar.name(),
             info.source_type.name(),
@@ -132,22 +154,32 @@ fn check_volume(path: &Path, e: &Value) -> Result<String, String> {
     }
 }
 
+/// Why a real-file test cannot run, as a panic that says what to do.
+fn missing(what: &str) -> ! {
+    panic!(
+        "{what}; run `scripts/fetch-real-data.sh` (needs python3 and PyPI), then `cargo test -p \
+         brickvol-volume --test real_files -- --ignored`"
+    )
+}
+
 #[test]
-fn real_files_match_nibabel_and_pynrrd() {
+#[ignore = "needs data/real: run scripts/fetch-real-data.sh"]
+fn real_files_match_nibabel_pynrrd_and_vtk() {
     let dir = data_dir();
     let expected = dir.join("expected.json");
     if !expected.exists() {
-        println!(
-            "SKIPPED: {} not found; run `scripts/fetch-real-data.sh && cargo test -p \
-             brickvol-volume --test real_files` to compare with nibabel on real files",
-            expected.display()
-        );
-        return;
+        missing(&format!("{} not found", expected.display()));
     }
     let text = std::fs::read_to_string(&expected).unwrap();
     let doc: Value = serde_json::from_str(&text).unwrap();
     let files = doc["files"].as_array().expect("expected.json lists files");
     assert!(!files.is_empty(), "expected.json lists no files");
+    // Every reader the script uses must have contributed, or part of the comparison is missing.
+    for reader in ["nibabel", "pynrrd", "vtk"] {
+        if !files.iter().any(|e| e["reader"] == reader) {
+            missing(&format!("expected.json has no file read by {reader}"));
+        }
+    }
     println!("reference: {}", doc["generator"]);
     let mut failures = Vec::new();
     let mut passed = 0;
@@ -183,6 +215,9 @@ fn real_files_match_nibabel_and_pynrrd() {
 const READ_BACK: &str = r#"
 import json, sys
 import numpy as np
+def ours(dt):
+    """A numpy dtype under brickvol's name for it (u8, i16, f32, ...)."""
+    return {"u": "u", "i": "i", "f": "f"}.get(dt.kind, dt.kind) + str(8 * dt.itemsize)
 out = []
 for p in sys.argv[1:]:
     if p.endswith(".vtk"):
@@ -194,14 +229,15 @@ for p in sys.argv[1:]:
         img = r.GetOutput()
         s = img.GetPointData().GetScalars()
         dims, sp, org = list(img.GetDimensions()), list(img.GetSpacing()), list(img.GetOrigin())
-        a, dtype = ns.vtk_to_numpy(s).astype(np.float64).ravel(), s.GetDataTypeAsString()
+        a = ns.vtk_to_numpy(s)
+        dtype, a = ours(a.dtype), a.astype(np.float64).ravel()
     else:
         import nrrd
         data, h = nrrd.read(p, index_order="F")
         dims = list(data.shape)
         sp = [float(np.linalg.norm(v)) for v in h["space directions"]]
         org = [float(v) for v in h["space origin"]]
-        a, dtype = data.ravel(order="F").astype(np.float64), str(data.dtype)
+        dtype, a = ours(data.dtype), data.ravel(order="F").astype(np.float64)
     w = (np.arange(a.size) % 97 + 1).astype(np.float64)
     fin = np.isfinite(a)
     out.append({"path": p, "dims": dims, "spacing": sp, "origin": org, "dtype": dtype,
@@ -265,6 +301,7 @@ fn copy_volume(src: &Path, dst: &Path) -> Written {
 }
 
 #[test]
+#[ignore = "needs data/real: run scripts/fetch-real-data.sh"]
 fn brickvol_writers_are_read_by_vtk_and_pynrrd() {
     let dir = data_dir();
     let python = dir.join("venv/bin/python");
@@ -281,11 +318,11 @@ fn brickvol_writers_are_read_by_vtk_and_pynrrd() {
             .output()
             .is_ok_and(|o| o.status.success());
     if !ready {
-        println!(
-            "SKIPPED: no {} with vtk and pynrrd, or no real files; run scripts/fetch-real-data.sh",
-            python.display()
-        );
-        return;
+        missing(&format!(
+            "no {} with vtk and pynrrd, or no real files in {}",
+            python.display(),
+            dir.display()
+        ));
     }
     let out = tempfile::tempdir().unwrap();
     let mut written = Vec::new();
@@ -324,6 +361,9 @@ fn brickvol_writers_are_read_by_vtk_and_pynrrd() {
             .collect();
         if dims != w.grid.dims.to_vec() {
             problems.push(format!("dims {dims:?}"));
+        }
+        if s["dtype"].as_str() != Some(w.scalar) {
+            problems.push(format!("type {} vs {} written", s["dtype"], w.scalar));
         }
         for a in 0..3 {
             if !close(f(&s["spacing"][a]), w.grid.spacing[a], 1e-12) {
