@@ -6,6 +6,7 @@
 //! - [`VolumeReader`]: a volume delivered z-slice by z-slice. [`open`] picks the reader for a path:
 //!   raw (+ JSON sidecar), NRRD, NIfTI-1, VTK legacy, or a directory of PNG/TIFF slices.
 //!   Uncompressed data is memory-mapped ([`MappedReader`]); compressed data streams ([`StreamReader`]).
+//!   [`open_memory`] opens the same formats from bytes in memory (what the fuzz targets drive).
 //! - [`VolumeWriter`]: the reverse, for raw, NRRD and VTK legacy ([`create_writer`]).
 //!
 //! ```
@@ -27,6 +28,7 @@ compile_error!(
 pub mod error;
 pub mod formats;
 pub mod grid;
+mod input;
 pub mod memory;
 mod mmap;
 pub mod reader;
@@ -37,8 +39,8 @@ pub use error::{Result, VolumeError};
 pub use grid::{AXES, Grid, Region, checked_product};
 pub use memory::MemoryReader;
 pub use reader::{
-    MappedReader, OpenOptions, RawLayout, StreamReader, VolumeInfo, VolumeReader, open, open_raw,
-    read_all,
+    MappedReader, OpenOptions, RawLayout, StreamReader, VolumeInfo, VolumeReader, open,
+    open_memory, open_raw, read_all,
 };
 pub use scalar::{Decoder, Endian, Scalar, ScalarType, SourceType};
 pub use writer::{RawWriter, VolumeWriter, WriteFormat, create_writer};

@@ -1,14 +1,12 @@
 //! Streaming volume readers: one trait, two data paths (memory-mapped and sequential streams), and
 //! the dispatch from a path to the right format.
 
-use std::fs::File;
 use std::io::Read;
 use std::path::{Path, PathBuf};
 
-use memmap2::Mmap;
-
 use crate::error::{Result, VolumeError};
 use crate::grid::Grid;
+use crate::input::{Bytes, Input};
 use crate::scalar::{Decoder, Endian, ScalarType, SourceType};
 
 /// What a reader knows about its volume before reading any voxel.
@@ -93,7 +91,7 @@ const READ_AHEAD: usize = 64 << 20;
 
 pub struct MappedReader {
     info: VolumeInfo,
-    map: Mmap,
+    map: Bytes,
     offset: usize,
     decoder: Decoder,
     lost: u64,
@@ -110,10 +108,21 @@ impl MappedReader {
         decoder: Decoder,
         format: &'static str,
     ) -> Result<MappedReader> {
+        MappedReader::from_input(&Input::File(path.into()), grid, offset, decoder, format)
+    }
+
+    /// [`MappedReader::open`] for any input (a file is mapped, a memory input used as it is).
+    pub(crate) fn from_input(
+        input: &Input,
+        grid: Grid,
+        offset: u64,
+        decoder: Decoder,
+        format: &'static str,
+    ) -> Result<MappedReader> {
+        let path = input.path();
         let ctx = path.display().to_string();
         grid.validate(&ctx)?;
-        let file = File::open(path).map_err(|e| VolumeError::io(path, e))?;
-        let len = file.metadata().map_err(|e| VolumeError::io(path, e))?.len();
+        let len = input.len()?;
         let need = grid
             .checked_voxels(&ctx)?
             .checked_mul(decoder.source.size() as u64)
@@ -134,7 +143,15 @@ impl MappedReader {
                 "{ctx}: {need} bytes cannot be mapped on this platform"
             )));
         }
-        let map = crate::mmap::map_readonly(&file).map_err(|e| VolumeError::io(path, e))?;
+        let map = input.bytes()?;
+        if (map.len() as u64) < need {
+            // The file shrank between its length and its map.
+            return Err(VolumeError::Truncated {
+                path: path.into(),
+                expected: need.saturating_sub(offset),
+                actual: (map.len() as u64).saturating_sub(offset),
+            });
+        }
         Ok(MappedReader {
             info: VolumeInfo {
                 grid,
@@ -166,16 +183,20 @@ impl VolumeReader for MappedReader {
         // Keep the kernel reading a window ahead of the slices, so a cold file streams at the
         // device's speed instead of one fault's read-ahead at a time.
         let end = start + len;
-        if end + READ_AHEAD / 2 > self.ahead {
+        if let Bytes::Map(map) = &self.map
+            && end + READ_AHEAD / 2 > self.ahead
+        {
             let from = self.ahead.max(end);
-            crate::mmap::will_need(&self.map, from, READ_AHEAD);
+            crate::mmap::will_need(map, from, READ_AHEAD);
             self.ahead = from + READ_AHEAD;
         }
         let first = (z0 * self.info.grid.slice_voxels()) as u64;
         self.lost += self
             .decoder
             .decode_at(&self.map[start..end], dst, &self.info.path, first)?;
-        crate::mmap::release(&self.map, start, len);
+        if let Bytes::Map(map) = &self.map {
+            crate::mmap::release(map, start, len);
+        }
         Ok(())
     }
 
@@ -370,8 +391,13 @@ impl RawLayout {
     }
 
     pub fn read_sidecar(path: &Path) -> Result<RawLayout> {
-        let text = std::fs::read_to_string(path).map_err(|e| VolumeError::io(path, e))?;
-        serde_json::from_str(&text).map_err(|e| {
+        let text = std::fs::read(path).map_err(|e| VolumeError::io(path, e))?;
+        RawLayout::parse_sidecar(&text, path)
+    }
+
+    /// Parses the JSON of a sidecar; `path` names it in errors.
+    pub fn parse_sidecar(text: &[u8], path: &Path) -> Result<RawLayout> {
+        serde_json::from_slice(text).map_err(|e| {
             VolumeError::format(
                 path,
                 format!(
@@ -390,16 +416,20 @@ impl RawLayout {
 /// Opens a raw file with an explicit layout. Raw voxels are mapped as they are, so a file named
 /// `.gz` is refused rather than misread as voxels.
 pub fn open_raw(path: &Path, layout: &RawLayout) -> Result<MappedReader> {
-    if crate::formats::util::named_gz(path) {
+    open_raw_input(&Input::File(path.into()), layout)
+}
+
+fn open_raw_input(input: &Input, layout: &RawLayout) -> Result<MappedReader> {
+    if crate::formats::util::named_gz(input.path()) {
         return Err(VolumeError::format(
-            path,
+            input.path(),
             "a raw file named .gz is compressed, and raw voxels are read as they are: gunzip it \
              first, or describe it with a detached NRRD header (NAME.nhdr with 'data file: NAME.gz' \
              and 'encoding: gzip'), which streams it",
         ));
     }
-    MappedReader::open(
-        path,
+    MappedReader::from_input(
+        input,
         layout.grid(),
         layout.offset,
         Decoder::new(layout.source_type, layout.endian),
@@ -416,22 +446,54 @@ pub struct OpenOptions {
 /// Opens any supported volume: a raw file (with `options.raw` or a JSON sidecar), `.nrrd`/`.nhdr`,
 /// `.nii`/`.nii.gz` (or a NIfTI-1 `.hdr`/`.img` pair), `.vtk`, or a directory of 2D slices.
 pub fn open(path: &Path, options: &OpenOptions) -> Result<Box<dyn VolumeReader>> {
-    if let Some(layout) = &options.raw {
-        return Ok(Box::new(open_raw(path, layout)?));
+    if options.raw.is_none() {
+        let meta = std::fs::metadata(path).map_err(|e| VolumeError::io(path, e))?;
+        if meta.is_dir() {
+            return crate::formats::open_slices(path);
+        }
     }
-    let meta = std::fs::metadata(path).map_err(|e| VolumeError::io(path, e))?;
-    if meta.is_dir() {
-        return crate::formats::open_slices(path);
+    open_input(&Input::File(path.into()), options)
+}
+
+/// Opens a volume file held in memory, as [`open`] would open a file `name` with these bytes:
+/// the format is chosen by `name`'s extension (gzip by content), and `options.raw` gives the
+/// layout of a raw file (no sidecar is looked for). Formats that name other files are refused,
+/// as the bytes are one file: detached NRRD headers (`data file:`), NIfTI `.hdr`/`.img` pairs and
+/// slice directories. Nothing is read from the file system.
+///
+/// ```
+/// use brickvol_volume::{open_memory, read_all, OpenOptions};
+/// let mut bytes = b"NRRD0004\ntype: uchar\ndimension: 3\nsizes: 2 1 2\nencoding: raw\n\n".to_vec();
+/// bytes.extend_from_slice(&[1, 2, 3, 4]);
+/// let mut r = open_memory("scan.nrrd".as_ref(), bytes, &OpenOptions::default()).unwrap();
+/// assert_eq!(read_all(r.as_mut()).unwrap(), [1, 2, 3, 4]);
+/// ```
+pub fn open_memory(
+    name: &Path,
+    bytes: impl Into<std::sync::Arc<[u8]>>,
+    options: &OpenOptions,
+) -> Result<Box<dyn VolumeReader>> {
+    let input = Input::Memory {
+        path: name.into(),
+        bytes: bytes.into(),
+    };
+    open_input(&input, options)
+}
+
+fn open_input(input: &Input, options: &OpenOptions) -> Result<Box<dyn VolumeReader>> {
+    let path = input.path();
+    if let Some(layout) = &options.raw {
+        return Ok(Box::new(open_raw_input(input, layout)?));
     }
     let name = path
         .file_name()
         .map(|n| n.to_string_lossy().to_ascii_lowercase())
         .unwrap_or_default();
     if name.ends_with(".nrrd") || name.ends_with(".nhdr") {
-        return crate::formats::open_nrrd(path);
+        return crate::formats::nrrd::open_input(input);
     }
     if name.ends_with(".nii") || name.ends_with(".nii.gz") || name.ends_with(".hdr") {
-        return crate::formats::open_nifti(path);
+        return crate::formats::nifti::open_input(input);
     }
     if name.ends_with(".img") || name.ends_with(".img.gz") {
         // The image half of a NIfTI-1 .hdr/.img pair: open it through its header.
@@ -441,17 +503,19 @@ pub fn open(path: &Path, options: &OpenOptions) -> Result<Box<dyn VolumeReader>>
             .unwrap_or_default();
         // ASCII lowercasing keeps byte lengths, so the stem has the same length in `orig`.
         let stem = &orig[..name.len() - if name.ends_with(".gz") { 7 } else { 4 }];
-        let header = path.with_file_name(format!("{stem}.hdr"));
+        let header = input.sibling(path.with_file_name(format!("{stem}.hdr")))?;
         if header.exists() {
-            return crate::formats::open_nifti(&header);
+            return crate::formats::nifti::open_input(&header);
         }
     }
     if name.ends_with(".vtk") {
-        return crate::formats::open_vtk(path);
+        return crate::formats::vtk::open_input(input);
     }
-    if let Some(sidecar) = RawLayout::sidecar_path(path) {
+    if !input.is_memory()
+        && let Some(sidecar) = RawLayout::sidecar_path(path)
+    {
         let layout = RawLayout::read_sidecar(&sidecar)?;
-        return Ok(Box::new(open_raw(path, &layout)?));
+        return Ok(Box::new(open_raw_input(input, &layout)?));
     }
     Err(VolumeError::format(
         path,

@@ -622,3 +622,63 @@ fn gzip_named_or_declared_files_that_are_not_gzip_are_refused() {
         assert!(err.contains("v.raw.gz") && err.contains("gunzip"), "{err}");
     }
 }
+
+#[test]
+fn open_memory_reads_what_open_reads() {
+    let dir = tempfile::tempdir().unwrap();
+    for s in samples() {
+        let p = dir.path().join(s.name);
+        std::fs::write(&p, &s.bytes).unwrap();
+        let from_file = read_all(open(&p, &OpenOptions::default()).unwrap().as_mut()).unwrap();
+        let mut r = brickvol_volume::open_memory(
+            Path::new(s.name),
+            s.bytes.clone(),
+            &OpenOptions::default(),
+        )
+        .unwrap_or_else(|e| panic!("{}: {e}", s.name));
+        assert_eq!(r.info().path, Path::new(s.name));
+        assert_eq!(read_all(r.as_mut()).unwrap(), from_file, "{}", s.name);
+    }
+    // Raw voxels with an explicit layout; no sidecar is looked for.
+    let layout = brickvol_volume::RawLayout::parse_sidecar(
+        br#"{"dims":[2,1,2],"type":"u16","endian":"big"}"#,
+        Path::new("v.raw.json"),
+    )
+    .unwrap();
+    let options = OpenOptions { raw: Some(layout) };
+    let mut r = brickvol_volume::open_memory(
+        Path::new("v.raw"),
+        vec![0, 1, 0, 2, 1, 0, 0xff, 0xff],
+        &options,
+    )
+    .unwrap();
+    assert_eq!(
+        bytemuck::cast_slice::<u8, u16>(&read_all(r.as_mut()).unwrap()),
+        &[1, 2, 256, 65535]
+    );
+    // Formats that name other files cannot be opened from one buffer.
+    let (_, _, header) = gzip_volume();
+    let mut pair = header[..348].to_vec();
+    pair[344..348].copy_from_slice(b"ni1\0");
+    for (name, bytes) in [
+        (
+            "d.nhdr",
+            format!("{NRRD_GZ_HEAD}data file: d.raw.gz\n").into_bytes(),
+        ),
+        ("p.hdr", pair),
+        ("p.img", vec![0; 48]),
+    ] {
+        let msg = brickvol_volume::open_memory(Path::new(name), bytes, &OpenOptions::default())
+            .err()
+            .expect(name)
+            .to_string();
+        assert!(
+            msg.contains("in-memory input") && msg.contains(name),
+            "{msg}"
+        );
+    }
+    assert!(
+        brickvol_volume::open_memory(Path::new("x.bin"), vec![0; 8], &OpenOptions::default())
+            .is_err()
+    );
+}

@@ -25,17 +25,17 @@
 //! hint. Orientation is not kept: brickvol grids are axis-aligned, so the rotation and flips of the
 //! qform/sform are dropped and voxel (i, j, k) sits at `origin + (i, j, k) · |pixdim|`.
 
-use std::fs::File;
-use std::io::{BufReader, Read};
-use std::path::{Path, PathBuf};
+use std::io::Read;
+use std::path::Path;
 
 use crate::error::{Result, VolumeError};
 use crate::formats::Annotated;
 use crate::formats::gzip::GzipReader;
 use crate::formats::util::{
-    check_gzip_plausible, file_len, is_gzip, named_gz, open_gzip, read_error, skip_bytes,
+    Stream, check_gzip_plausible, is_gzip, named_gz, open_gzip, read_error, skip_bytes,
 };
 use crate::grid::Grid;
+use crate::input::Input;
 use crate::reader::{MappedReader, StreamReader, VolumeReader};
 use crate::scalar::{Decoder, Endian, SourceType, short_num};
 
@@ -330,32 +330,34 @@ fn read_exact_or(stream: &mut dyn Read, buf: &mut [u8], path: &Path) -> Result<(
     Ok(())
 }
 
-type GzStream = GzipReader<BufReader<File>>;
+type GzStream = GzipReader<Stream>;
 
-/// Whether `path` is read through gzip: its bytes start with the gzip magic, or its name ends in
-/// `.gz` (then bytes that are not gzip are an error, not a misread).
-fn gzipped(path: &Path) -> Result<bool> {
-    Ok(named_gz(path) || is_gzip(path)?)
+/// Whether `input` is read through gzip: its bytes start with the gzip magic, or its name ends
+/// in `.gz` (then bytes that are not gzip are an error, not a misread).
+fn gzipped(input: &Input) -> Result<bool> {
+    Ok(named_gz(input.path()) || is_gzip(input)?)
 }
 
-/// Reads the header of `path` (gzip or not). With gzip, also returns the stream positioned just
-/// after the header.
-fn read_header(path: &Path) -> Result<(NiftiHeader, Option<GzStream>)> {
+/// Reads the header of `input` (gzip or not). With gzip, also returns the stream positioned
+/// just after the header.
+fn read_header(input: &Input) -> Result<(NiftiHeader, Option<GzStream>)> {
+    let path = input.path();
     let mut buf = [0u8; HEADER_SIZE];
-    if gzipped(path)? {
-        let mut gz = open_gzip(path, 0)?;
+    if gzipped(input)? {
+        let mut gz = open_gzip(input, 0)?;
         read_exact_or(&mut gz, &mut buf, path)?;
         Ok((parse_header(&buf, path)?, Some(gz)))
     } else {
-        let mut file = File::open(path).map_err(|e| VolumeError::io(path, e))?;
+        let mut file = input.open_at(0)?;
         read_exact_or(&mut file, &mut buf, path)?;
         Ok((parse_header(&buf, path)?, None))
     }
 }
 
 /// The `.img` (or `.img.gz`) beside a `.hdr`.
-fn image_file(header: &Path) -> Result<PathBuf> {
-    let name = header
+fn image_file(header: &Input) -> Result<Input> {
+    let path = header.path();
+    let name = path
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
@@ -369,13 +371,13 @@ fn image_file(header: &Path) -> Result<PathBuf> {
     let stem = &name[..stem_len];
     let candidates = [".img", ".img.gz", ".IMG", ".IMG.GZ"];
     for ext in candidates {
-        let p = header.with_file_name(format!("{stem}{ext}"));
+        let p = header.sibling(path.with_file_name(format!("{stem}{ext}")))?;
         if p.exists() {
             return Ok(p);
         }
     }
     Err(VolumeError::format(
-        header,
+        path,
         format!(
             "the header's magic 'ni1' says the voxels are in a separate image file, but neither \
              {stem}.img nor {stem}.img.gz exists beside it"
@@ -385,7 +387,12 @@ fn image_file(header: &Path) -> Result<PathBuf> {
 
 /// Opens a NIfTI-1 volume.
 pub fn open(path: &Path) -> Result<Box<dyn VolumeReader>> {
-    let (header, gz) = read_header(path)?;
+    open_input(&Input::File(path.into()))
+}
+
+pub(crate) fn open_input(input: &Input) -> Result<Box<dyn VolumeReader>> {
+    let path = input.path();
+    let (header, gz) = read_header(input)?;
     let decoder = header.decoder();
     let grid = header.grid;
     let data_bytes = grid
@@ -397,24 +404,25 @@ pub fn open(path: &Path) -> Result<Box<dyn VolumeReader>> {
         })?;
     let notes = header.notes.clone();
     let reader: Box<dyn VolumeReader> = if header.pair {
-        let img = image_file(path)?;
+        let img = image_file(input)?;
+        let img_path = img.path();
         if gzipped(&img)? {
             check_gzip_plausible(
-                &img,
-                file_len(&img)?,
+                img_path,
+                img.len()?,
                 data_bytes.saturating_add(header.vox_offset),
             )?;
             let mut stream = open_gzip(&img, 0)?;
-            skip_bytes(&mut stream, header.vox_offset, &img, "vox_offset")?;
+            skip_bytes(&mut stream, header.vox_offset, img_path, "vox_offset")?;
             Box::new(StreamReader::new(
-                &img,
+                img_path,
                 grid,
                 Box::new(stream),
                 decoder,
                 "nifti",
             )?)
         } else {
-            Box::new(MappedReader::open(
+            Box::new(MappedReader::from_input(
                 &img,
                 grid,
                 header.vox_offset,
@@ -425,7 +433,7 @@ pub fn open(path: &Path) -> Result<Box<dyn VolumeReader>> {
     } else if let Some(mut stream) = gz {
         check_gzip_plausible(
             path,
-            file_len(path)?,
+            input.len()?,
             data_bytes.saturating_add(header.vox_offset),
         )?;
         let extensions = header.vox_offset - HEADER_SIZE as u64;
@@ -438,8 +446,8 @@ pub fn open(path: &Path) -> Result<Box<dyn VolumeReader>> {
             "nifti",
         )?)
     } else {
-        Box::new(MappedReader::open(
-            path,
+        Box::new(MappedReader::from_input(
+            input,
             grid,
             header.vox_offset,
             decoder,

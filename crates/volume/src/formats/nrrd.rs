@@ -25,16 +25,17 @@
 
 use std::fs::File;
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use crate::error::{Result, VolumeError};
 use crate::formats::gzip::GzipReader;
 use crate::formats::text::TextReader;
 use crate::formats::util::{
-    LineReader, check_gzip_plausible, check_text_plausible, file_len, fmt_f64, open_at, parse_num,
-    skip_bytes, skip_lines,
+    LineReader, check_gzip_plausible, check_text_plausible, fmt_f64, parse_num, skip_bytes,
+    skip_lines,
 };
 use crate::grid::{Grid, checked_product};
+use crate::input::Input;
 use crate::reader::{MappedReader, StreamReader, VolumeInfo, VolumeReader, check_request};
 use crate::scalar::{Decoder, Endian, ScalarType, SourceType};
 use crate::writer::{RawWriter, VolumeWriter};
@@ -218,8 +219,9 @@ fn parse_data_file(value: &str, path: &Path) -> Result<DataFile> {
     Ok(DataFile::Single(value.trim().to_string()))
 }
 
-fn parse_header(path: &Path) -> Result<Header> {
-    let mut lines = LineReader::open(path, MAX_LINE)?;
+fn parse_header(input: &Input) -> Result<Header> {
+    let path = input.path();
+    let mut lines = LineReader::open(input, MAX_LINE)?;
     let first = lines.next_line("NRRD")?.unwrap_or_default();
     let magic_ok =
         first.len() == 8 && first.starts_with("NRRD000") && first.as_bytes()[7].is_ascii_digit();
@@ -454,10 +456,11 @@ struct PieceSpec {
 
 fn open_piece(
     spec: &PieceSpec,
-    path: &Path,
+    input: &Input,
     start: u64,
     grid: Grid,
 ) -> Result<Box<dyn VolumeReader>> {
+    let path = input.path();
     let ctx = path.display().to_string();
     let bytes = grid
         .checked_voxels(&ctx)?
@@ -470,7 +473,7 @@ fn open_piece(
         Encoding::Raw => {
             let offset = if spec.byte_skip == -1 {
                 // Data is the last `bytes` bytes of the file; line skip is irrelevant then.
-                let len = file_len(path)?;
+                let len = input.len()?;
                 len.checked_sub(bytes).ok_or(VolumeError::Truncated {
                     path: path.into(),
                     expected: bytes,
@@ -479,7 +482,7 @@ fn open_piece(
             } else {
                 let mut skipped = 0;
                 if spec.line_skip > 0 {
-                    let mut r = open_at(path, start)?;
+                    let mut r = input.open_at(start)?;
                     skipped = skip_lines(&mut r, spec.line_skip, path)?;
                 }
                 start
@@ -487,8 +490,8 @@ fn open_piece(
                     .and_then(|o| o.checked_add(spec.byte_skip as u64))
                     .ok_or_else(|| VolumeError::format(path, "byte skip overflows 64 bits"))?
             };
-            Ok(Box::new(MappedReader::open(
-                path,
+            Ok(Box::new(MappedReader::from_input(
+                input,
                 grid,
                 offset,
                 spec.decoder,
@@ -504,9 +507,9 @@ fn open_piece(
                 ));
             }
             let skip = spec.byte_skip as u64;
-            let compressed = file_len(path)?.saturating_sub(start);
+            let compressed = input.len()?.saturating_sub(start);
             check_gzip_plausible(path, compressed, bytes.saturating_add(skip))?;
-            let mut r = open_at(path, start)?;
+            let mut r = input.open_at(start)?;
             let skipped = skip_lines(&mut r, spec.line_skip, path)?;
             let mut gz = GzipReader::new(r, start + skipped);
             skip_bytes(&mut gz, skip, path, "byte skip")?;
@@ -519,8 +522,8 @@ fn open_piece(
             )?))
         }
         Encoding::Ascii => {
-            check_text_plausible(path, start, grid.checked_voxels(&ctx)?)?;
-            let mut r = open_at(path, start)?;
+            check_text_plausible(input, start, grid.checked_voxels(&ctx)?)?;
+            let mut r = input.open_at(start)?;
             skip_lines(&mut r, spec.line_skip, path)?;
             if spec.byte_skip > 0 {
                 skip_bytes(&mut r, spec.byte_skip as u64, path, "byte skip")?;
@@ -528,7 +531,7 @@ fn open_piece(
             Ok(Box::new(TextReader::new(
                 path,
                 grid,
-                Box::new(r),
+                r,
                 spec.decoder.source,
                 "nrrd",
             )?))
@@ -538,7 +541,12 @@ fn open_piece(
 
 /// Opens a NRRD file (attached or detached header).
 pub fn open(path: &Path) -> Result<Box<dyn VolumeReader>> {
-    let h = parse_header(path)?;
+    open_input(&Input::File(path.into()))
+}
+
+pub(crate) fn open_input(input: &Input) -> Result<Box<dyn VolumeReader>> {
+    let path = input.path();
+    let h = parse_header(input)?;
     let missing = |field: &str, hint: &str| {
         VolumeError::format(
             path,
@@ -664,13 +672,13 @@ pub fn open(path: &Path) -> Result<Box<dyn VolumeReader>> {
         byte_skip: h.byte_skip,
     };
     let dir = path.parent().unwrap_or(Path::new("."));
-    let resolve = |name: &str| -> PathBuf {
+    let resolve = |name: &str| -> Result<Input> {
         let p = Path::new(name);
-        if p.is_absolute() {
+        input.sibling(if p.is_absolute() {
             p.into()
         } else {
             dir.join(p)
-        }
+        })
     };
 
     let (files, subdim) = match &h.data_file {
@@ -683,13 +691,16 @@ pub fn open(path: &Path) -> Result<Box<dyn VolumeReader>> {
                      line before the data",
                 ));
             }
-            return open_piece(&spec, path, h.header_end, grid);
+            return open_piece(&spec, input, h.header_end, grid);
         }
         Some(DataFile::Single(name)) => {
-            return open_piece(&spec, &resolve(name), 0, grid);
+            return open_piece(&spec, &resolve(name)?, 0, grid);
         }
         Some(DataFile::List { names, subdim }) => (
-            names.iter().map(|n| resolve(n)).collect::<Vec<_>>(),
+            names
+                .iter()
+                .map(|n| resolve(n))
+                .collect::<Result<Vec<_>>>()?,
             *subdim,
         ),
         Some(DataFile::Pattern {
@@ -721,7 +732,9 @@ pub fn open(path: &Path) -> Result<Box<dyn VolumeReader>> {
                 ));
             }
             let names = (0..count)
-                .map(|k| format_pattern(format, (min + k * step) as i64, path).map(|n| resolve(&n)))
+                .map(|k| {
+                    format_pattern(format, (min + k * step) as i64, path).and_then(|n| resolve(&n))
+                })
                 .collect::<Result<Vec<_>>>()?;
             (names, *subdim)
         }
@@ -757,7 +770,7 @@ fn open_multi(
     grid: Grid,
     sizes: &[u64],
     spec: PieceSpec,
-    files: Vec<PathBuf>,
+    files: Vec<Input>,
     subdim: Option<usize>,
 ) -> Result<Box<dyn VolumeReader>> {
     let ctx = path.display().to_string();
@@ -789,7 +802,7 @@ fn open_multi(
     // Raw pieces: check every file is there and long enough now, naming the one that is not.
     let piece_bytes = per_file.saturating_mul(spec.decoder.source.size() as u64);
     for f in &files {
-        let len = file_len(f)?;
+        let len = f.len()?;
         let need = match spec.encoding {
             Encoding::Raw if spec.byte_skip >= 0 => {
                 piece_bytes.saturating_add(spec.byte_skip as u64)
@@ -799,7 +812,7 @@ fn open_multi(
         };
         if len < need {
             return Err(VolumeError::Truncated {
-                path: f.clone(),
+                path: f.path().into(),
                 expected: need,
                 actual: len,
             });
@@ -828,7 +841,7 @@ fn open_multi(
 /// time.
 struct MultiFileReader {
     info: VolumeInfo,
-    files: Vec<PathBuf>,
+    files: Vec<Input>,
     nz: usize,
     piece_grid: Grid,
     spec: PieceSpec,
@@ -909,7 +922,7 @@ pub fn create(path: &Path, grid: Grid, scalar: ScalarType) -> Result<Box<dyn Vol
 /// Just the header lines, for tests and diagnostics.
 #[cfg(test)]
 fn header_of(path: &Path) -> Header {
-    parse_header(path).unwrap()
+    parse_header(&Input::File(path.into())).unwrap()
 }
 
 #[cfg(test)]

@@ -1,17 +1,17 @@
 //! Helpers shared by the header parsers: bounded line reading with byte offsets, skipping stream
 //! bytes, opening gzip streams and checking their plausibility, and number formatting for writers.
 
-use std::fs::File;
-use std::io::{BufRead, BufReader, Read, Seek, SeekFrom};
+use std::io::{BufRead, Read};
 use std::path::{Path, PathBuf};
 
 use crate::error::{Result, VolumeError};
 use crate::formats::gzip::GzipReader;
+use crate::input::Input;
 
 /// Reads text lines from the start of a file without ever buffering more than `max_line` bytes of
 /// one line, and remembers the byte offset just past the last line returned (where data begins).
 pub(crate) struct LineReader {
-    inner: BufReader<File>,
+    inner: Box<dyn BufRead + Send>,
     path: PathBuf,
     pos: u64,
     max_line: usize,
@@ -19,11 +19,10 @@ pub(crate) struct LineReader {
 }
 
 impl LineReader {
-    pub(crate) fn open(path: &Path, max_line: usize) -> Result<LineReader> {
-        let file = File::open(path).map_err(|e| VolumeError::io(path, e))?;
+    pub(crate) fn open(input: &Input, max_line: usize) -> Result<LineReader> {
         Ok(LineReader {
-            inner: BufReader::with_capacity(64 * 1024, file),
-            path: path.into(),
+            inner: input.open_at(0)?,
+            path: input.path().into(),
             pos: 0,
             max_line,
             buf: Vec::new(),
@@ -44,7 +43,7 @@ impl LineReader {
         let n = (&mut self.inner)
             .take(limit)
             .read_until(b'\n', &mut self.buf)
-            .map_err(|e| VolumeError::io(&self.path, e))?;
+            .map_err(|e| read_error(&self.path, e))?;
         if n == 0 {
             return Ok(None);
         }
@@ -82,9 +81,12 @@ pub(crate) fn read_error(path: &Path, e: std::io::Error) -> VolumeError {
     }
 }
 
-/// A verifying gzip stream over `path` from byte `offset` (see [`GzipReader`]).
-pub(crate) fn open_gzip(path: &Path, offset: u64) -> Result<GzipReader<BufReader<File>>> {
-    Ok(GzipReader::new(open_at(path, offset)?, offset))
+/// A buffered stream over an input.
+pub(crate) type Stream = Box<dyn BufRead + Send>;
+
+/// A verifying gzip stream over `input` from byte `offset` (see [`GzipReader`]).
+pub(crate) fn open_gzip(input: &Input, offset: u64) -> Result<GzipReader<Stream>> {
+    Ok(GzipReader::new(input.open_at(offset)?, offset))
 }
 
 /// Whether the file name ends in `.gz` (any case): its bytes must then be gzip.
@@ -145,8 +147,9 @@ pub(crate) fn check_gzip_plausible(path: &Path, compressed: u64, needed: u64) ->
 
 /// Text voxels take at least two bytes each (a digit and a separator, the last one alone), so a
 /// header announcing more values than the file can hold is caught before anything is allocated.
-pub(crate) fn check_text_plausible(path: &Path, offset: u64, values: u64) -> Result<()> {
-    let have = file_len(path)?.saturating_sub(offset);
+pub(crate) fn check_text_plausible(input: &Input, offset: u64, values: u64) -> Result<()> {
+    let path = input.path();
+    let have = input.len()?.saturating_sub(offset);
     let need = values.saturating_mul(2).saturating_sub(1);
     if have < need {
         return Err(VolumeError::format(
@@ -160,35 +163,25 @@ pub(crate) fn check_text_plausible(path: &Path, offset: u64, values: u64) -> Res
     Ok(())
 }
 
-/// Opens `path` as a buffered file positioned at `offset`.
-pub(crate) fn open_at(path: &Path, offset: u64) -> Result<BufReader<File>> {
-    let mut file = File::open(path).map_err(|e| VolumeError::io(path, e))?;
-    file.seek(SeekFrom::Start(offset))
-        .map_err(|e| VolumeError::io(path, e))?;
-    Ok(BufReader::with_capacity(256 * 1024, file))
-}
-
-/// Length of a file in bytes.
-pub(crate) fn file_len(path: &Path) -> Result<u64> {
-    Ok(std::fs::metadata(path)
-        .map_err(|e| VolumeError::io(path, e))?
-        .len())
-}
-
-/// Whether the file starts with the gzip magic bytes.
-pub(crate) fn is_gzip(path: &Path) -> Result<bool> {
-    let mut file = File::open(path).map_err(|e| VolumeError::io(path, e))?;
-    let mut magic = [0u8; 2];
+/// Whether the bytes of `input` at `offset` start with `prefix` (ASCII case-insensitive).
+pub(crate) fn starts_with_at(input: &Input, offset: u64, prefix: &[u8]) -> Result<bool> {
+    let mut r = input.open_at(offset)?;
+    let mut buf = vec![0u8; prefix.len()];
     let mut got = 0;
-    while got < 2 {
-        match file.read(&mut magic[got..]) {
-            Ok(0) => break,
+    while got < buf.len() {
+        match r.read(&mut buf[got..]) {
+            Ok(0) => return Ok(false),
             Ok(k) => got += k,
             Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-            Err(e) => return Err(VolumeError::io(path, e)),
+            Err(e) => return Err(VolumeError::io(input.path(), e)),
         }
     }
-    Ok(got == 2 && magic == [0x1f, 0x8b])
+    Ok(buf.eq_ignore_ascii_case(prefix))
+}
+
+/// Whether the input starts with the gzip magic bytes.
+pub(crate) fn is_gzip(input: &Input) -> Result<bool> {
+    starts_with_at(input, 0, &crate::formats::gzip::MAGIC)
 }
 
 /// Formats a float so that C's `strtod` and Rust's `parse` read back the same value: integers
@@ -236,7 +229,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("h.txt");
         std::fs::write(&p, b"ab\r\ncd\n\nxyz").unwrap();
-        let mut r = LineReader::open(&p, 16).unwrap();
+        let mut r = LineReader::open(&Input::File(p.clone()), 16).unwrap();
         assert_eq!(r.next_line("t").unwrap().as_deref(), Some("ab"));
         assert_eq!(r.pos(), 4);
         assert_eq!(r.next_line("t").unwrap().as_deref(), Some("cd"));
@@ -246,7 +239,7 @@ mod tests {
         assert_eq!(r.next_line("t").unwrap(), None);
 
         std::fs::write(&p, vec![b'a'; 100]).unwrap();
-        let mut r = LineReader::open(&p, 16).unwrap();
+        let mut r = LineReader::open(&Input::File(p.clone()), 16).unwrap();
         let msg = r.next_line("NRRD").unwrap_err().to_string();
         assert!(msg.contains("longer than 16"), "{msg}");
     }

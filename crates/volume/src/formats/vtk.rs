@@ -27,16 +27,15 @@
 //! written, one at a time.
 
 use std::fs::File;
-use std::io::{BufWriter, Read, Seek, SeekFrom, Write};
+use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 use crate::error::{Result, VolumeError};
 use crate::formats::Annotated;
 use crate::formats::text::TextReader;
-use crate::formats::util::{
-    LineReader, check_text_plausible, file_len, fmt_f64, open_at, parse_num,
-};
+use crate::formats::util::{LineReader, check_text_plausible, fmt_f64, parse_num, starts_with_at};
 use crate::grid::{Grid, checked_product};
+use crate::input::Input;
 use crate::reader::{MappedReader, VolumeReader};
 use crate::scalar::{Decoder, Endian, ScalarType, SourceType};
 use crate::writer::VolumeWriter;
@@ -87,8 +86,9 @@ struct Header {
     notes: Vec<String>,
 }
 
-fn parse_header(path: &Path) -> Result<Header> {
-    let mut lines = LineReader::open(path, MAX_LINE)?;
+fn parse_header(input: &Input) -> Result<Header> {
+    let path = input.path();
+    let mut lines = LineReader::open(input, MAX_LINE)?;
     let first = lines.next_line("VTK")?.unwrap_or_default();
     // VTK's vtkDataReader::ReadHeader compares these 22 bytes at the start of the line, case and
     // spaces included, and only warns when no "major.minor" version follows.
@@ -334,7 +334,7 @@ fn parse_header(path: &Path) -> Result<Header> {
     grid.validate(&ctx)?;
     // An optional LOOKUP_TABLE line; the data starts after it, or right here without it.
     let mut data_offset = lines.pos();
-    if !color && peek_starts_with(path, data_offset, b"lookup_table")? {
+    if !color && starts_with_at(input, data_offset, b"lookup_table")? {
         lines.next_line("VTK")?;
         data_offset = lines.pos();
     }
@@ -349,33 +349,20 @@ fn parse_header(path: &Path) -> Result<Header> {
     })
 }
 
-/// Whether the bytes at `offset` start with `prefix` (ASCII case-insensitive).
-fn peek_starts_with(path: &Path, offset: u64, prefix: &[u8]) -> Result<bool> {
-    let mut f = File::open(path).map_err(|e| VolumeError::io(path, e))?;
-    f.seek(SeekFrom::Start(offset))
-        .map_err(|e| VolumeError::io(path, e))?;
-    let mut buf = vec![0u8; prefix.len()];
-    let mut got = 0;
-    while got < buf.len() {
-        match f.read(&mut buf[got..]) {
-            Ok(0) => return Ok(false),
-            Ok(k) => got += k,
-            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-            Err(e) => return Err(VolumeError::io(path, e)),
-        }
-    }
-    Ok(buf.eq_ignore_ascii_case(prefix))
-}
-
 /// Opens a VTK legacy STRUCTURED_POINTS file.
 pub fn open(path: &Path) -> Result<Box<dyn VolumeReader>> {
-    let h = parse_header(path)?;
+    open_input(&Input::File(path.into()))
+}
+
+pub(crate) fn open_input(input: &Input) -> Result<Box<dyn VolumeReader>> {
+    let path = input.path();
+    let h = parse_header(input)?;
     let mut notes = h.notes.clone();
     if !h.binary {
         let n = h.grid.checked_voxels(&path.display().to_string())?;
-        check_text_plausible(path, h.data_offset, n)?;
-        let input = open_at(path, h.data_offset)?;
-        let mut reader = TextReader::new(path, h.grid, Box::new(input), h.source, "vtk")?;
+        check_text_plausible(input, h.data_offset, n)?;
+        let text = input.open_at(h.data_offset)?;
+        let mut reader = TextReader::new(path, h.grid, text, h.source, "vtk")?;
         if h.color {
             reader = reader.unit_to_byte();
         }
@@ -384,7 +371,7 @@ pub fn open(path: &Path) -> Result<Box<dyn VolumeReader>> {
     let mut source = h.source;
     if h.platform_long {
         let n = h.grid.checked_voxels(&path.display().to_string())?;
-        let have = file_len(path)?.saturating_sub(h.data_offset);
+        let have = input.len()?.saturating_sub(h.data_offset);
         if have < n.saturating_mul(8) && have >= n.saturating_mul(4) {
             source = if source == SourceType::U64 {
                 SourceType::U32
@@ -398,8 +385,8 @@ pub fn open(path: &Path) -> Result<Box<dyn VolumeReader>> {
             ));
         }
     }
-    let reader = MappedReader::open(
-        path,
+    let reader = MappedReader::from_input(
+        input,
         h.grid,
         h.data_offset,
         Decoder::new(source, Endian::Big),
