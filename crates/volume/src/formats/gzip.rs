@@ -122,12 +122,12 @@ impl<R: BufRead> GzipReader<R> {
         self.member += 1;
         self.member_start = self.offset();
         let mut crc = Crc::new();
-        let id1 = self.header_byte(&mut crc);
-        let id2 = self.header_byte(&mut crc);
-        let magic = match (id1, id2) {
-            (Ok(a), Ok(b)) => Some([a, b]),
+        // The end of input here is reported as "not gzip" below; read errors are passed on.
+        let magic = match (self.byte()?, self.byte()?) {
+            (Some(a), Some(b)) => Some([a, b]),
             _ => None,
         };
+        crc.update(&magic.unwrap_or_default());
         if magic != Some(MAGIC) {
             let shown = match magic {
                 Some([a, b]) => format!("{a:02x} {b:02x}"),
