@@ -1,7 +1,8 @@
 //! VTK legacy format (`.vtk`), `DATASET STRUCTURED_POINTS` only: reader and writer.
 //!
 //! Reader, supported subset:
-//! - header `# vtk DataFile Version x.y`, a title line, `ASCII` or `BINARY`.
+//! - header `# vtk DataFile Version x.y` (the first 22 bytes compared exactly, as VTK does; a
+//!   missing version is a warning, as in VTK), a title line, `ASCII` or `BINARY`.
 //! - `DATASET STRUCTURED_POINTS` with `DIMENSIONS nx ny nz` (required), `SPACING` (or the old
 //!   `ASPECT_RATIO`; sign dropped) and `ORIGIN`, in any order (defaults: unit spacing, zero
 //!   origin); then `POINT_DATA n` (n must equal nx·ny·nz) and the first attribute
@@ -26,20 +27,21 @@
 //! written, one at a time.
 
 use std::fs::File;
-use std::io::{BufWriter, Read, Seek, SeekFrom, Write};
+use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 use crate::error::{Result, VolumeError};
 use crate::formats::Annotated;
 use crate::formats::text::TextReader;
-use crate::formats::util::{
-    LineReader, check_text_plausible, file_len, fmt_f64, open_at, parse_num,
-};
+use crate::formats::util::{LineReader, check_text_plausible, fmt_f64, parse_num, starts_with_at};
 use crate::grid::{Grid, checked_product};
+use crate::input::Input;
 use crate::reader::{MappedReader, VolumeReader};
 use crate::scalar::{Decoder, Endian, ScalarType, SourceType};
 use crate::writer::VolumeWriter;
 
+/// The start of every VTK legacy file's first line.
+const MAGIC: &str = "# vtk DataFile Version";
 const MAX_LINE: usize = 4096;
 /// Lines read before the scalars must have started.
 const MAX_HEADER_LINES: usize = 1000;
@@ -80,16 +82,17 @@ struct Header {
     /// `COLOR_SCALARS` with one component: bytes in BINARY, values in [0, 1] (byte / 255) in ASCII.
     color: bool,
     data_offset: u64,
+    /// Warnings about the header (a first line without a version).
+    notes: Vec<String>,
 }
 
-fn parse_header(path: &Path) -> Result<Header> {
-    let mut lines = LineReader::open(path, MAX_LINE)?;
+fn parse_header(input: &Input) -> Result<Header> {
+    let path = input.path();
+    let mut lines = LineReader::open(input, MAX_LINE)?;
     let first = lines.next_line("VTK")?.unwrap_or_default();
-    if !first
-        .trim_start()
-        .to_ascii_lowercase()
-        .starts_with("# vtk datafile")
-    {
+    // VTK's vtkDataReader::ReadHeader compares these 22 bytes at the start of the line, case and
+    // spaces included, and only warns when no "major.minor" version follows.
+    let Some(version) = first.strip_prefix(MAGIC) else {
         let shown: String = first
             .chars()
             .take(30)
@@ -101,6 +104,19 @@ fn parse_header(path: &Path) -> Result<Header> {
                 "not a VTK legacy file: the first line must be '# vtk DataFile Version x.y' but \
                  is '{shown}'; XML VTK files (.vti) are not read, convert them to legacy .vtk"
             ),
+        ));
+    };
+    let mut notes = Vec::new();
+    let v = version.split_whitespace().next().unwrap_or("");
+    let numbered = v
+        .split_once('.')
+        .is_some_and(|(a, b)| a.parse::<u32>().is_ok() && b.parse::<u32>().is_ok());
+    if !numbered {
+        let shown: String = version.trim().chars().take(20).collect();
+        notes.push(format!(
+            "{}: the first line gives no file version ('{shown}' after '{MAGIC}'); reading it \
+             like VTK does, as a legacy file of unknown version",
+            path.display()
         ));
     }
     let eof = |what: &str| {
@@ -318,7 +334,7 @@ fn parse_header(path: &Path) -> Result<Header> {
     grid.validate(&ctx)?;
     // An optional LOOKUP_TABLE line; the data starts after it, or right here without it.
     let mut data_offset = lines.pos();
-    if !color && peek_starts_with(path, data_offset, b"lookup_table")? {
+    if !color && starts_with_at(input, data_offset, b"lookup_table")? {
         lines.next_line("VTK")?;
         data_offset = lines.pos();
     }
@@ -329,45 +345,33 @@ fn parse_header(path: &Path) -> Result<Header> {
         platform_long,
         color,
         data_offset,
+        notes,
     })
-}
-
-/// Whether the bytes at `offset` start with `prefix` (ASCII case-insensitive).
-fn peek_starts_with(path: &Path, offset: u64, prefix: &[u8]) -> Result<bool> {
-    let mut f = File::open(path).map_err(|e| VolumeError::io(path, e))?;
-    f.seek(SeekFrom::Start(offset))
-        .map_err(|e| VolumeError::io(path, e))?;
-    let mut buf = vec![0u8; prefix.len()];
-    let mut got = 0;
-    while got < buf.len() {
-        match f.read(&mut buf[got..]) {
-            Ok(0) => return Ok(false),
-            Ok(k) => got += k,
-            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-            Err(e) => return Err(VolumeError::io(path, e)),
-        }
-    }
-    Ok(buf.eq_ignore_ascii_case(prefix))
 }
 
 /// Opens a VTK legacy STRUCTURED_POINTS file.
 pub fn open(path: &Path) -> Result<Box<dyn VolumeReader>> {
-    let h = parse_header(path)?;
-    let mut notes = Vec::new();
+    open_input(&Input::File(path.into()))
+}
+
+pub(crate) fn open_input(input: &Input) -> Result<Box<dyn VolumeReader>> {
+    let path = input.path();
+    let h = parse_header(input)?;
+    let mut notes = h.notes.clone();
     if !h.binary {
         let n = h.grid.checked_voxels(&path.display().to_string())?;
-        check_text_plausible(path, h.data_offset, n)?;
-        let input = open_at(path, h.data_offset)?;
-        let mut reader = TextReader::new(path, h.grid, Box::new(input), h.source, "vtk")?;
+        check_text_plausible(input, h.data_offset, n)?;
+        let text = input.open_at(h.data_offset)?;
+        let mut reader = TextReader::new(path, h.grid, text, h.source, "vtk")?;
         if h.color {
             reader = reader.unit_to_byte();
         }
-        return Ok(Box::new(reader));
+        return Ok(Annotated::wrap(Box::new(reader), notes));
     }
     let mut source = h.source;
     if h.platform_long {
         let n = h.grid.checked_voxels(&path.display().to_string())?;
-        let have = file_len(path)?.saturating_sub(h.data_offset);
+        let have = input.len()?.saturating_sub(h.data_offset);
         if have < n.saturating_mul(8) && have >= n.saturating_mul(4) {
             source = if source == SourceType::U64 {
                 SourceType::U32
@@ -381,8 +385,8 @@ pub fn open(path: &Path) -> Result<Box<dyn VolumeReader>> {
             ));
         }
     }
-    let reader = MappedReader::open(
-        path,
+    let reader = MappedReader::from_input(
+        input,
         h.grid,
         h.data_offset,
         Decoder::new(source, Endian::Big),
@@ -495,6 +499,53 @@ mod tests {
     }
 
     const HEAD: &str = "# vtk DataFile Version 3.0\ntest\n";
+
+    /// The first line must start with `# vtk DataFile Version` exactly, as VTK's
+    /// vtkDataReader::ReadHeader requires (it compares those 22 bytes, case-sensitively); a
+    /// missing version number is a warning there and here.
+    #[test]
+    fn the_magic_line_is_compared_exactly() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("m.vtk");
+        let rest = "title\nASCII\nDATASET STRUCTURED_POINTS\nDIMENSIONS 2 1 1\nPOINT_DATA 2\n\
+                    SCALARS v short 1\nLOOKUP_TABLE default\n1 2\n";
+        for first in [
+            "# vtk DataFlie Version 3.0",
+            "# vkt DataFile Version 3.0",
+            "# vtk DataFile Verison 3.0",
+            "# vtk datafile version 3.0",
+            "# VTK DataFile Version 3.0",
+            " # vtk DataFile Version 3.0",
+            "#vtk DataFile Version 3.0",
+            "# vtk DataFile",
+            "# vtk DataFileVersion 3.0",
+            "",
+        ] {
+            write(&p, &format!("{first}\n{rest}"), &[]);
+            let msg = open(&p).err().expect(first).to_string();
+            assert!(
+                msg.contains("not a VTK legacy file") && msg.contains("m.vtk"),
+                "{first:?}: {msg}"
+            );
+        }
+        for (first, warns) in [
+            ("# vtk DataFile Version 3.0", false),
+            ("# vtk DataFile Version 2.0", false),
+            ("# vtk DataFile Version 5.1 ", false),
+            ("# vtk DataFile Version 4.2\r", false),
+            ("# vtk DataFile Version", true),
+            ("# vtk DataFile Version x", true),
+        ] {
+            write(&p, &format!("{first}\n{rest}"), &[]);
+            let mut r = open(&p).unwrap_or_else(|e| panic!("{first:?}: {e}"));
+            assert_eq!(read_all(r.as_mut()).unwrap(), [1, 0, 2, 0], "{first:?}");
+            let w = r.warnings();
+            assert_eq!(!w.is_empty(), warns, "{first:?}: {w:?}");
+            if warns {
+                assert!(w[0].contains("version"), "{w:?}");
+            }
+        }
+    }
 
     #[test]
     fn binary_big_endian_reads() {
