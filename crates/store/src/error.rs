@@ -33,7 +33,7 @@ pub enum StoreError {
         message: String,
     },
     /// One brick's payload fails its checksum or does not decode.
-    #[error("{path}: {key}: {message}; run `brickvol verify` and rebuild the store")]
+    #[error("{path}: {key}: {message}; the store is damaged: verify it and rebuild it")]
     BadBrick {
         /// The store.
         path: PathBuf,

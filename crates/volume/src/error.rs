@@ -31,6 +31,15 @@ pub enum VolumeError {
     Invalid(String),
     #[error("unsupported: {0}")]
     Unsupported(String),
+    /// A path whose format is not recognized and that has no raw sidecar: it needs its raw layout.
+    #[error(
+        "{path}: unknown format: not .nrrd/.nhdr, .nii/.nii.gz, .vtk or a slice directory, and no raw \
+         sidecar (NAME.raw.json); a raw file needs its layout (dims, voxel type, byte order)"
+    )]
+    UnknownFormat {
+        /// The path.
+        path: PathBuf,
+    },
 }
 
 impl VolumeError {

@@ -517,11 +517,7 @@ fn open_input(input: &Input, options: &OpenOptions) -> Result<Box<dyn VolumeRead
         let layout = RawLayout::read_sidecar(&sidecar)?;
         return Ok(Box::new(open_raw_input(input, &layout)?));
     }
-    Err(VolumeError::format(
-        path,
-        "unknown format: not .nrrd/.nhdr, .nii/.nii.gz, .vtk or a slice directory, and no raw sidecar \
-         (NAME.raw.json); for a raw file give --dims X,Y,Z --type u8|u16|i16|f32 [--endian little|big]",
-    ))
+    Err(VolumeError::UnknownFormat { path: path.into() })
 }
 
 /// Reads a whole (small) volume into memory. For tests and tiny inputs only: everything that handles
@@ -577,7 +573,14 @@ mod tests {
             .err()
             .unwrap()
             .to_string();
-        assert!(msg.contains("--dims"), "{msg}");
+        assert!(
+            msg.contains("unknown format") && msg.contains("raw file needs its layout"),
+            "{msg}"
+        );
+        assert!(
+            !msg.contains("--"),
+            "a library error names no CLI flag: {msg}"
+        );
     }
 
     #[test]

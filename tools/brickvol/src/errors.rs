@@ -43,8 +43,34 @@ pub fn render(e: &anyhow::Error) -> String {
     line
 }
 
+/// What to do, in the CLI's terms, about an error the libraries report in theirs.
+fn library_hint(e: &anyhow::Error) -> Option<&'static str> {
+    use brickvol_store::StoreError;
+    use brickvol_volume::VolumeError;
+    for c in e.chain() {
+        let volume = c
+            .downcast_ref::<VolumeError>()
+            .or_else(|| match c.downcast_ref() {
+                Some(StoreError::Volume(v)) => Some(v.as_ref()),
+                _ => None,
+            });
+        if let Some(VolumeError::UnknownFormat { .. }) = volume {
+            return Some(
+                "for a raw file give --dims X,Y,Z --type u8|u16|i16|f32 [--endian little|big]",
+            );
+        }
+        if let Some(StoreError::BadBrick { .. }) = c.downcast_ref::<StoreError>() {
+            return Some("run `brickvol verify STORE` to list every damaged brick");
+        }
+    }
+    None
+}
+
 /// What to do about the innermost OS error of the chain, when there is a general answer.
 fn hint(e: &anyhow::Error) -> Option<&'static str> {
+    if let Some(h) = library_hint(e) {
+        return Some(h);
+    }
     // The store shares its I/O errors behind an Arc, so the cause may be either.
     let io = e
         .chain()
