@@ -71,8 +71,8 @@ impl CacheStats {
 /// A concurrent cache of decoded bricks keyed by [`BrickKey`], filled through
 /// [`crate::Store::brick`] and the [`crate::Prefetcher`].
 ///
-/// The budget is strict: the budget is split evenly over up to 16 shards (fewer when it holds only
-/// a few bricks, so each shard holds at least four), each guarded by its own mutex and evicting by
+/// The budget is strict: the budget is split evenly over up to 16 shards (a power of two; fewer
+/// when it holds only a few bricks, so each shard holds at least four), each guarded by its own mutex and evicting by
 /// CLOCK (second chance) until its share fits, and a brick larger than a share is handed out
 /// without being kept. A miss decodes outside the lock; a second thread asking for the same brick
 /// meanwhile waits for that decode. Bricks are handed out as `Arc`, so an evicted brick stays valid
@@ -93,7 +93,10 @@ pub struct BrickCache {
 impl BrickCache {
     /// A cache of `budget_bytes` for bricks of about `brick_bytes` each.
     pub(crate) fn new(budget_bytes: u64, brick_bytes: u64) -> Self {
-        let shards = (budget_bytes / (4 * brick_bytes.max(1))).clamp(1, MAX_SHARDS as u64);
+        // A power of two, so picking a shard is a mask (a division would cost more than the
+        // lookup it serves).
+        let fit = (budget_bytes / (4 * brick_bytes.max(1))).clamp(1, MAX_SHARDS as u64);
+        let shards = 1u64 << fit.ilog2();
         BrickCache {
             shards: (0..shards).map(|_| Mutex::new(Shard::default())).collect(),
             shard_budget: budget_bytes / shards,
@@ -113,7 +116,7 @@ impl BrickCache {
             ^ (key.coord[1] as u64).wrapping_mul(0xc2b2_ae3d_27d4_eb4f)
             ^ (key.coord[2] as u64).wrapping_mul(0x1656_67b1_9e37_79f9)
             ^ (key.level as u64).wrapping_mul(0x27d4_eb2f_1656_67c5);
-        let s = &self.shards[(h >> 32) as usize % self.shards.len()];
+        let s = &self.shards[(h >> 32) as usize & (self.shards.len() - 1)];
         // A panic while a shard was held leaves consistent state (every update is a few
         // assignments), so a poisoned lock is taken over rather than spreading the panic.
         s.lock().unwrap_or_else(|p| p.into_inner())
