@@ -12,6 +12,8 @@ use crate::kernel::{interp, lerp};
 use crate::layout::BrickKey;
 use crate::store::Store;
 
+const MEMO: usize = 8;
+
 /// Samples level `level` of a store of voxel type `T` in that level's voxel coordinates (voxel
 /// centres at integers), clamped to `[0, dims − 1]` on every axis: edge values extend outward.
 ///
@@ -29,6 +31,10 @@ pub struct Accessor<'s, T> {
     edge: usize,
     /// The last brick used, with the level-coordinate box `[lo, hi]` of its payload voxels.
     cur: Option<Arc<Brick>>,
+    /// Recently used bricks, direct-mapped by brick coordinate: samples that alternate between a
+    /// few bricks (gradients across a face, marching-cubes neighbours, random points in a small
+    /// region) find them here without the shared cache's lock. Holds at most `MEMO` bricks.
+    memo: [Option<Arc<Brick>>; MEMO],
     lo: [i64; 3],
     hi: [i64; 3],
     _t: PhantomData<T>,
@@ -53,6 +59,7 @@ impl<'s, T: Scalar> Accessor<'s, T> {
             brick: layout.brick(),
             edge: layout.payload_edge(),
             cur: None,
+            memo: Default::default(),
             lo: [0; 3],
             hi: [-1; 3],
             _t: PhantomData,
@@ -67,8 +74,20 @@ impl<'s, T: Scalar> Accessor<'s, T> {
     /// Makes the brick whose core holds level voxel `v` (inside the level) current.
     #[cold]
     fn load(&mut self, v: [i64; 3]) -> Result<()> {
-        let key = BrickKey::new(self.level, v.map(|x| (x as usize / self.brick) as u32));
-        let b = self.store.brick(key)?;
+        let c = v.map(|x| (x as usize / self.brick) as u32);
+        let key = BrickKey::new(self.level, c);
+        let slot = (c[0].wrapping_mul(0x9e37_79b1)
+            ^ c[1].wrapping_mul(0x85eb_ca77)
+            ^ c[2].wrapping_mul(0xc2b2_ae3d)) as usize
+            % MEMO;
+        let b = match &self.memo[slot] {
+            Some(b) if b.key() == key => b.clone(),
+            _ => {
+                let b = self.store.brick(key)?;
+                self.memo[slot] = Some(b.clone());
+                b
+            }
+        };
         let o = b.place().origin;
         self.lo = o;
         self.hi = o.map(|x| x + self.edge as i64 - 1);
