@@ -46,7 +46,7 @@
 //! ## The public API
 //! | item | what it is |
 //! |---|---|
-//! | [`build`], [`BuildOptions`], [`Progress`], [`NoProgress`], [`BuildSummary`], [`LevelSummary`], [`Phases`], [`estimate_memory`], [`partial_path`] | the streaming build and what it reports |
+//! | [`build`], [`BuildOptions`], [`Progress`], [`NoProgress`], [`BuildSummary`], [`LevelSummary`], [`Phases`], [`estimate_memory`], [`partial_path`], [`resolve_path`] | the streaming build, what it reports, the paths it works with |
 //! | [`Store`], [`StoreOptions`] | an opened store: manifest, layout, records, bricks, regions, cuts |
 //! | [`Layout`], [`LevelShape`], [`BrickKey`] | geometry: levels, bricks, transforms, octree links |
 //! | [`Brick`], [`BrickPlace`], [`BrickView`], [`lerp`] | decoded bricks and the typed views kernels use |
@@ -80,7 +80,7 @@ pub use accessor::Accessor;
 pub use brick::{Brick, BrickPlace, BrickView};
 pub use build::{
     BuildOptions, BuildSummary, LevelSummary, NoProgress, Phases, Progress, build, estimate_memory,
-    partial_path,
+    partial_path, resolve_path,
 };
 pub use cache::{BrickCache, CacheStats};
 pub use cut::{Cut, Visit};

@@ -38,41 +38,6 @@ pub struct Output {
     committed: bool,
 }
 
-/// `path` made absolute with every existing prefix canonicalized (symbolic links resolved) and
-/// the rest, which does not exist yet, appended lexically.
-pub fn resolve(path: &Path) -> PathBuf {
-    let abs = if path.is_absolute() {
-        path.to_path_buf()
-    } else {
-        std::env::current_dir()
-            .unwrap_or_else(|_| PathBuf::from("/"))
-            .join(path)
-    };
-    let mut rest = Vec::new();
-    let mut base = abs.as_path();
-    loop {
-        if let Ok(mut p) = std::fs::canonicalize(base) {
-            for part in rest.iter().rev() {
-                match part {
-                    Component::ParentDir => {
-                        p.pop();
-                    }
-                    Component::Normal(n) => p.push(n),
-                    _ => {}
-                }
-            }
-            return p;
-        }
-        match (base.parent(), base.components().next_back()) {
-            (Some(parent), Some(last)) => {
-                rest.push(last);
-                base = parent;
-            }
-            _ => return abs,
-        }
-    }
-}
-
 /// Whether `dir` is a store or a build's working directory: it holds a regular `manifest.json`
 /// that names the brickvol format, or a build's `.brickvol-partial` marker.
 pub fn is_store_dir(dir: &Path) -> bool {
@@ -120,14 +85,18 @@ impl Output {
             Some(Component::Normal(n)) => n.to_owned(),
             _ => bail!("{flag} {shown} has no file name: name the file to write"),
         };
-        let target = resolve(path);
+        let target = brickvol_store::resolve_path(path);
         let dir = target
             .parent()
             .map(Path::to_path_buf)
             .unwrap_or_else(|| PathBuf::from("/"));
         // Inside a store (or the store being read, however it is spelled): refused, because
         // writing there can destroy it (a file it has mapped, its manifest).
-        let stores: Vec<PathBuf> = rules.stores.iter().map(|s| resolve(s)).collect();
+        let stores: Vec<PathBuf> = rules
+            .stores
+            .iter()
+            .map(|s| brickvol_store::resolve_path(s))
+            .collect();
         for a in dir.ancestors() {
             if stores.iter().any(|s| s == a) || is_store_dir(a) {
                 bail!(

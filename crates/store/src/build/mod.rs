@@ -34,6 +34,7 @@ mod encode;
 mod hist;
 mod level;
 mod output;
+pub use output::resolve_path;
 mod stats;
 
 use encode::*;

@@ -57,8 +57,9 @@ pub fn normalize(out: &Path) -> Result<PathBuf> {
 }
 
 /// `path` made absolute with every existing prefix canonicalized (symbolic links resolved) and
-/// the rest, which does not exist yet, appended lexically.
-fn resolve(path: &Path) -> PathBuf {
+/// the rest, which does not exist yet, appended lexically: how outputs are compared with inputs
+/// and stores before they exist.
+pub fn resolve_path(path: &Path) -> PathBuf {
     let abs = if path.is_absolute() {
         path.to_path_buf()
     } else {
@@ -96,7 +97,7 @@ fn resolve(path: &Path) -> PathBuf {
 pub fn check(out: &Path, input: &Path, overwrite: bool) -> Result<bool> {
     // A build never replaces its own input: not the file itself, not a directory holding it.
     if input.exists() {
-        let (inp, o) = (resolve(input), resolve(out));
+        let (inp, o) = (resolve_path(input), resolve_path(out));
         if inp.starts_with(&o) {
             return Err(bad(
                 out,
@@ -405,8 +406,8 @@ mod tests {
         let real = std::fs::canonicalize(dir.path()).unwrap();
         std::fs::create_dir(real.join("a")).unwrap();
         std::os::unix::fs::symlink(real.join("a"), real.join("l")).unwrap();
-        assert_eq!(resolve(&real.join("l/x/y")), real.join("a/x/y"));
-        assert_eq!(resolve(&real.join("l/x/../z")), real.join("a/z"));
+        assert_eq!(resolve_path(&real.join("l/x/y")), real.join("a/x/y"));
+        assert_eq!(resolve_path(&real.join("l/x/../z")), real.join("a/z"));
     }
 
     /// A directory standing in for a store: one file saying which build it is.
