@@ -233,6 +233,15 @@ impl Layout {
             .then(|| BrickKey::new(l as u32, v.map(|x| (x / self.brick) as u32)))
     }
 
+    /// The brick whose core holds the level-l point `p` (level voxel coordinates, clamped into the
+    /// level; NaN counts as 0): where a sample at `p` starts.
+    pub fn brick_at(&self, l: usize, p: [f64; 3]) -> Option<BrickKey> {
+        let dims = self.level(l)?.dims;
+        let v: [usize; 3] =
+            std::array::from_fn(|a| p[a].max(0.0).min((dims[a] - 1) as f64) as usize);
+        self.brick_of(l, v)
+    }
+
     /// The level voxels a brick's core covers (its share of a partition of the level).
     pub fn core(&self, key: BrickKey) -> Region {
         let d = self.dims_of(key);
@@ -408,6 +417,15 @@ mod tests {
             Some(BrickKey::new(0, [2, 1, 1]))
         );
         assert_eq!(lay.brick_of(0, [20, 0, 0]), None);
+        assert_eq!(
+            lay.brick_at(0, [7.99, -3.0, 1e9]),
+            Some(BrickKey::new(0, [0, 0, 1]))
+        );
+        assert_eq!(
+            lay.brick_at(1, [f64::NAN, 9.5, 4.0]),
+            Some(BrickKey::new(1, [0, 0, 0]))
+        );
+        assert_eq!(lay.brick_at(3, [0.0; 3]), None);
         // Level 1 brick (1,0,0): voxels 8..10 of 10 → level-0 voxels 16..20.
         let k1 = BrickKey::new(1, [1, 0, 0]);
         assert_eq!(
