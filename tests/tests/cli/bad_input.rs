@@ -389,3 +389,58 @@ fn unknown_synthetic_dataset() {
         &["nonesuch", "sphere"],
     );
 }
+
+/// A gzip NRRD whose voxels decompress fine but whose trailer does not match them: the build
+/// must fail (the CRC-32 and ISIZE are checked after the last voxel) and leave no store.
+#[test]
+fn gzip_with_a_wrong_trailer_fails_the_build() {
+    use std::io::Write;
+    let dir = tempfile::tempdir().unwrap();
+    let voxels: Vec<u8> = (0..16 * 16 * 16).map(|i| (i % 251) as u8).collect();
+    let mut e = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
+    e.write_all(&voxels).unwrap();
+    let good = e.finish().unwrap();
+    let n = good.len();
+    let head = b"NRRD0004\ntype: uchar\ndimension: 3\nsizes: 16 16 16\nencoding: gzip\n\n";
+    for (what, gz, says) in [
+        (
+            "crc",
+            [&good[..n - 8], &[good[n - 8] ^ 1], &good[n - 7..]].concat(),
+            "CRC-32",
+        ),
+        (
+            "isize",
+            [&good[..n - 1], &[good[n - 1] ^ 1]].concat(),
+            "ISIZE",
+        ),
+        ("cut", good[..n - 4].to_vec(), "trailer"),
+        ("junk", [&good[..], b"junk"].concat(), "not a gzip member"),
+        ("plain", voxels.clone(), "not gzip"),
+    ] {
+        let p = dir.path().join(format!("{what}.nrrd"));
+        std::fs::write(&p, [&head[..], &gz].concat()).unwrap();
+        let out = dir.path().join(format!("{what}.bvol"));
+        fails_midway(
+            &["build", s(&p), "-o", s(&out), "--brick", "8"],
+            &[&format!("{what}.nrrd"), says],
+        );
+        assert!(!out.exists(), "{what}: a store was left");
+        assert!(!dir.path().join(format!("{what}.bvol.partial")).exists());
+    }
+}
+
+/// Huge dims for `gen`: exit 2 with what a slice needs and what to do, never an abort on the
+/// allocation, and no output file.
+#[test]
+fn gen_with_dims_whose_slice_cannot_fit_in_memory() {
+    let dir = tempfile::tempdir().unwrap();
+    for dims in ["1000000,1000000,1", "100000,100000,100000"] {
+        let out = dir.path().join("x.raw");
+        let xy = dims.rsplit_once(',').unwrap().0.replace(',', "x");
+        fails(
+            &["gen", "ct-phantom", "--dims", dims, "-o", s(&out)],
+            &[&xy, "memory", "smaller x and y"],
+        );
+        assert!(!out.exists() && !dir.path().join("x.raw.json").exists());
+    }
+}

@@ -463,3 +463,141 @@ pub fn level_dims(dims: [usize; 3], brick: usize) -> Vec<[usize; 3]> {
     }
     out
 }
+
+/// Runs `brickvol ARGS` in `cwd` (`None`: this process's directory), killing it after `limit`;
+/// `None` when it had to be killed (a hang). `shell_prefix` runs it under `sh -c` with that
+/// prefix (e.g. `ulimit -v 1000000;`), so a runaway allocation fails instead of exhausting the
+/// machine.
+pub fn run_limited(
+    args: &[&str],
+    cwd: Option<&Path>,
+    limit: std::time::Duration,
+    shell_prefix: Option<&str>,
+) -> Option<Out> {
+    use std::io::Read;
+    let mut cmd = match shell_prefix {
+        Some(prefix) => {
+            let mut c = Command::new("sh");
+            c.arg("-c")
+                .arg(format!("{prefix} exec \"$0\" \"$@\""))
+                .arg(bin())
+                .args(args);
+            c
+        }
+        None => {
+            let mut c = Command::new(bin());
+            c.args(args);
+            c
+        }
+    };
+    if let Some(d) = cwd {
+        cmd.current_dir(d);
+    }
+    let mut child = cmd
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("cannot run brickvol");
+    // Drain both pipes on threads, so a chatty child cannot block on a full pipe.
+    let mut so = child.stdout.take().unwrap();
+    let mut se = child.stderr.take().unwrap();
+    let t_out = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = so.read_to_string(&mut s);
+        s
+    });
+    let t_err = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = se.read_to_string(&mut s);
+        s
+    });
+    let start = std::time::Instant::now();
+    let status = loop {
+        if let Some(st) = child.try_wait().unwrap() {
+            break Some(st);
+        }
+        if start.elapsed() > limit {
+            let _ = child.kill();
+            let _ = child.wait();
+            break None;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    };
+    let (stdout, stderr) = (t_out.join().unwrap(), t_err.join().unwrap());
+    status.map(|st| Out {
+        code: st.code(),
+        stdout,
+        stderr,
+    })
+}
+
+/// Runs `brickvol ARGS` in `cwd` and returns what it produced (no assertion).
+pub fn run_in(cwd: &Path, args: &[&str]) -> Out {
+    let o = Command::new(bin())
+        .args(args)
+        .current_dir(cwd)
+        .output()
+        .expect("cannot run brickvol");
+    Out {
+        code: o.status.code(),
+        stdout: String::from_utf8_lossy(&o.stdout).into_owned(),
+        stderr: String::from_utf8_lossy(&o.stderr).into_owned(),
+    }
+}
+
+/// A small u8 store `NAME` in `dir` (20³ ramp, brick 8: three levels), built from `in-NAME.raw`.
+pub fn small_store(dir: &Path, name: &str) -> PathBuf {
+    let vol = Vol::from_fn(Ty::U8, [20, 20, 20], |x, y, z| {
+        ((x + 3 * y + 5 * z) % 251) as f64
+    });
+    let input = dir.join(format!("in-{name}.raw"));
+    vol.write_raw(&input);
+    let out = dir.join(name);
+    ok(&[
+        "build",
+        s(&input),
+        "--dims",
+        "20,20,20",
+        "--type",
+        "u8",
+        "-o",
+        s(&out),
+        "--brick",
+        "8",
+    ]);
+    out
+}
+
+/// The files of a freshly built store (format 1.1), sorted: what a store directory must still
+/// hold, and only that, after a command that must not write into it.
+pub fn store_files() -> Vec<String> {
+    ["data.bin", "histograms.bin", "index.bin", "manifest.json"]
+        .map(String::from)
+        .to_vec()
+}
+
+/// The names in `dir`, sorted.
+pub fn names_in(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    v.sort();
+    v
+}
+
+/// Asserts that `dir` holds no temporary file of an output (`.brickvol-…`) and no build
+/// working directory (`….partial`, `….old`).
+pub fn assert_no_leftovers(dir: &Path) {
+    let bad: Vec<String> = names_in(dir)
+        .into_iter()
+        .filter(|n| n.starts_with(".brickvol") || n.ends_with(".partial") || n.ends_with(".old"))
+        .collect();
+    assert!(bad.is_empty(), "{} holds leftovers {bad:?}", dir.display());
+}
+
+/// Asserts that `path` holds exactly `bytes`.
+pub fn assert_file(path: &Path, bytes: &[u8]) {
+    let got = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    assert!(got == bytes, "{} was changed", path.display());
+}

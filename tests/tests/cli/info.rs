@@ -113,10 +113,81 @@ fn info_json_counts_nan_and_inf() {
     assert_eq!(j["levels"], level_dims(dims, 4).len(), "{j}");
 }
 
+/// A volume without a single finite value is not "every voxel is NaN": all +Inf, and a mix of
+/// NaN and ±Inf, are reported as they are, in the text and in JSON.
+#[test]
+fn info_reports_a_volume_without_finite_values() {
+    let dir = tempfile::tempdir().unwrap();
+    let dims = [6, 5, 4];
+    let n = 6 * 5 * 4;
+    for (name, f, nan, inf) in [
+        (
+            "inf",
+            (|_, _, _| f64::INFINITY) as fn(usize, usize, usize) -> f64,
+            0,
+            n,
+        ),
+        (
+            "mix",
+            |x, _, _| {
+                if x % 2 == 0 {
+                    f64::NAN
+                } else {
+                    f64::NEG_INFINITY
+                }
+            },
+            n / 2,
+            n / 2,
+        ),
+        ("nan", |_, _, _| f64::NAN, n, 0),
+    ] {
+        let vol = Vol::from_fn(Ty::F32, dims, f);
+        let input = dir.path().join(format!("{name}.raw"));
+        vol.write_raw(&input);
+        let store = dir.path().join(format!("{name}.bvol"));
+        ok(&[
+            "build",
+            s(&input),
+            "--dims",
+            "6,5,4",
+            "--type",
+            "f32",
+            "-o",
+            s(&store),
+            "--brick",
+            "4",
+        ]);
+        let j = info_json(&store);
+        assert_eq!(j["value_range"], serde_json::Value::Null, "{name}: {j}");
+        assert_eq!(j["nan_voxels"], nan, "{name}: {j}");
+        assert_eq!(j["inf_voxels"], inf, "{name}: {j}");
+        assert_eq!(j["finite_voxels"], 0, "{name}: {j}");
+        let text = ok(&["info", s(&store)]).stdout;
+        let range = text.lines().find(|l| l.starts_with("range")).unwrap();
+        assert!(range.contains("no finite value"), "{name}: {range}");
+        assert!(
+            range.contains(&format!("NaN voxels {nan}")),
+            "{name}: {range}"
+        );
+        assert!(
+            range.contains(&format!("Inf voxels {inf}")),
+            "{name}: {range}"
+        );
+        assert_eq!(
+            range.contains("every voxel is NaN"),
+            nan == n,
+            "{name}: {range}"
+        );
+        ok(&["verify", s(&store)]);
+    }
+}
+
 /// `brickvol info STORE | head` ends quietly when the reader goes away (no broken-pipe panic).
+/// The read end is closed before the child starts, so every write it makes fails with EPIPE:
+/// deterministic, where reading a few bytes and then closing raced with the child finishing
+/// its output into the pipe buffer.
 #[test]
 fn info_into_a_closed_pipe_exits_quietly() {
-    use std::io::Read;
     let dir = tempfile::tempdir().unwrap();
     let store = dir.path().join("s.bvol");
     ok(&[
@@ -127,28 +198,82 @@ fn info_into_a_closed_pipe_exits_quietly() {
         "-o",
         s(&store),
     ]);
-    let mut child = std::process::Command::new(bin())
-        .args(["info", s(&store)])
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut first = [0u8; 16];
-    child
-        .stdout
-        .as_mut()
+    for json in [false, true] {
+        let (reader, writer) = std::io::pipe().unwrap();
+        drop(reader);
+        let mut cmd = std::process::Command::new(bin());
+        cmd.args(["info", s(&store)]);
+        if json {
+            cmd.arg("--json");
+        }
+        let out = cmd.stdout(writer).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!err.contains("panicked"), "{err}");
+        assert!(out.status.success(), "exit {:?}: {err}", out.status);
+        assert!(err.is_empty(), "nothing on stderr: {err}");
+    }
+}
+
+/// `info` reports the per-brick histogram table, and `--brick` one brick's record and histogram:
+/// a brick of one value puts all its voxels in that value's bin.
+#[test]
+fn info_shows_brick_histograms() {
+    let dir = tempfile::tempdir().unwrap();
+    let dims = [32, 16, 16];
+    // x < 16: 100; x ≥ 16: 1000 + x. Brick (0,0,0) of 16³ is all 100.
+    let vol = Vol::from_fn(Ty::U16, dims, |x, _, _| {
+        if x < 16 { 100.0 } else { 1000.0 + x as f64 }
+    });
+    let input = dir.path().join("v.raw");
+    vol.write_raw(&input);
+    let store = dir.path().join("v.bvol");
+    ok(&[
+        "build",
+        s(&input),
+        "--dims",
+        "32,16,16",
+        "--type",
+        "u16",
+        "-o",
+        s(&store),
+        "--brick",
+        "16",
+    ]);
+    let j = info_json(&store);
+    assert_eq!(j["format_version"], "1.1", "{j}");
+    assert_eq!(j["brick_histograms"]["bins"], 64, "{j}");
+    assert_eq!(
+        j["brick_histograms"]["range"],
+        serde_json::json!([100.0, 1031.0])
+    );
+    let out = ok(&["info", s(&store), "--json", "--brick", "0,0,0,0"]).stdout;
+    let b: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let h: Vec<f64> = b["selected_brick"]["histogram"]
+        .as_array()
         .unwrap()
-        .read_exact(&mut first)
-        .unwrap();
-    drop(child.stdout.take());
-    let mut err = String::new();
-    child
-        .stderr
-        .take()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert_eq!(h[0], 4096.0, "all 16³ voxels of value 100 in bin 0: {h:?}");
+    assert_eq!(h.iter().sum::<f64>(), 4096.0);
+    // The coarse brick holds both halves: 16·16·16 voxels of 100, the rest above 1000.
+    let out = ok(&["info", s(&store), "--json", "--brick", "1,0,0,0"]).stdout;
+    let b: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let h: Vec<f64> = b["selected_brick"]["histogram"]
+        .as_array()
         .unwrap()
-        .read_to_string(&mut err)
-        .unwrap();
-    let status = child.wait().unwrap();
-    assert!(!err.contains("panicked"), "{err}");
-    assert!(status.success(), "exit {status:?}: {err}");
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert_eq!((h[0], h.iter().sum::<f64>()), (4096.0, 8192.0), "{h:?}");
+    let text = ok(&["info", s(&store), "--brick", "0,1,0,0"]).stdout;
+    assert!(
+        text.contains("level 0 brick (1,0,0)") && text.contains("histogram"),
+        "{text}"
+    );
+    fails(
+        &["info", s(&store), "--brick", "0,2,0,0"],
+        &["does not exist", "2×1×1"],
+    );
+    fails(&["info", s(&store), "--brick", "0,1"], &["LEVEL,X,Y,Z"]);
 }
