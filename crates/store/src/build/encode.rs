@@ -118,10 +118,10 @@ impl Encoder {
         }
     }
 
-    /// Starts encoding the task being filled, if it holds any brick.
-    fn flush<T: Scalar>(&mut self) {
+    /// Starts encoding the task being filled, if it holds any brick; says whether it did.
+    fn flush<T: Scalar>(&mut self) -> bool {
         if self.open.0.is_empty() {
-            return;
+            return false;
         }
         let (keys, accs, bufs) = std::mem::take(&mut self.open);
         let done = Done {
@@ -137,7 +137,7 @@ impl Encoder {
         if self.inline {
             let d = run_task::<T>(shared, done, &keys, &accs);
             self.pending.insert(d.seq, d);
-            return;
+            return true;
         }
         let shared = Arc::clone(shared);
         let tx = self.done_tx.clone();
@@ -148,6 +148,7 @@ impl Encoder {
             drop(shared);
             let _ = tx.send(d);
         });
+        true
     }
 
     /// Gather buffers for `n` bricks.
@@ -235,8 +236,11 @@ impl Ctx<'_> {
             if self.enc.in_flight <= until {
                 return Ok(());
             }
-            // Waiting for room: the bricks of the task being filled must be on their way.
-            self.enc.flush::<T>();
+            // Waiting for room: the bricks of the task being filled must be on their way (run
+            // inline, they are done already: look again before blocking).
+            if self.enc.flush::<T>() {
+                continue;
+            }
             match rayon::yield_now() {
                 Some(rayon::Yield::Executed) => {}
                 // Every task is running elsewhere: wait for one.

@@ -218,7 +218,12 @@ pub fn estimate_memory(dims: [usize; 3], scalar: ScalarType, opts: &BuildOptions
     let plan = memory_plan(dims, scalar, opts)?;
     let total = plan.total();
     if total > opts.memory {
-        return Err(StoreError::Invalid(plan.refusal(dims, scalar, opts)));
+        return Err(StoreError::InvalidOption {
+            option: "memory",
+            what: "memory budget",
+            value: format!("{} MiB", opts.memory >> 20),
+            reason: plan.refusal(dims, scalar, opts),
+        });
     }
     Ok(total)
 }
@@ -258,15 +263,15 @@ impl MemoryPlan {
         let mut msg = format!(
             "building {dims:?} {scalar} with {}³ bricks needs about {} MiB of buffers ({} MiB \
              slab rings, {} MiB footprint statistics of the coarse levels, {} MiB encoding, {} \
-             MiB index and histograms), over the memory budget of {} MiB; raise the memory \
-             budget to at least {} MiB",
+             MiB brick records; at the end {} MiB index and histograms in place of the \
+             streaming buffers); raise the memory budget to at least {} MiB",
             opts.brick,
             mib(self.total()),
             mib(self.rings),
             mib(self.aux),
             mib(self.encode),
-            mib(self.fixed + self.finish),
-            opts.memory >> 20,
+            mib(self.fixed),
+            mib(self.finish),
             mib(self.total()),
         );
         // Would keeping every ring in a scratch file fit?
@@ -441,21 +446,6 @@ pub fn build(
     let info = reader.info().clone();
     let shapes = check_options(opts, info.grid.dims)?;
     let estimate = estimate_memory(info.grid.dims, info.scalar, opts)?;
-    if estimate > opts.memory {
-        return Err(StoreError::InvalidOption {
-            option: "memory",
-            what: "memory budget",
-            value: format!("{} MiB", opts.memory >> 20),
-            reason: format!(
-                "building {:?} {} with {}³ bricks needs about {} MiB of buffers; \
-                 raise the budget or use a smaller brick edge",
-                info.grid.dims,
-                info.scalar,
-                opts.brick,
-                estimate >> 20,
-            ),
-        });
-    }
     let out = &output::normalize(out)?;
     let replace = output::check(out, &info.path, opts.overwrite)?;
     let partial = partial_path(out);
