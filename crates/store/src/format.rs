@@ -442,7 +442,7 @@ impl Manifest {
 
     /// Voxels per payload edge: `brick + 2 · apron`.
     pub fn payload_edge(&self) -> usize {
-        self.brick + 2 * self.apron
+        crate::layout::payload_edge(self.brick, self.apron)
     }
 
     /// Bytes of one decoded payload.

@@ -135,7 +135,7 @@ impl Layout {
 
     /// Voxels per payload edge, `B + 2A`.
     pub fn payload_edge(&self) -> usize {
-        self.brick + 2 * self.apron
+        payload_edge(self.brick, self.apron)
     }
 
     /// Voxels of one payload, `(B + 2A)³`.
@@ -312,8 +312,7 @@ impl Layout {
 
     /// Level-0 voxels under level-l voxel `j` along `axis` (`2^l`, fewer at the far border).
     pub(crate) fn footprint_count(&self, l: usize, axis: usize, j: usize) -> usize {
-        let d0 = self.grid.dims[axis];
-        (d0 - (j << l).min(d0)).min(1 << l)
+        footprint_len(l, j, self.grid.dims[axis])
     }
 
     fn dims_of(&self, key: BrickKey) -> [usize; 3] {
@@ -333,6 +332,17 @@ pub fn morton3(c: [u32; 3]) -> u64 {
         x
     }
     spread(c[0]) | spread(c[1]) << 1 | spread(c[2]) << 2
+}
+
+/// Level-0 voxels under level-l voxel `j` of an axis of `d0` level-0 voxels: `2^l`, fewer at the
+/// far border.
+pub(crate) fn footprint_len(l: usize, j: usize, d0: usize) -> usize {
+    (d0 - (j << l).min(d0)).min(1 << l)
+}
+
+/// Voxels per payload edge, `B + 2A`.
+pub(crate) fn payload_edge(brick: usize, apron: usize) -> usize {
+    brick + 2 * apron
 }
 
 /// Payload range `[b·B − A, (b+1)·B + A) ∩ [0, d)` along one axis (the build streams axis by axis).
@@ -355,9 +365,62 @@ pub(crate) fn cell_range(b: usize, brick: usize, apron: usize, d: usize) -> (usi
     (lo.min(n - 1), hi.max(lo + 1).min(n))
 }
 
+/// Brick rows (along one axis, `rows` of them) whose payload range contains voxel `z`: at most
+/// three, since `A ≤ B/2`.
+pub(crate) fn rows_containing(
+    z: usize,
+    brick: usize,
+    apron: usize,
+    rows: usize,
+) -> impl Iterator<Item = usize> {
+    let lo = (z / brick).saturating_sub(1);
+    let hi = (z / brick + 1).min(rows.saturating_sub(1));
+    (lo..=hi).filter(move |&r| r * brick <= z + apron && z < (r + 1) * brick + apron)
+}
+
+/// The slices `[first, end)` along one axis that a streaming build keeps for brick row `r`: its
+/// payload and the upper corners of its cells (cells are folded in with their upper corner, so
+/// with apron 0 the row waits for the first slice of the next row), and the slice below the
+/// payload, which the pair passes of the next slice read.
+pub(crate) fn row_slices(r: usize, brick: usize, apron: usize, d: usize) -> (usize, usize) {
+    let (p0, p1) = payload_range(r, brick, apron, d);
+    let (_, c1) = cell_range(r, brick, apron, d);
+    (p0.saturating_sub(1), p1.max(c1 + 1).min(d))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn streaming_rows_match_payload_and_cell_ranges() {
+        for (brick, apron) in [(4, 0), (4, 1), (4, 2), (8, 1), (8, 3)] {
+            for d in 1usize..40 {
+                let rows = d.div_ceil(brick);
+                for z in 0..d {
+                    let got: Vec<usize> = rows_containing(z, brick, apron, rows).collect();
+                    let want: Vec<usize> = (0..rows)
+                        .filter(|&r| {
+                            let (lo, hi) = payload_range(r, brick, apron, d);
+                            (lo..hi).contains(&z)
+                        })
+                        .collect();
+                    assert_eq!(got, want, "B {brick} A {apron} d {d} z {z}");
+                }
+                for r in 0..rows {
+                    let (first, end) = row_slices(r, brick, apron, d);
+                    let (p0, p1) = payload_range(r, brick, apron, d);
+                    let (c0, c1) = cell_range(r, brick, apron, d);
+                    // Every payload slice and every cell's two slices are kept, nothing past d.
+                    assert!(first <= p0 && first <= c0 && p1 <= end && end <= d);
+                    assert!(c1 < end || d == 1, "B {brick} A {apron} d {d} r {r}");
+                    // The old closed forms.
+                    assert_eq!(end, ((r + 1) * brick + apron.max(1)).min(d));
+                    assert_eq!(first, (r * brick).saturating_sub(apron + 1));
+                }
+            }
+        }
+    }
 
     fn layout() -> Layout {
         // 20×13×9 in 8³ bricks, apron 1: levels 20×13×9 (3×2×2), 10×7×5 (2×1×1), 5×4×3 (1×1×1).

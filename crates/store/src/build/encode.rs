@@ -405,7 +405,7 @@ pub(super) fn clamped_payload_warning(layout: &Layout) -> Option<String> {
     let suggest = thin.next_power_of_two().clamp(4, layout.brick());
     let advice = if suggest < layout.brick() {
         // The payload voxels at level 0 with the smaller brick edge (and the apron it allows).
-        let pe2 = (suggest + 2 * layout.apron().min(suggest / 2)) as f64;
+        let pe2 = payload_edge(suggest, layout.apron().min(suggest / 2)) as f64;
         let bricks: f64 = dims.iter().map(|&d| d.div_ceil(suggest) as f64).product();
         format!(
             "; a brick edge of {suggest} would store about {:.0}× fewer",

@@ -99,8 +99,7 @@ pub(super) struct Level<T> {
 impl<T> Level<T> {
     /// Level-0 slices under slice `z` of this level: `2^l`, fewer at the far end.
     pub(super) fn foot_z(&self, z: usize) -> f64 {
-        let l = self.l as usize;
-        (self.dz0 - (z << l).min(self.dz0)).min(1 << l) as f64
+        crate::layout::footprint_len(self.l as usize, z, self.dz0) as f64
     }
 
     /// Frees the streaming buffers (ring, aux planes, scratch) once every slice is through.
@@ -115,18 +114,6 @@ impl<T> Level<T> {
             sp.strip = Vec::new();
         }
     }
-}
-
-/// Rows of brick rows whose payload z-range `[rB − A, (r+1)B + A)` contains `z`.
-pub(super) fn rows_containing(
-    z: usize,
-    b: usize,
-    a: usize,
-    rows: usize,
-) -> impl Iterator<Item = usize> {
-    let lo = (z / b).saturating_sub(1);
-    let hi = (z / b + 1).min(rows.saturating_sub(1));
-    (lo..=hi).filter(move |&r| r * b <= z + a && z < (r + 1) * b + a)
 }
 
 /// Feeds slice `z` of level `li` through stats, downsampling and row emission.
@@ -195,12 +182,10 @@ pub(super) fn push_slice<T: Scalar>(
         // Emit every brick row whose slices, and cells, are all here. Cells are folded in one slice
         // late (with their upper corner), so with apron 0 the row also waits for the first slice
         // of the next row: the cell between the two belongs to its bound (see `cell_range`).
-        while lv.next_row < lv.bricks[2]
-            && z + 1 >= ((lv.next_row + 1) * brick + apron.max(1)).min(dz)
-        {
+        while lv.next_row < lv.bricks[2] && z + 1 >= row_slices(lv.next_row, brick, apron, dz).1 {
             emit_row(lv, ctx)?;
             lv.next_row += 1;
-            let keep_from = (lv.next_row * brick).saturating_sub(apron + 1);
+            let keep_from = row_slices(lv.next_row, brick, apron, dz).0;
             while lv.spill.is_none() && lv.ring_z0 < keep_from && lv.ring.len() > 1 {
                 let s = lv.ring.pop_front().unwrap();
                 lv.free.push(s);

@@ -50,7 +50,10 @@ use crate::format::{
     FileInfo, Filter, Histogram, INDEX_FILE, LevelInfo, MANIFEST_FILE, Manifest, codec, flags,
     hex64,
 };
-use crate::layout::{BrickKey, Layout, LevelShape, cell_range, payload_range};
+use crate::layout::{
+    BrickKey, Layout, LevelShape, cell_range, payload_edge, payload_range, row_slices,
+    rows_containing,
+};
 use bytemuck::{Pod, Zeroable};
 
 /// Options of [`build`]. `Default` gives the documented defaults.
@@ -302,7 +305,7 @@ impl MemoryPlan {
 /// Slices a level's ring holds at most: the `B + 2A + 1` (with apron 0, `B + 2`) a brick row and
 /// its cells need, and never more than the level has.
 fn ring_slices(opts: &BuildOptions, level_slices: usize) -> usize {
-    (opts.brick + 2 * opts.apron + 2).min(level_slices)
+    (payload_edge(opts.brick, opts.apron) + 2).min(level_slices)
 }
 
 /// Slices of a spilled ring in memory: the two newest and the one being produced.
@@ -319,7 +322,7 @@ pub(crate) fn memory_plan(
 ) -> Result<MemoryPlan> {
     let shapes = check_options(opts, dims)?;
     let size = scalar.size() as u64;
-    let pe = (opts.brick + 2 * opts.apron) as u64;
+    let pe = payload_edge(opts.brick, opts.apron) as u64;
     let threads = opts
         .threads
         .unwrap_or_else(rayon::current_num_threads)
@@ -646,7 +649,7 @@ fn build_typed<T: Scalar>(
         lv.spill = Some(Spill {
             file,
             path,
-            slots: opts.brick + 2 * opts.apron + 1,
+            slots: ctx.layout.payload_edge() + 1,
             slice_bytes: lv.dims[0] * lv.dims[1] * info.scalar.size(),
             strip: Vec::new(),
         });
