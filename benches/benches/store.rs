@@ -425,7 +425,42 @@ fn bench_view(c: &mut Criterion, fx: &mut Fixture) {
                 .sum::<f32>()
         })
     });
+    // The same points through the batch entry point, in one call (the ray steps in order).
+    let mut out = vec![0f32; rays.len()];
+    v16.sample_many(&rays, &mut out);
+    assert!(
+        rays.iter()
+            .zip(&out)
+            .all(|(&p, o)| o.to_bits() == v16.sample(p).to_bits()),
+        "the batch equals the one-point samples"
+    );
+    g.bench_function(
+        BenchmarkId::new("view/rays-in-brick-batch/i16", SIZE),
+        |b| {
+            b.iter(|| {
+                v16.sample_many(black_box(&rays[..]), &mut out);
+                out.iter().sum::<f32>()
+            })
+        },
+    );
+    g.bench_function(
+        BenchmarkId::new("view/rays-in-brick-batch/u16", SIZE),
+        |b| {
+            b.iter(|| {
+                vu16.sample_many(black_box(&rays[..]), &mut out);
+                out.iter().sum::<f32>()
+            })
+        },
+    );
     g.finish();
+    for t in ["i16", "u16"] {
+        fx.note(
+            format!("sample/view/rays-in-brick-batch/{t}/{SIZE}"),
+            "samples",
+            "exact (equals BrickView::sample bit for bit)",
+            format!("BrickView::sample_many over the same 16 rays, {t} → f32"),
+        );
+    }
     for t in ["i16", "u16"] {
         fx.note(
             format!("sample/view/rays-in-brick/{t}/{SIZE}"),

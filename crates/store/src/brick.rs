@@ -265,6 +265,20 @@ impl<'a, T: Scalar> BrickView<'a, T> {
         }
     }
 
+    /// [`BrickView::sample`] at every point of `ps`, into `out`, bit for bit the same values; 8-
+    /// and 16-bit voxels four points per SSE2 instruction (a ray caster's steps along a ray, or a
+    /// packet of rays). Panics when the lengths differ.
+    #[inline]
+    pub fn sample_many(&self, ps: &[[f32; 3]], out: &mut [f32]) {
+        match self.voxels {
+            Voxels::Uniform(v) => {
+                assert_eq!(ps.len(), out.len(), "one output per point");
+                out.fill(v.to_f32());
+            }
+            Voxels::Slice(s) => kernel::sample_many(s, self.place.edge, self.top, ps, out),
+        }
+    }
+
     /// Central-difference gradient of the trilinear field at payload-local `p`, per voxel of this
     /// level: `(s(p + e_a) − s(p − e_a)) / 2` with the clamped [`BrickView::sample`]. Exact (equal
     /// to the unbricked gradient) where `p ± 1` lies in the payload; clamped beyond.

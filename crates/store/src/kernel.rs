@@ -80,6 +80,38 @@ pub(crate) fn sample<T: Scalar>(s: &[T], e: usize, top: f32, p: [f32; 3]) -> f32
     interp(s, base, step, t)
 }
 
+/// [`sample`] at every point of `ps` into `out` (equal lengths), bit for bit: 8- and 16-bit
+/// voxels four points at a time in SSE2 lanes (clamps, floors, weights and the three lerps of
+/// four samples per instruction), points whose cell touches the payload's far y or z face and
+/// f32 voxels one at a time.
+pub(crate) fn sample_many<T: Scalar>(
+    s: &[T],
+    e: usize,
+    top: f32,
+    ps: &[[f32; 3]],
+    out: &mut [f32],
+) {
+    assert_eq!(ps.len(), out.len(), "one output per point");
+    let mut done = 0;
+    #[cfg(target_arch = "x86_64")]
+    if T::TYPE != ScalarType::F32 && e >= 2 {
+        assert!(s.len() >= e * e * e, "a payload holds edge³ voxels");
+        for (p, o) in ps.chunks_exact(4).zip(out.chunks_exact_mut(4)) {
+            let (p, o): (&[[f32; 3]; 4], &mut [f32; 4]) =
+                (p.try_into().expect("4"), o.try_into().expect("4"));
+            if !sse2::sample4(s, e, top, p, o) {
+                for (o, &p) in o.iter_mut().zip(p) {
+                    *o = sample(s, e, top, p);
+                }
+            }
+        }
+        done = ps.len() / 4 * 4;
+    }
+    for (o, &p) in out[done..].iter_mut().zip(&ps[done..]) {
+        *o = sample(s, e, top, p);
+    }
+}
+
 #[cfg(target_arch = "x86_64")]
 mod sse2 {
     use std::arch::x86_64::*;
@@ -138,6 +170,100 @@ mod sse2 {
             lerp(y0, y1, t[2])
         }
     }
+
+    /// Four samples of [`super::sample`]'s integer path, one per lane; `false` (nothing written)
+    /// when a point's cell touches the payload's far y or z face, which the caller samples one at
+    /// a time. `s` holds at least `e³` voxels, `e ≥ 2`.
+    #[inline(always)]
+    pub(super) fn sample4<T: Scalar>(
+        s: &[T],
+        e: usize,
+        top: f32,
+        p: &[[f32; 3]; 4],
+        out: &mut [f32; 4],
+    ) -> bool {
+        debug_assert!(e >= 2 && s.len() >= e * e * e);
+        // SAFETY: SSE2 is part of x86_64. Every read is checked below to lie in `s`.
+        unsafe {
+            let (zero, topv) = (_mm_setzero_ps(), _mm_set1_ps(top));
+            // max(p, 0) takes 0 for a NaN p (the second operand), then min(·, top): f32::max/min.
+            let clamp = |a: usize| {
+                let v = _mm_set_ps(p[3][a], p[2][a], p[1][a], p[0][a]);
+                _mm_min_ps(_mm_max_ps(v, zero), topv)
+            };
+            let (cx, cy, cz) = (clamp(0), clamp(1), clamp(2));
+            let inside = _mm_and_ps(_mm_cmplt_ps(cy, topv), _mm_cmplt_ps(cz, topv));
+            if _mm_movemask_ps(inside) != 0b1111 {
+                return false;
+            }
+            // Floors of values in [0, top] (truncation); x at most e − 2, taking the cell below
+            // with weight 1 at x = top, as the one-point path does.
+            let fx = _mm_min_ps(
+                _mm_cvtepi32_ps(_mm_cvttps_epi32(cx)),
+                _mm_set1_ps((e - 2) as f32),
+            );
+            let fy = _mm_cvtepi32_ps(_mm_cvttps_epi32(cy));
+            let fz = _mm_cvtepi32_ps(_mm_cvttps_epi32(cz));
+            let (tx, ty, tz) = (_mm_sub_ps(cx, fx), _mm_sub_ps(cy, fy), _mm_sub_ps(cz, fz));
+            let ints = |v: __m128| {
+                let mut a = [0i32; 4];
+                _mm_storeu_si128(a.as_mut_ptr().cast(), _mm_cvttps_epi32(v));
+                a
+            };
+            let (ix, iy, iz) = (ints(fx), ints(fy), ints(fz));
+            let base: [usize; 4] =
+                std::array::from_fn(|k| (iz[k] as usize * e + iy[k] as usize) * e + ix[k] as usize);
+            let (dy, dz) = (e, e * e);
+            // The last pair read ends at base + dz + dy + 1 ≤ e³ − 1 (every floor ≤ e − 2).
+            let last = base.iter().max().copied().unwrap_or(0) + dz + dy + 1;
+            if last >= s.len() {
+                return false;
+            }
+            let ptr = s.as_ptr();
+            // Edge `o` of the four cells: lanes are the points, each the x pair (lo, hi).
+            let edge = |o: usize| -> (__m128, __m128) {
+                let (lo, hi) = match T::TYPE {
+                    ScalarType::U8 => {
+                        let pair =
+                            |k: usize| ptr.add(base[k] + o).cast::<u16>().read_unaligned() as i32;
+                        let v = _mm_set_epi32(pair(3), pair(2), pair(1), pair(0));
+                        (
+                            _mm_and_si128(v, _mm_set1_epi32(0xff)),
+                            _mm_srli_epi32::<8>(v),
+                        )
+                    }
+                    ScalarType::U16 => {
+                        let pair = |k: usize| ptr.add(base[k] + o).cast::<i32>().read_unaligned();
+                        let v = _mm_set_epi32(pair(3), pair(2), pair(1), pair(0));
+                        (
+                            _mm_and_si128(v, _mm_set1_epi32(0xffff)),
+                            _mm_srli_epi32::<16>(v),
+                        )
+                    }
+                    ScalarType::I16 => {
+                        let pair = |k: usize| ptr.add(base[k] + o).cast::<i32>().read_unaligned();
+                        let v = _mm_set_epi32(pair(3), pair(2), pair(1), pair(0));
+                        (
+                            _mm_srai_epi32::<16>(_mm_slli_epi32::<16>(v)),
+                            _mm_srai_epi32::<16>(v),
+                        )
+                    }
+                    ScalarType::F32 => unreachable!("f32 takes the scalar path"),
+                };
+                (_mm_cvtepi32_ps(lo), _mm_cvtepi32_ps(hi))
+            };
+            let lerp4 =
+                |a: __m128, b: __m128, t: __m128| _mm_add_ps(a, _mm_mul_ps(_mm_sub_ps(b, a), t));
+            let x = |o: usize| {
+                let (a, b) = edge(o);
+                lerp4(a, b, tx)
+            };
+            let y0 = lerp4(x(0), x(dy), ty);
+            let y1 = lerp4(x(dz), x(dz + dy), ty);
+            _mm_storeu_ps(out.as_mut_ptr(), lerp4(y0, y1, tz));
+            true
+        }
+    }
 }
 
 #[cfg(test)]
@@ -184,6 +310,46 @@ mod tests {
             sample(&s, e, (e - 1) as f32, [f32::NAN; 3]).to_bits(),
             s[0].to_f32().to_bits()
         );
+    }
+
+    /// The batch path equals the one-point path bit for bit, at points inside, on the faces of and
+    /// beyond the payload, NaN included, for every length (remainders of 4).
+    fn check_many<T: Scalar>(make: impl Fn(usize) -> T) {
+        let e = 7usize;
+        let s: Vec<T> = (0..e * e * e).map(make).collect();
+        let top = (e - 1) as f32;
+        let mut seed = 11u64;
+        let mut next = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 40) as f32 / (1u64 << 24) as f32
+        };
+        for n in [0usize, 1, 3, 4, 5, 8, 13, 400] {
+            let ps: Vec<[f32; 3]> = (0..n)
+                .map(|i| {
+                    if i % 97 == 5 {
+                        [f32::NAN, 1.5, -0.0]
+                    } else {
+                        std::array::from_fn(|_| next() * 8.0 - 0.75)
+                    }
+                })
+                .collect();
+            let mut out = vec![f32::NAN; n];
+            sample_many(&s, e, top, &ps, &mut out);
+            for (p, o) in ps.iter().zip(&out) {
+                let want = sample(&s, e, top, *p);
+                assert_eq!(o.to_bits(), want.to_bits(), "{} at {p:?}", T::TYPE);
+            }
+        }
+    }
+
+    #[test]
+    fn the_batch_path_equals_the_one_point_path() {
+        check_many::<u8>(|i| (i * 37 % 256) as u8);
+        check_many::<u16>(|i| (i * 7919 % 65536) as u16);
+        check_many::<i16>(|i| (i as i64 * 7919 % 65536 - 32768) as i16);
+        check_many::<f32>(|i| (i as f32 * 0.37).sin() * 1e3);
     }
 
     #[test]
