@@ -9,8 +9,9 @@
 //!   level ↔ level-0 ↔ world transforms, the core and payload of a brick ([`BrickKey`]), parents,
 //!   children and neighbours. [`Store::brick`] decodes through a concurrent [`BrickCache`] with a
 //!   strict byte budget; [`Store::decode_into`] into a caller's buffer.
-//! - [`Brick::view`] gives a typed [`BrickView`] for kernels: infallible f32 trilinear samples,
-//!   gradients and marching-cubes cells inside one payload. [`Accessor`] is the per-thread cursor
+//! - [`Brick::view`] gives a typed [`BrickView`] for kernels: infallible f32 trilinear samples
+//!   (one point, or a batch four per SIMD instruction), gradients and marching-cubes cells inside
+//!   one payload. [`Accessor`] is the per-thread cursor
 //!   that samples a whole level across bricks, equal to the unbricked level bit for bit.
 //! - [`Store::cut`] finds the working set of a query from the index alone (a [`Visit`] predicate
 //!   over records: skip, accept, descend); [`Store::level_table`] is a level's dense record table;
