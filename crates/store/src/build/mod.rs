@@ -210,10 +210,11 @@ fn check_options(opts: &BuildOptions, dims: [usize; 3]) -> Result<Vec<LevelShape
     Ok(crate::layout::level_shapes(dims, b, opts.max_levels))
 }
 
-/// Estimates the bytes of the build's own buffers (see [`MemoryPlan`]): an upper bound of what
-/// the build allocates, not counting the program itself, its libraries and thread stacks, the
-/// input reader's own buffers beyond one batch of slices, or the page cache (which holds spilled
-/// rings and the input).
+/// Estimates the bytes of the build's own buffers (slab rings, statistics planes, encoding,
+/// records, and at the end the index and histograms): an upper bound of what the build allocates,
+/// not counting the program itself, its libraries and thread stacks, the input reader's own
+/// buffers beyond one batch of slices, or the page cache (which holds spilled rings and the
+/// input).
 ///
 /// Fails if the options are invalid, or if the estimate exceeds `opts.memory`: the message then
 /// says what the buffers are and what would fit.
