@@ -120,6 +120,46 @@ mod sse2 {
 
     use super::lerp;
 
+    /// Voxels `p[0]` and `p[1]` of an 8- or 16-bit type in one 32-bit lane (low voxel in the low
+    /// bits).
+    ///
+    /// # Safety
+    /// `p` and `p + 1` are readable; `T` is not f32.
+    #[inline(always)]
+    unsafe fn load_pair<T: Scalar>(p: *const T) -> i32 {
+        // SAFETY: the caller's; unaligned reads of plain integers.
+        unsafe {
+            match T::TYPE {
+                ScalarType::U8 => p.cast::<u16>().read_unaligned() as i32,
+                _ => p.cast::<i32>().read_unaligned(),
+            }
+        }
+    }
+
+    /// Four lanes of [`load_pair`] split into the low (x) and high (x + 1) voxels, as f32.
+    #[inline(always)]
+    fn split_pairs<T: Scalar>(v: __m128i) -> (__m128, __m128) {
+        // SAFETY: SSE2 is part of x86_64.
+        unsafe {
+            let (lo, hi) = match T::TYPE {
+                ScalarType::U8 => (
+                    _mm_and_si128(v, _mm_set1_epi32(0xff)),
+                    _mm_srli_epi32::<8>(v),
+                ),
+                ScalarType::U16 => (
+                    _mm_and_si128(v, _mm_set1_epi32(0xffff)),
+                    _mm_srli_epi32::<16>(v),
+                ),
+                ScalarType::I16 => (
+                    _mm_srai_epi32::<16>(_mm_slli_epi32::<16>(v)),
+                    _mm_srai_epi32::<16>(v),
+                ),
+                ScalarType::F32 => unreachable!("f32 takes the scalar path"),
+            };
+            (_mm_cvtepi32_ps(lo), _mm_cvtepi32_ps(hi))
+        }
+    }
+
     /// The x pairs of the four cell edges at `base`, `base + dy`, `base + dz`, `base + dy + dz`,
     /// loaded two voxels at a time and split into the low (x) and high (x + 1) voxels.
     #[inline(always)]
@@ -136,31 +176,9 @@ mod sse2 {
         // SAFETY: each read covers elements o and o + 1 with o + 1 ≤ dz + dy + 1 < w.len(); they
         // are unaligned reads of plain integers. SSE2 is part of x86_64.
         unsafe {
-            let v = match T::TYPE {
-                ScalarType::U8 => {
-                    let pair = |o: usize| p.add(o).cast::<u16>().read_unaligned() as i32;
-                    let v = _mm_set_epi32(pair(dz + dy), pair(dz), pair(dy), pair(0));
-                    let lo = _mm_and_si128(v, _mm_set1_epi32(0xff));
-                    (lo, _mm_srli_epi32::<8>(v))
-                }
-                ScalarType::U16 => {
-                    let pair = |o: usize| p.add(o).cast::<i32>().read_unaligned();
-                    let v = _mm_set_epi32(pair(dz + dy), pair(dz), pair(dy), pair(0));
-                    let lo = _mm_and_si128(v, _mm_set1_epi32(0xffff));
-                    (lo, _mm_srli_epi32::<16>(v))
-                }
-                ScalarType::I16 => {
-                    let pair = |o: usize| p.add(o).cast::<i32>().read_unaligned();
-                    let v = _mm_set_epi32(pair(dz + dy), pair(dz), pair(dy), pair(0));
-                    (
-                        _mm_srai_epi32::<16>(_mm_slli_epi32::<16>(v)),
-                        _mm_srai_epi32::<16>(v),
-                    )
-                }
-                ScalarType::F32 => unreachable!("f32 takes the scalar path"),
-            };
-            let a = _mm_cvtepi32_ps(v.0);
-            let b = _mm_cvtepi32_ps(v.1);
+            let pair = |o: usize| load_pair(p.add(o));
+            let (a, b) =
+                split_pairs::<T>(_mm_set_epi32(pair(dz + dy), pair(dz), pair(dy), pair(0)));
             // Lanes: x00, x10, x01, x11 (y, z of the edge).
             let x = _mm_add_ps(a, _mm_mul_ps(_mm_sub_ps(b, a), _mm_set1_ps(t[0])));
             let hi = _mm_shuffle_ps::<0b11_11_01_01>(x, x);
@@ -221,36 +239,9 @@ mod sse2 {
             }
             let ptr = s.as_ptr();
             // Edge `o` of the four cells: lanes are the points, each the x pair (lo, hi).
-            let edge = |o: usize| -> (__m128, __m128) {
-                let (lo, hi) = match T::TYPE {
-                    ScalarType::U8 => {
-                        let pair =
-                            |k: usize| ptr.add(base[k] + o).cast::<u16>().read_unaligned() as i32;
-                        let v = _mm_set_epi32(pair(3), pair(2), pair(1), pair(0));
-                        (
-                            _mm_and_si128(v, _mm_set1_epi32(0xff)),
-                            _mm_srli_epi32::<8>(v),
-                        )
-                    }
-                    ScalarType::U16 => {
-                        let pair = |k: usize| ptr.add(base[k] + o).cast::<i32>().read_unaligned();
-                        let v = _mm_set_epi32(pair(3), pair(2), pair(1), pair(0));
-                        (
-                            _mm_and_si128(v, _mm_set1_epi32(0xffff)),
-                            _mm_srli_epi32::<16>(v),
-                        )
-                    }
-                    ScalarType::I16 => {
-                        let pair = |k: usize| ptr.add(base[k] + o).cast::<i32>().read_unaligned();
-                        let v = _mm_set_epi32(pair(3), pair(2), pair(1), pair(0));
-                        (
-                            _mm_srai_epi32::<16>(_mm_slli_epi32::<16>(v)),
-                            _mm_srai_epi32::<16>(v),
-                        )
-                    }
-                    ScalarType::F32 => unreachable!("f32 takes the scalar path"),
-                };
-                (_mm_cvtepi32_ps(lo), _mm_cvtepi32_ps(hi))
+            let edge = |o: usize| {
+                let pair = |k: usize| load_pair(ptr.add(base[k] + o));
+                split_pairs::<T>(_mm_set_epi32(pair(3), pair(2), pair(1), pair(0)))
             };
             let lerp4 =
                 |a: __m128, b: __m128, t: __m128| _mm_add_ps(a, _mm_mul_ps(_mm_sub_ps(b, a), t));
@@ -270,6 +261,16 @@ mod sse2 {
 mod tests {
     use super::*;
 
+    /// Uniform f32 in [0, 1) from a xorshift64 stream.
+    fn unit_rng(mut seed: u64) -> impl FnMut() -> f32 {
+        move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 40) as f32 / (1u64 << 24) as f32
+        }
+    }
+
     /// The scalar formula the kernel must reproduce bit for bit.
     fn reference<T: Scalar>(s: &[T], base: usize, st: [usize; 3], t: [f32; 3]) -> f32 {
         let v = |o: usize| s[base + o].to_f32();
@@ -284,13 +285,7 @@ mod tests {
     fn check<T: Scalar>(make: impl Fn(usize) -> T) {
         let e = 6usize;
         let s: Vec<T> = (0..e * e * e).map(make).collect();
-        let mut seed = 7u64;
-        let mut next = || {
-            seed ^= seed << 13;
-            seed ^= seed >> 7;
-            seed ^= seed << 17;
-            (seed >> 40) as f32 / (1u64 << 24) as f32
-        };
+        let mut next = unit_rng(7);
         for _ in 0..20000 {
             // Points on a grid of 1/8 voxel, including the payload's faces and beyond.
             let p: [f32; 3] = std::array::from_fn(|_| ((next() * 7.0 - 0.5) * 8.0).round() / 8.0);
@@ -318,13 +313,7 @@ mod tests {
         let e = 7usize;
         let s: Vec<T> = (0..e * e * e).map(make).collect();
         let top = (e - 1) as f32;
-        let mut seed = 11u64;
-        let mut next = || {
-            seed ^= seed << 13;
-            seed ^= seed >> 7;
-            seed ^= seed << 17;
-            (seed >> 40) as f32 / (1u64 << 24) as f32
-        };
+        let mut next = unit_rng(11);
         for n in [0usize, 1, 3, 4, 5, 8, 13, 400] {
             let ps: Vec<[f32; 3]> = (0..n)
                 .map(|i| {
