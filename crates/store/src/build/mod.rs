@@ -250,6 +250,8 @@ pub(crate) struct MemoryPlan {
     finish: u64,
     /// Bricks the encoder may hold (gathered, encoding or waiting for an earlier one).
     pub(crate) in_flight: usize,
+    /// Encoded payloads queued for the data writer.
+    pub(crate) write_queue: usize,
 }
 
 /// The data writer's output buffer (`DataSink`: an 8 MiB chunk and a block of alignment slack).
@@ -396,13 +398,24 @@ pub(crate) fn memory_plan(
     let payload = (pe * pe * pe * size).next_multiple_of(8);
     let encoded = lz4_flex::block::get_maximum_output_size(payload as usize) as u64;
     let per_brick = payload + encoded + 1024;
-    let fixed_encode =
-        threads * (payload + (64 << 10)) + (WRITE_QUEUE as u64 + 1) * encoded + SINK_BYTES;
+    // The payload being written and one queued are always there.
+    let fixed_encode = threads * (payload + (64 << 10)) + 2 * encoded + SINK_BYTES;
     let others = plan.rings + plan.aux + plan.fixed + fixed_encode;
-    let most = in_flight_bricks(threads as usize, payload as usize) as u64;
-    let room = opts.memory.saturating_sub(others) / per_brick;
-    plan.in_flight = room.clamp(1, most) as usize;
-    plan.encode = fixed_encode + plan.in_flight as u64 * per_brick;
+    // Up to a whole level-0 brick row more than the threads need: the row is gathered at once,
+    // and its bricks keep the other threads encoding while this one streams the next row's
+    // slices (981 MB phantom: 2.66 → 2.18 s with the longer writer queue, same run).
+    // At most a quarter of the budget goes to this look-ahead.
+    let row = shapes.first().map_or(0, |s| s.bricks[0] * s.bricks[1]) as u64;
+    let ahead = row.min(opts.memory / 4 / per_brick);
+    let most = in_flight_bricks(threads as usize, payload as usize) as u64 + ahead;
+    let room = opts.memory.saturating_sub(others);
+    plan.in_flight = (room / per_brick).clamp(1, most) as usize;
+    // The writer's queue takes what is left, up to WRITE_QUEUE: the writer blocks on the disk
+    // (O_DIRECT), and a short queue stalls the thread that hands it bricks.
+    let left = room.saturating_sub(plan.in_flight as u64 * per_brick);
+    plan.write_queue = (1 + left / encoded).min(WRITE_QUEUE as u64) as usize;
+    plan.encode =
+        fixed_encode + plan.in_flight as u64 * per_brick + (plan.write_queue as u64 - 1) * encoded;
     Ok(plan)
 }
 
@@ -429,8 +442,8 @@ fn reader_batch(slice_bytes: usize) -> usize {
 }
 
 const CHUNK_BRICKS: usize = 4;
-/// Encoded payloads queued for the writer (the encoder's in-flight bricks absorb the rest).
-const WRITE_QUEUE: usize = 8;
+/// The most encoded payloads queued for the data writer (fewer under a small memory budget).
+const WRITE_QUEUE: usize = 64;
 
 /// Builds a store at `out` (a directory, conventionally `NAME.bvol`) from `reader`.
 ///
@@ -553,11 +566,12 @@ fn build_typed<T: Scalar>(
         .grid
         .checked_bytes(info.scalar, &info.path.display().to_string())?;
     progress.start(dims0[2] as u64, input_bytes);
+    let plan = memory_plan(dims0, info.scalar, opts)?;
 
     // The writer thread appends payloads to data.bin in the order records were assigned offsets.
     let data_path = dir.join(DATA_FILE);
     let mut sink = crate::sink::DataSink::create(&data_path)?;
-    let (tx, rx) = crossbeam_channel::bounded::<Payload>(WRITE_QUEUE);
+    let (tx, rx) = crossbeam_channel::bounded::<Payload>(plan.write_queue);
     // Written payload buffers come back for reuse, so encoding allocates only while the pipeline
     // fills (bounded by the queue and the bricks in flight).
     let (pool_tx, pool_rx) = crossbeam_channel::unbounded::<Vec<u8>>();
@@ -589,7 +603,6 @@ fn build_typed<T: Scalar>(
         pool: pool_rx,
     };
     let threads = rayon::current_num_threads();
-    let plan = memory_plan(dims0, info.scalar, opts)?;
     let mut ctx = Ctx {
         opts,
         layout,
