@@ -333,6 +333,40 @@ fn node_run<T: Scalar>(c: &[T], m: &[T], mm: &[T], [s0, s1, s2]: [&[f64]; 3], co
     let mut err = 0.0f64;
     // Four partial sums, so the adds do not wait on each other.
     let mut sq = [0.0f64; 4];
+    if T::TYPE != ScalarType::F32 {
+        // Integer voxels: nothing is NaN or infinite (their sums are finite), so the loop needs no
+        // branch; the same partial sums in the same order as the general loop below.
+        let n = c.len();
+        let (m, mm, s0, s1, s2) = (&m[..n], &mm[..n], &s0[..n], &s1[..n], &s2[..n]);
+        let node = |k: usize| {
+            let cf = c[k].to_f64();
+            let e = (cf - m[k].to_f64()).max(mm[k].to_f64() - cf);
+            let t = s2[k] - 2.0 * cf * s1[k] + s0[k] * cf * cf;
+            (e, t.max(0.0))
+        };
+        let mut e4 = [0.0f64; 4];
+        for k in (0..n / 4 * 4).step_by(4) {
+            for j in 0..4 {
+                let (e, t) = node(k + j);
+                e4[j] = e4[j].max(e);
+                sq[j] += t;
+            }
+        }
+        for k in n / 4 * 4..n {
+            let (e, t) = node(k);
+            e4[0] = e4[0].max(e);
+            sq[k & 3] += t;
+        }
+        err = e4[0].max(e4[1]).max(e4[2].max(e4[3]));
+        return Acc {
+            min: lo.to_f64(),
+            max: hi.to_f64(),
+            err,
+            sq: (sq[0] + sq[1]) + (sq[2] + sq[3]),
+            count,
+            nan: false,
+        };
+    }
     for (k, (((&v, &m), &mm), ((&s0, &s1), &s2))) in c
         .iter()
         .zip(m)
