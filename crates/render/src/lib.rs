@@ -1,5 +1,5 @@
 //! Rendering over the bricked store (DESIGN.md, `crates/render`). This first part holds what every
-//! renderer of the project shares and decides with: transfer functions.
+//! renderer of the project shares: transfer functions, cameras and rays.
 //!
 //! | item | what it is for |
 //! |---|---|
@@ -7,8 +7,11 @@
 //! | [`TransferFunction::max_opacity`], [`TransferFunction::lipschitz`] | empty-space skipping over a brick's `[min, max]`, and the opacity bound `L·e_b` of a brick's data error |
 //! | [`correct_opacity`] | opacity correction for a ray step other than the reference step |
 //! | [`TfError`] | what is wrong with a transfer function, where, and what to do |
+//! | [`Camera`], [`Projection`], [`Ray`], [`Aabb`], [`CameraError`], [`MAX_PIXELS`] | perspective and orthographic cameras in world units (look-at, orbit around a volume's box), pixel rays, projection, ray–box clipping |
 #![warn(missing_docs)]
 
+mod camera;
 mod tf;
 
+pub use camera::{Aabb, Camera, CameraError, MAX_PIXELS, Projection, Ray};
 pub use tf::{ControlPoint, PRESETS, TfError, TransferFunction, correct_opacity};

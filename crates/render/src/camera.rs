@@ -1,0 +1,537 @@
+//! Cameras and rays in world units (millimetres for medical data: the grid's spacing and origin).
+//!
+//! Image pixel `(i, j)` covers `[i, i + 1) × [j, j + 1)` with `j` growing downwards; its centre ray
+//! is `ray(i + 0.5, j + 0.5)`. The view looks from `eye` to `target`; `up` fixes the roll.
+
+use brickvol_volume::Grid;
+use glam::Vec3;
+
+/// How the camera projects.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Projection {
+    /// A pinhole with this vertical field of view, in degrees (0 < fov < 180).
+    Perspective {
+        /// Vertical field of view in degrees.
+        fov_y_deg: f32,
+    },
+    /// Parallel rays; the image spans this many world units vertically.
+    Orthographic {
+        /// Height of the view in world units.
+        height: f32,
+    },
+}
+
+/// A ray `origin + t · dir` with `dir` of unit length.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Ray {
+    /// Where the ray starts (the eye, or the image plane of an orthographic camera).
+    pub origin: Vec3,
+    /// Unit direction.
+    pub dir: Vec3,
+}
+
+impl Ray {
+    /// The point at parameter `t` (world units along the ray).
+    pub fn at(&self, t: f32) -> Vec3 {
+        self.origin + self.dir * t
+    }
+}
+
+/// An axis-aligned box in world units.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Aabb {
+    /// The low corner.
+    pub min: Vec3,
+    /// The high corner.
+    pub max: Vec3,
+}
+
+impl Aabb {
+    /// The box of a grid's voxel centres, `origin` to `origin + spacing · (dims − 1)`: where a
+    /// volume is sampled (a one-voxel axis is a flat box).
+    pub fn of_grid(grid: &Grid) -> Aabb {
+        let lo: [f32; 3] = std::array::from_fn(|a| grid.origin[a] as f32);
+        let hi: [f32; 3] = std::array::from_fn(|a| {
+            (grid.origin[a] + grid.spacing[a] * grid.dims[a].saturating_sub(1) as f64) as f32
+        });
+        Aabb {
+            min: Vec3::from(lo),
+            max: Vec3::from(hi),
+        }
+    }
+
+    /// The centre.
+    pub fn center(&self) -> Vec3 {
+        (self.min + self.max) * 0.5
+    }
+
+    /// The parameter interval `[t0, t1]` (with `t0 ≥ 0`) where `ray` is inside the box, closed
+    /// faces included (a ray along a face or through an edge enters); `None` if it misses, or if
+    /// the ray is not finite. Slab method with IEEE infinities for axes the ray runs parallel to.
+    pub fn clip(&self, ray: &Ray) -> Option<(f32, f32)> {
+        if !(ray.origin.is_finite() && ray.dir.is_finite()) {
+            return None;
+        }
+        let (mut t0, mut t1) = (0.0f32, f32::INFINITY);
+        for a in 0..3 {
+            let (o, d) = (ray.origin[a], ray.dir[a]);
+            let (lo, hi) = (self.min[a], self.max[a]);
+            if d == 0.0 {
+                // Parallel to this slab: inside it or never.
+                if o < lo || o > hi {
+                    return None;
+                }
+                continue;
+            }
+            let inv = 1.0 / d;
+            let (mut ta, mut tb) = ((lo - o) * inv, (hi - o) * inv);
+            if ta > tb {
+                std::mem::swap(&mut ta, &mut tb);
+            }
+            t0 = t0.max(ta);
+            t1 = t1.min(tb);
+            if t0 > t1 {
+                return None;
+            }
+        }
+        Some((t0, t1))
+    }
+}
+
+/// What is wrong with a camera, and what would be accepted.
+#[derive(Debug, thiserror::Error)]
+#[error("camera: {0}")]
+pub struct CameraError(String);
+
+/// The most pixels an image may have (16384² = 2^28): enough for any screen or poster, and a size
+/// whose buffers (16 bytes a pixel in f32 RGBA) are checked before anything is allocated.
+pub const MAX_PIXELS: u64 = 1 << 28;
+
+/// A camera: position, orientation, projection and image size.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Camera {
+    eye: Vec3,
+    /// Unit vectors: forward (to the target), right and up of the image.
+    forward: Vec3,
+    right: Vec3,
+    up: Vec3,
+    projection: Projection,
+    size: [u32; 2],
+    /// Half the image height on the plane at distance 1 (perspective) or in world units
+    /// (orthographic).
+    half_h: f32,
+}
+
+impl Camera {
+    /// A camera at `eye` looking at `target`, `up` giving the roll (any vector not along the view),
+    /// with an image of `size = [width, height]` pixels.
+    pub fn look_at(
+        eye: Vec3,
+        target: Vec3,
+        up: Vec3,
+        projection: Projection,
+        size: [u32; 2],
+    ) -> Result<Camera, CameraError> {
+        let err = |m: String| Err(CameraError(m));
+        if !(eye.is_finite() && target.is_finite() && up.is_finite()) {
+            return err(format!(
+                "eye {eye}, target {target} and up {up} must be finite"
+            ));
+        }
+        let view = target - eye;
+        if view.length() <= f32::EPSILON * eye.length().max(target.length()).max(1.0) {
+            return err(format!(
+                "eye {eye} and target {target} coincide; place the eye away from what it looks at"
+            ));
+        }
+        let forward = view.normalize();
+        let right = forward.cross(up);
+        if right.length() <= 1e-6 * up.length() || up.length() == 0.0 {
+            return err(format!(
+                "up {up} is along the view direction {forward}; give an up vector across it"
+            ));
+        }
+        let right = right.normalize();
+        let up = right.cross(forward);
+        let [w, h] = size;
+        if w == 0 || h == 0 || u64::from(w) * u64::from(h) > MAX_PIXELS {
+            return err(format!(
+                "image {w}×{h}: width and height must be at least 1 and the image at most \
+                 {MAX_PIXELS} pixels (16384×16384)"
+            ));
+        }
+        let half_h = match projection {
+            Projection::Perspective { fov_y_deg } => {
+                if !(fov_y_deg > 0.0 && fov_y_deg < 180.0) {
+                    return err(format!(
+                        "field of view {fov_y_deg}°: must be between 0 and 180 degrees"
+                    ));
+                }
+                (fov_y_deg.to_radians() * 0.5).tan()
+            }
+            Projection::Orthographic { height } => {
+                if !(height > 0.0 && height.is_finite()) {
+                    return err(format!(
+                        "orthographic height {height}: must be a positive number of world units"
+                    ));
+                }
+                height * 0.5
+            }
+        };
+        Ok(Camera {
+            eye,
+            forward,
+            right,
+            up,
+            projection,
+            size,
+            half_h,
+        })
+    }
+
+    /// A camera orbiting `bounds`: looking at its centre from azimuth `azimuth_deg` (about the
+    /// world z axis, 0 = from −y, the patient's front in DICOM's LPS axes) and elevation
+    /// `elevation_deg` (towards +z, within ±89.9°), far enough that the box's bounding sphere fills
+    /// the view's shorter side at `zoom` 1 (2 shows half as much).
+    pub fn orbit(
+        bounds: &Aabb,
+        azimuth_deg: f32,
+        elevation_deg: f32,
+        zoom: f32,
+        projection: Projection,
+        size: [u32; 2],
+    ) -> Result<Camera, CameraError> {
+        if !(azimuth_deg.is_finite() && elevation_deg.abs() <= 89.9) {
+            return Err(CameraError(format!(
+                "azimuth {azimuth_deg}°, elevation {elevation_deg}°: the azimuth must be finite and \
+                 the elevation within ±89.9° (straight above or below leaves no up direction)"
+            )));
+        }
+        if !(zoom > 0.0 && zoom.is_finite()) {
+            return Err(CameraError(format!(
+                "zoom {zoom}: must be a positive number (1 frames the volume)"
+            )));
+        }
+        let center = bounds.center();
+        let radius = ((bounds.max - bounds.min).length() * 0.5).max(f32::MIN_POSITIVE.sqrt());
+        let (az, el) = (azimuth_deg.to_radians(), elevation_deg.to_radians());
+        // Unit vector from the centre to the eye.
+        let back = Vec3::new(az.sin() * el.cos(), -az.cos() * el.cos(), el.sin());
+        let [w, h] = size;
+        let aspect_min = (w.min(h) as f32 / h.max(1) as f32).min(1.0);
+        let (eye, projection) = match projection {
+            Projection::Perspective { fov_y_deg } => {
+                // The sphere fits the shorter side's half-angle.
+                let half = ((fov_y_deg.to_radians() * 0.5).tan() * aspect_min).atan();
+                let dist = radius / half.sin().max(1e-6) / zoom;
+                (center + back * dist, projection)
+            }
+            Projection::Orthographic { .. } => {
+                let height = 2.0 * radius / aspect_min / zoom;
+                (
+                    center + back * (2.0 * radius + 1.0),
+                    Projection::Orthographic { height },
+                )
+            }
+        };
+        Camera::look_at(eye, center, Vec3::Z, projection, size)
+    }
+
+    /// The image size, `[width, height]`.
+    pub fn size(&self) -> [u32; 2] {
+        self.size
+    }
+
+    /// The eye (for an orthographic camera, the centre of its image plane).
+    pub fn eye(&self) -> Vec3 {
+        self.eye
+    }
+
+    /// The projection.
+    pub fn projection(&self) -> Projection {
+        self.projection
+    }
+
+    /// The ray through image point `(x, y)` in pixels (`(0, 0)` the top-left corner of the image).
+    pub fn ray(&self, x: f32, y: f32) -> Ray {
+        let [w, h] = self.size.map(|v| v as f32);
+        // Image-plane coordinates in [−aspect, aspect] × [−1, 1], y up.
+        let u = (2.0 * x - w) / h;
+        let v = (h - 2.0 * y) / h;
+        let (sx, sy) = (self.right * (u * self.half_h), self.up * (v * self.half_h));
+        match self.projection {
+            Projection::Perspective { .. } => Ray {
+                origin: self.eye,
+                dir: (self.forward + sx + sy).normalize(),
+            },
+            Projection::Orthographic { .. } => Ray {
+                origin: self.eye + sx + sy,
+                dir: self.forward,
+            },
+        }
+    }
+
+    /// Where world point `p` lands in the image, in pixels, with its distance along the view; `None`
+    /// behind a perspective camera.
+    pub fn project(&self, p: Vec3) -> Option<([f32; 2], f32)> {
+        let d = p - self.eye;
+        let z = d.dot(self.forward);
+        let (mut u, mut v) = (d.dot(self.right), d.dot(self.up));
+        if let Projection::Perspective { .. } = self.projection {
+            if z <= 0.0 {
+                return None;
+            }
+            u /= z;
+            v /= z;
+        }
+        let [w, h] = self.size.map(|v| v as f32);
+        let (u, v) = (u / self.half_h, v / self.half_h);
+        Some(([(u * h + w) * 0.5, (h - v * h) * 0.5], z))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn close(a: Vec3, b: Vec3, eps: f32) -> bool {
+        (a - b).length() <= eps
+    }
+
+    #[test]
+    fn the_centre_ray_hits_the_target_and_corners_open_the_field_of_view() {
+        let (eye, target) = (Vec3::new(1.0, -50.0, 3.0), Vec3::new(1.0, 0.0, 3.0));
+        let cam = Camera::look_at(
+            eye,
+            target,
+            Vec3::Z,
+            Projection::Perspective { fov_y_deg: 60.0 },
+            [640, 480],
+        )
+        .unwrap();
+        let c = cam.ray(320.0, 240.0);
+        assert!(close(c.dir, Vec3::Y, 1e-6) && c.origin == eye);
+        assert!((c.dir.length() - 1.0).abs() < 1e-6);
+        // Top-centre: 30° above the view; right-centre: atan(tan 30° · 4/3) to the right (+x).
+        let top = cam.ray(320.0, 0.0);
+        assert!((top.dir.angle_between(Vec3::Y).to_degrees() - 30.0).abs() < 1e-4);
+        assert!(top.dir.z > 0.0);
+        let right = cam.ray(640.0, 240.0);
+        let want = ((30f32).to_radians().tan() * 4.0 / 3.0).atan().to_degrees();
+        assert!((right.dir.angle_between(Vec3::Y).to_degrees() - want).abs() < 1e-4);
+        assert!(right.dir.x > 0.0);
+        // project() inverts ray().
+        for (x, y) in [(0.5, 0.5), (100.25, 400.75), (639.5, 479.5)] {
+            let r = cam.ray(x, y);
+            let (px, _) = cam.project(r.at(37.0)).unwrap();
+            assert!(
+                (px[0] - x).abs() < 1e-3 && (px[1] - y).abs() < 1e-3,
+                "{px:?}"
+            );
+        }
+        assert!(cam.project(eye - Vec3::Y).is_none(), "behind the eye");
+    }
+
+    #[test]
+    fn orthographic_rays_are_parallel_and_span_the_height() {
+        let cam = Camera::look_at(
+            Vec3::new(0.0, 0.0, 10.0),
+            Vec3::ZERO,
+            Vec3::Y,
+            Projection::Orthographic { height: 8.0 },
+            [200, 100],
+        )
+        .unwrap();
+        let (a, b) = (cam.ray(0.0, 0.0), cam.ray(200.0, 100.0));
+        assert_eq!(a.dir, -Vec3::Z);
+        assert_eq!(b.dir, -Vec3::Z);
+        // Top-left corner at (−8, 4), bottom-right at (8, −4): right = forward × up = (−z) × y = +x.
+        assert!(
+            close(a.origin, Vec3::new(-8.0, 4.0, 10.0), 1e-5),
+            "{}",
+            a.origin
+        );
+        assert!(
+            close(b.origin, Vec3::new(8.0, -4.0, 10.0), 1e-5),
+            "{}",
+            b.origin
+        );
+    }
+
+    #[test]
+    fn orbit_frames_the_whole_box_at_any_angle() {
+        let grid = Grid::new([512, 512, 1871]).with_spacing([0.7, 0.7, 1.0]);
+        let b = Aabb::of_grid(&grid);
+        // Computed in f64, then rounded once.
+        assert_eq!(
+            b.max,
+            Vec3::new((511.0 * 0.7f64) as f32, (511.0 * 0.7f64) as f32, 1870.0)
+        );
+        // The tall phantom and a cube (which a portrait image must fit across its width).
+        let cube = Aabb::of_grid(&Grid::new([256, 256, 256]));
+        for (b, proj) in [b, cube].into_iter().flat_map(|b| {
+            [
+                Projection::Perspective { fov_y_deg: 30.0 },
+                Projection::Orthographic { height: 1.0 },
+            ]
+            .map(|p| (b, p))
+        }) {
+            for (az, el) in [(0.0, 0.0), (90.0, 30.0), (215.0, -60.0), (-45.0, 89.9)] {
+                for size in [[512, 512], [800, 300], [300, 800]] {
+                    let cam = Camera::orbit(&b, az, el, 1.0, proj, size).unwrap();
+                    let c = cam.ray(size[0] as f32 / 2.0, size[1] as f32 / 2.0);
+                    let to_center = (b.center() - c.origin).normalize();
+                    assert!(close(c.dir, to_center, 1e-4), "looks at the centre");
+                    for k in 0..8 {
+                        let p = Vec3::new(
+                            if k & 1 == 0 { b.min.x } else { b.max.x },
+                            if k & 2 == 0 { b.min.y } else { b.max.y },
+                            if k & 4 == 0 { b.min.z } else { b.max.z },
+                        );
+                        let (px, z) = cam.project(p).expect("in front");
+                        assert!(z > 0.0);
+                        let inside =
+                            (0..2).all(|i| px[i] >= -0.01 && px[i] <= size[i] as f32 + 0.01);
+                        assert!(
+                            inside,
+                            "{proj:?} az {az} el {el} {size:?}: corner {p} at {px:?}"
+                        );
+                    }
+                }
+            }
+        }
+        // Azimuth 0 looks from −y (the front); zoom 2 halves the field.
+        let b = Aabb::of_grid(&grid);
+        let cam = Camera::orbit(
+            &b,
+            0.0,
+            0.0,
+            1.0,
+            Projection::Perspective { fov_y_deg: 30.0 },
+            [256, 256],
+        )
+        .unwrap();
+        assert!(cam.eye().y < b.min.y);
+        let z2 = Camera::orbit(
+            &b,
+            0.0,
+            0.0,
+            2.0,
+            Projection::Perspective { fov_y_deg: 30.0 },
+            [256, 256],
+        )
+        .unwrap();
+        assert!((z2.eye() - b.center()).length() < (cam.eye() - b.center()).length() * 0.51);
+    }
+
+    #[test]
+    fn clipping_is_exact_on_faces_edges_and_inside() {
+        let b = Aabb {
+            min: Vec3::ZERO,
+            max: Vec3::new(4.0, 2.0, 1.0),
+        };
+        let r = |o: [f32; 3], d: [f32; 3]| Ray {
+            origin: Vec3::from(o),
+            dir: Vec3::from(d).normalize(),
+        };
+        assert_eq!(
+            b.clip(&r([-1.0, 1.0, 0.5], [1.0, 0.0, 0.0])),
+            Some((1.0, 5.0))
+        );
+        assert_eq!(
+            b.clip(&r([5.0, 1.0, 0.5], [-1.0, 0.0, 0.0])),
+            Some((1.0, 5.0))
+        );
+        assert_eq!(
+            b.clip(&r([2.0, 1.0, 0.5], [1.0, 0.0, 0.0])),
+            Some((0.0, 2.0)),
+            "inside"
+        );
+        assert_eq!(
+            b.clip(&r([-1.0, 3.0, 0.5], [1.0, 0.0, 0.0])),
+            None,
+            "parallel, outside"
+        );
+        assert_eq!(
+            b.clip(&r([-1.0, 2.0, 1.0], [1.0, 0.0, 0.0])),
+            Some((1.0, 5.0)),
+            "along an edge"
+        );
+        assert_eq!(
+            b.clip(&r([-1.0, 1.0, 0.5], [-1.0, 0.0, 0.0])),
+            None,
+            "pointing away"
+        );
+        // Through a corner diagonally: enters and leaves at the same point.
+        let (t0, t1) = b.clip(&r([-1.0, -1.0, 0.0], [1.0, 1.0, 0.0])).unwrap();
+        assert!((t0 - 2f32.sqrt()).abs() < 1e-6 && (t1 - 3.0 * 2f32.sqrt()).abs() < 1e-5);
+        assert_eq!(
+            b.clip(&Ray {
+                origin: Vec3::NAN,
+                dir: Vec3::X
+            }),
+            None
+        );
+        // A one-voxel-thick grid is a flat box that rays cross at one point.
+        let flat = Aabb::of_grid(&Grid::new([8, 8, 1]));
+        assert_eq!(
+            flat.clip(&r([3.0, 3.0, -5.0], [0.0, 0.0, 1.0])),
+            Some((5.0, 5.0))
+        );
+    }
+
+    #[test]
+    fn bad_cameras_are_clear_errors() {
+        let persp = Projection::Perspective { fov_y_deg: 45.0 };
+        let cases = [
+            (
+                Camera::look_at(Vec3::ONE, Vec3::ONE, Vec3::Z, persp, [8, 8]),
+                "coincide",
+            ),
+            (
+                Camera::look_at(Vec3::ZERO, Vec3::Z, Vec3::Z, persp, [8, 8]),
+                "along the view",
+            ),
+            (
+                Camera::look_at(Vec3::ZERO, Vec3::X, Vec3::Z, persp, [0, 8]),
+                "at least 1",
+            ),
+            (
+                Camera::look_at(Vec3::ZERO, Vec3::X, Vec3::Z, persp, [65536, 65536]),
+                "16384",
+            ),
+            (
+                Camera::look_at(
+                    Vec3::ZERO,
+                    Vec3::X,
+                    Vec3::Z,
+                    Projection::Perspective { fov_y_deg: 180.0 },
+                    [8, 8],
+                ),
+                "between 0 and 180",
+            ),
+            (
+                Camera::look_at(
+                    Vec3::ZERO,
+                    Vec3::X,
+                    Vec3::Z,
+                    Projection::Orthographic { height: -1.0 },
+                    [8, 8],
+                ),
+                "positive",
+            ),
+            (
+                Camera::look_at(Vec3::NAN, Vec3::X, Vec3::Z, persp, [8, 8]),
+                "finite",
+            ),
+        ];
+        for (c, needle) in cases {
+            let e = c.unwrap_err().to_string();
+            assert!(e.starts_with("camera: ") && e.contains(needle), "{e}");
+        }
+        let b = Aabb::of_grid(&Grid::new([4, 4, 4]));
+        assert!(Camera::orbit(&b, 0.0, 90.0, 1.0, persp, [8, 8]).is_err());
+        assert!(Camera::orbit(&b, 0.0, 0.0, 0.0, persp, [8, 8]).is_err());
+        assert!(Camera::orbit(&b, f32::NAN, 0.0, 1.0, persp, [8, 8]).is_err());
+    }
+}
