@@ -1,5 +1,6 @@
 //! Rendering over the bricked store (DESIGN.md, `crates/render`). This first part holds what every
-//! renderer of the project shares: transfer functions, cameras and rays.
+//! renderer of the project shares: transfer functions, cameras and rays, compositing on a global
+//! sample lattice.
 //!
 //! | item | what it is for |
 //! |---|---|
@@ -7,11 +8,14 @@
 //! | [`TransferFunction::max_opacity`], [`TransferFunction::lipschitz`] | empty-space skipping over a brick's `[min, max]`, and the opacity bound `L·e_b` of a brick's data error |
 //! | [`correct_opacity`] | opacity correction for a ray step other than the reference step |
 //! | [`TfError`] | what is wrong with a transfer function, where, and what to do |
+//! | [`lattice_range`], [`composite`], [`Accumulator`] | front-to-back emission–absorption on one global lattice per ray, with early ray termination bounded by ε |
 //! | [`Camera`], [`Projection`], [`Ray`], [`Aabb`], [`CameraError`], [`MAX_PIXELS`] | perspective and orthographic cameras in world units (look-at, orbit around a volume's box), pixel rays, projection, ray–box clipping |
 #![warn(missing_docs)]
 
 mod camera;
+mod composite;
 mod tf;
 
 pub use camera::{Aabb, Camera, CameraError, MAX_PIXELS, Projection, Ray};
+pub use composite::{Accumulator, composite, lattice_range};
 pub use tf::{ControlPoint, PRESETS, TfError, TransferFunction, correct_opacity};
