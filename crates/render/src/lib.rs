@@ -9,13 +9,16 @@
 //! | [`correct_opacity`] | opacity correction for a ray step other than the reference step |
 //! | [`TfError`] | what is wrong with a transfer function, where, and what to do |
 //! | [`lattice_range`], [`composite`], [`Accumulator`] | front-to-back emission–absorption on one global lattice per ray, with early ray termination bounded by ε |
+//! | [`render`], [`RenderOptions`], [`Image`], [`FrameStats`], [`RenderError`] | the baseline DVR ray caster over one store level (every sample, no skipping yet), the reference the accelerated renderer is measured against |
 //! | [`Camera`], [`Projection`], [`Ray`], [`Aabb`], [`CameraError`], [`MAX_PIXELS`] | perspective and orthographic cameras in world units (look-at, orbit around a volume's box), pixel rays, projection, ray–box clipping |
 #![warn(missing_docs)]
 
 mod camera;
 mod composite;
+mod raycast;
 mod tf;
 
 pub use camera::{Aabb, Camera, CameraError, MAX_PIXELS, Projection, Ray};
 pub use composite::{Accumulator, composite, lattice_range};
+pub use raycast::{FrameStats, Image, RenderError, RenderOptions, render};
 pub use tf::{ControlPoint, PRESETS, TfError, TransferFunction, correct_opacity};

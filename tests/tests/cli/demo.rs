@@ -21,6 +21,14 @@ fn demo_runs_end_to_end() {
         let first = l.get_pixel(0, 0).0[0];
         assert!(l.pixels().any(|p| p.0[0] != first), "{name} is flat");
     }
+    // The bone rendering: the image size, background corners, bone in it.
+    let r = image::open(out.join("render-bone.png")).unwrap().to_rgb8();
+    assert_eq!(r.dimensions(), (256, 256));
+    assert_eq!(r.get_pixel(0, 0).0, [0, 0, 0]);
+    assert!(
+        r.pixels().filter(|p| p.0[0] > 100).count() > 50,
+        "no bone in the rendering"
+    );
     let coarse: Vec<_> = std::fs::read_dir(&out)
         .unwrap()
         .filter_map(|e| e.ok())

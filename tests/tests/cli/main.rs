@@ -13,6 +13,7 @@ mod memory;
 mod memory_budgets;
 mod open;
 mod outputs;
+mod render;
 mod roundtrip;
 mod synthetic;
 mod verify;

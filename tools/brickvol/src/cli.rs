@@ -62,6 +62,8 @@ pub enum Command {
     Extract(ExtractArgs),
     /// Write an axis-aligned slice of a level as an 8-bit PNG with window/level.
     Slice(SliceArgs),
+    /// Render a store level as a PNG: direct volume rendering under a transfer function.
+    Render(RenderArgs),
     /// Benchmarks with tables and plots in an output folder.
     Bench {
         #[command(subcommand)]
@@ -114,6 +116,58 @@ pub struct SliceArgs {
     pub window: Option<(f64, f64)>,
     #[arg(short, long)]
     pub output: PathBuf,
+}
+
+#[derive(Args)]
+pub struct RenderArgs {
+    pub store: PathBuf,
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// Transfer function preset: ct-bone, ct-soft (HU), mri, grey (over the value range).
+    #[arg(long, default_value = "grey")]
+    pub preset: String,
+    /// Transfer function file ({"points": [[value, r, g, b, a], ...]}); overrides --preset.
+    #[arg(long)]
+    pub tf: Option<PathBuf>,
+    /// Image size WxH in pixels.
+    #[arg(long, value_parser = parse_size, default_value = "512x512")]
+    pub size: (u32, u32),
+    /// Ray step in level-0 voxels.
+    #[arg(long, default_value_t = 0.5)]
+    pub step: f32,
+    /// Early ray termination at opacity 1 − EPS (0 = off).
+    #[arg(long, default_value_t = 0.002)]
+    pub ert: f32,
+    #[arg(long, default_value_t = 0)]
+    pub level: usize,
+    /// Degrees about the volume's z axis (0 = from −y, the front in LPS).
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    pub azimuth: f32,
+    /// Degrees above the xy plane, within ±89.9.
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    pub elevation: f32,
+    /// 1 frames the whole volume; 2 shows half as much.
+    #[arg(long, default_value_t = 1.0)]
+    pub zoom: f32,
+    /// Vertical field of view in degrees.
+    #[arg(long, default_value_t = 30.0)]
+    pub fov: f32,
+    /// Orthographic projection instead of perspective.
+    #[arg(long)]
+    pub ortho: bool,
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn parse_size(s: &str) -> Result<(u32, u32), String> {
+    let bad = || format!("'{s}' is not WxH (two positive integers, e.g. 512x512)");
+    let (w, h) = s.split_once(['x', 'X', ',']).ok_or_else(bad)?;
+    let w: u32 = w.trim().parse().map_err(|_| bad())?;
+    let h: u32 = h.trim().parse().map_err(|_| bad())?;
+    if w == 0 || h == 0 {
+        return Err(bad());
+    }
+    Ok((w, h))
 }
 
 #[derive(Clone, Copy, ValueEnum)]

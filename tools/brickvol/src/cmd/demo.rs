@@ -1,4 +1,4 @@
-//! `brickvol demo`: generate a CT phantom, build its store, print info, write slices, verify.
+//! `brickvol demo`: generate a CT phantom, build its store, print info, write slices, render, verify.
 
 use std::path::Path;
 use std::process::ExitCode;
@@ -13,7 +13,7 @@ pub fn run(out: &Path, dims: [usize; 3]) -> Result<ExitCode> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let input = out.join("ct-phantom.nrrd");
     eprintln!(
-        "1/4 generating a CT phantom {}×{}×{} i16 → {}",
+        "1/5 generating a CT phantom {}×{}×{} i16 → {}",
         dims[0],
         dims[1],
         dims[2],
@@ -22,7 +22,7 @@ pub fn run(out: &Path, dims: [usize; 3]) -> Result<ExitCode> {
     // The demo folder is the demo's own: a rerun replaces its phantom.
     super::generate::gen_file("ct-phantom", Some(dims), 0, &input, true)?;
     let store = out.join("ct-phantom.bvol");
-    eprintln!("2/4 building {}", store.display());
+    eprintln!("2/5 building {}", store.display());
     let mut reader = brickvol_volume::open(&input, &Default::default())
         .with_context(|| format!("cannot read {}", input.display()))?;
     // The library's defaults, replacing the store of an earlier demo.
@@ -31,9 +31,9 @@ pub fn run(out: &Path, dims: [usize; 3]) -> Result<ExitCode> {
         ..BuildOptions::default()
     };
     super::build::build_store(reader.as_mut(), &store, &opts, false)?;
-    eprintln!("3/4 info");
+    eprintln!("3/5 info");
     super::info::run(&store, false, None)?;
-    eprintln!("4/4 slices");
+    eprintln!("4/5 slices");
     let slice = super::slice::slice_png;
     for (axis, name) in [(Axis::Z, "slice-z.png"), (Axis::Y, "slice-y.png")] {
         slice(&store, axis, None, 0, Some((40.0, 400.0)), &out.join(name))?;
@@ -48,6 +48,23 @@ pub fn run(out: &Path, dims: [usize; 3]) -> Result<ExitCode> {
         Some((40.0, 400.0)),
         &out.join(format!("slice-y-level{coarse}.png")),
     )?;
+    eprintln!("5/5 render");
+    super::render::run(&crate::cli::RenderArgs {
+        store: store.clone(),
+        output: out.join("render-bone.png"),
+        preset: "ct-bone".into(),
+        tf: None,
+        size: (256, 256),
+        step: 0.5,
+        ert: 0.002,
+        level: 0,
+        azimuth: 30.0,
+        elevation: 10.0,
+        zoom: 1.0,
+        fov: 30.0,
+        ortho: false,
+        json: false,
+    })?;
     let report = verify(&store, 1, &|_, _| {});
     outln!(
         "verify: {} bricks, {} problem(s)",

@@ -6,6 +6,7 @@ pub mod demo;
 pub mod extract;
 pub mod generate;
 pub mod info;
+pub mod render;
 pub mod slice;
 pub mod verify;
 
@@ -30,6 +31,7 @@ pub fn run(command: Command) -> Result<ExitCode> {
         } => verify::run(&store, sample, json),
         Command::Extract(args) => extract::run(&args),
         Command::Slice(args) => slice::run(&args),
+        Command::Render(args) => render::run(&args),
         Command::Bench { what } => bench::run(what),
     }
 }

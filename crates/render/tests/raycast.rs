@@ -1,0 +1,250 @@
+//! The baseline ray caster against closed forms and an independent unbricked renderer.
+
+use brickvol_render::{
+    Aabb, Camera, ControlPoint, Projection, RenderOptions, TransferFunction, correct_opacity,
+    lattice_range, render,
+};
+use brickvol_store::{BuildOptions, NoProgress, Store, build};
+use brickvol_volume::{Grid, MemoryReader};
+use glam::Vec3;
+
+fn store_of(dir: &std::path::Path, grid: Grid, values: &[u16], brick: usize) -> Store {
+    let out = dir.join("v.bvol");
+    let mut r = MemoryReader::new(grid, values);
+    let opts = BuildOptions {
+        brick,
+        ..Default::default()
+    };
+    build(&mut r, &out, &opts, &NoProgress).expect("build");
+    Store::open(&out).expect("open")
+}
+
+/// A constant volume under a constant transfer function: every pixel is
+/// `c · A + (1 − A) · background` with `A = 1 − (1 − α_step)^n`, n the lattice samples in the box.
+#[test]
+fn a_constant_volume_renders_the_closed_form_colour() {
+    let dir = tempfile::tempdir().unwrap();
+    let grid = Grid::new([12, 10, 9]).with_spacing([1.0, 1.0, 2.0]);
+    let store = store_of(dir.path(), grid, &vec![100u16; 12 * 10 * 9], 8);
+    let c = [0.2f32, 0.4, 0.6];
+    let tf = TransferFunction::new(
+        vec![ControlPoint {
+            value: 50.0,
+            rgba: [c[0], c[1], c[2], 0.1],
+        }],
+        "test",
+    )
+    .unwrap();
+    let bg = [0.9f32, 0.1, 0.3];
+    let opts = RenderOptions {
+        step: 0.7,
+        ert: 0.0,
+        background: bg,
+        ..Default::default()
+    };
+    for cam in [
+        Camera::look_at(
+            Vec3::new(5.5, 4.5, -10.0),
+            Vec3::new(5.5, 4.5, 0.0),
+            Vec3::Y,
+            Projection::Orthographic { height: 14.0 },
+            [9, 7],
+        )
+        .unwrap(),
+        Camera::look_at(
+            Vec3::new(-20.0, -15.0, 30.0),
+            Vec3::new(5.5, 4.5, 8.0),
+            Vec3::Z,
+            Projection::Perspective { fov_y_deg: 40.0 },
+            [16, 12],
+        )
+        .unwrap(),
+    ] {
+        let (img, stats) = render(&store, &cam, &tf, &opts).unwrap();
+        let bounds = Aabb::of_grid(&grid);
+        let a_step = f64::from(correct_opacity(0.1, 0.7));
+        let (mut hit, mut missed) = (0, 0);
+        for y in 0..img.height {
+            for x in 0..img.width {
+                let ray = cam.ray(x as f32 + 0.5, y as f32 + 0.5);
+                let n = bounds
+                    .clip(&ray)
+                    .and_then(|(t0, t1)| lattice_range(t0, t1, 0.7))
+                    .map_or(0, |(f, l)| l - f + 1);
+                if n > 0 {
+                    hit += 1
+                } else {
+                    missed += 1
+                }
+                let a = 1.0 - (1.0 - a_step).powi(n as i32);
+                let px = img.pixels[(y * img.width + x) as usize];
+                for k in 0..3 {
+                    let want = f64::from(c[k]) * a + (1.0 - a) * f64::from(bg[k]);
+                    assert!(
+                        (f64::from(px[k]) - want).abs() < 1e-5,
+                        "({x},{y}) {px:?} n {n}"
+                    );
+                }
+                assert!((f64::from(px[3]) - a).abs() < 1e-5);
+            }
+        }
+        assert!(hit > 0 && stats.rays_in_volume == hit);
+        let _ = missed;
+    }
+}
+
+/// Trilinear at world point `p` on the unbricked level 0 (clamped at the borders), in f64.
+fn sample_unbricked(grid: &Grid, v: &[u16], p: Vec3) -> f64 {
+    let d = grid.dims;
+    let q: [f64; 3] = std::array::from_fn(|a| {
+        ((f64::from(p[a]) - grid.origin[a]) / grid.spacing[a]).clamp(0.0, (d[a] - 1) as f64)
+    });
+    let f: [usize; 3] =
+        std::array::from_fn(|a| (q[a].floor() as usize).min(d[a].saturating_sub(2)));
+    let t: [f64; 3] = std::array::from_fn(|a| q[a] - f[a] as f64);
+    let at = |x: usize, y: usize, z: usize| {
+        let (x, y, z) = (x.min(d[0] - 1), y.min(d[1] - 1), z.min(d[2] - 1));
+        f64::from(v[(z * d[1] + y) * d[0] + x])
+    };
+    let mut s = 0.0;
+    for k in 0..8 {
+        let (dx, dy, dz) = (k & 1, k >> 1 & 1, k >> 2 & 1);
+        let w = (if dx == 1 { t[0] } else { 1.0 - t[0] })
+            * (if dy == 1 { t[1] } else { 1.0 - t[1] })
+            * (if dz == 1 { t[2] } else { 1.0 - t[2] });
+        s += w * at(f[0] + dx, f[1] + dy, f[2] + dz);
+    }
+    s
+}
+
+#[test]
+fn bricked_rendering_equals_an_unbricked_renderer_and_any_thread_count() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = [30usize, 26, 22];
+    let grid = Grid::new(d).with_spacing([0.8, 1.0, 1.3]);
+    let values: Vec<u16> = (0..d[0] * d[1] * d[2])
+        .map(|i| {
+            let (x, y, z) = (
+                (i % d[0]) as f64,
+                (i / d[0] % d[1]) as f64,
+                (i / d[0] / d[1]) as f64,
+            );
+            (1000.0 + 800.0 * ((x * 0.31).sin() * (y * 0.23).cos() + (z * 0.17).sin())) as u16
+        })
+        .collect();
+    let store = store_of(dir.path(), grid, &values, 8);
+    let (lo, hi) = (
+        *values.iter().min().unwrap() as f32,
+        *values.iter().max().unwrap() as f32,
+    );
+    let tf = TransferFunction::new(
+        vec![
+            ControlPoint {
+                value: lo,
+                rgba: [0.0, 0.0, 0.0, 0.0],
+            },
+            ControlPoint {
+                value: hi,
+                rgba: [1.0, 0.8, 0.6, 0.3],
+            },
+        ],
+        "ramp",
+    )
+    .unwrap();
+    let bounds = Aabb::of_grid(&grid);
+    let cam = Camera::orbit(
+        &bounds,
+        30.0,
+        20.0,
+        1.2,
+        Projection::Perspective { fov_y_deg: 35.0 },
+        [40, 30],
+    )
+    .unwrap();
+    let opts = RenderOptions {
+        step: 0.5,
+        ert: 0.0,
+        ..Default::default()
+    };
+    let (img, stats) = render(&store, &cam, &tf, &opts).unwrap();
+    assert!(stats.samples > 1000);
+    let dt = 0.5 * 0.8;
+    let mut worst = 0.0f64;
+    for y in 0..30u32 {
+        for x in 0..40u32 {
+            let ray = cam.ray(x as f32 + 0.5, y as f32 + 0.5);
+            let (mut c, mut a) = ([0.0f64; 3], 0.0f64);
+            if let Some((f, l)) = bounds
+                .clip(&ray)
+                .and_then(|(t0, t1)| lattice_range(t0, t1, dt))
+            {
+                for i in f..=l {
+                    let v = sample_unbricked(&grid, &values, ray.at(i as f32 * dt));
+                    let e = tf.eval(v as f32);
+                    let al = f64::from(correct_opacity(e[3], 0.5));
+                    for k in 0..3 {
+                        c[k] += (1.0 - a) * al * f64::from(e[k]);
+                    }
+                    a += (1.0 - a) * al;
+                }
+            }
+            let px = img.pixels[(y * 40 + x) as usize];
+            for k in 0..3 {
+                worst = worst.max((f64::from(px[k]) - c[k]).abs());
+            }
+            worst = worst.max((f64::from(px[3]) - a).abs());
+        }
+    }
+    // f32 sampling and the 4096-entry table against f64 and exact evaluation.
+    assert!(worst < 2e-3, "worst channel difference {worst}");
+    for threads in [1, 3] {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        let (other, _) = pool.install(|| render(&store, &cam, &tf, &opts)).unwrap();
+        assert!(other == img, "{threads} threads give another image");
+    }
+}
+
+#[test]
+fn bad_options_are_clear_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = store_of(dir.path(), Grid::new([4, 4, 4]), &[7u16; 64], 4);
+    let tf = TransferFunction::preset("grey", [0.0, 10.0]).unwrap();
+    let cam = Camera::orbit(
+        &Aabb::of_grid(&Grid::new([4, 4, 4])),
+        0.0,
+        0.0,
+        1.0,
+        Projection::Perspective { fov_y_deg: 30.0 },
+        [4, 4],
+    )
+    .unwrap();
+    for (opts, needle) in [
+        (
+            RenderOptions {
+                step: 0.0,
+                ..Default::default()
+            },
+            "step 0",
+        ),
+        (
+            RenderOptions {
+                ert: 1.0,
+                ..Default::default()
+            },
+            "[0, 1)",
+        ),
+        (
+            RenderOptions {
+                level: 9,
+                ..Default::default()
+            },
+            "level 9",
+        ),
+    ] {
+        let e = render(&store, &cam, &tf, &opts).unwrap_err().to_string();
+        assert!(e.contains(needle), "{e}");
+    }
+}

@@ -1,0 +1,90 @@
+//! `brickvol render`: a PNG of the right size with the volume in it, JSON stats, clear errors.
+
+use crate::common::*;
+use image::GenericImageView;
+
+#[test]
+fn render_writes_a_png_of_the_volume() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("s.bvol");
+    ok(&[
+        "build",
+        "synthetic:sphere",
+        "--dims",
+        "24,24,24",
+        "--brick",
+        "8",
+        "-o",
+        s(&store),
+    ]);
+    let png = dir.path().join("r.png");
+    let o = ok(&[
+        "render",
+        s(&store),
+        "-o",
+        s(&png),
+        "--size",
+        "40x30",
+        "--azimuth",
+        "-30",
+        "--elevation",
+        "20",
+        "--json",
+    ]);
+    let j: serde_json::Value = serde_json::from_str(&o.stdout).unwrap();
+    assert!(j["samples"].as_u64().unwrap() > 0, "{o}");
+    let img = image::open(&png).unwrap();
+    assert_eq!(img.dimensions(), (40, 30));
+    // The grey preset over a signed distance: the corners of the image see the black background,
+    // the centre sees the volume.
+    let px = |x, y| img.get_pixel(x, y).0;
+    assert_eq!(px(0, 0), [0, 0, 0, 255]);
+    assert!(px(20, 15)[0] > 20, "centre {:?}", px(20, 15));
+    // A transfer function file, and one that is wrong.
+    let tf = dir.path().join("tf.json");
+    std::fs::write(
+        &tf,
+        r#"{"points": [[-5, 1, 0, 0, 0.5], [5, 0, 0, 1, 0.5]]}"#,
+    )
+    .unwrap();
+    ok(&[
+        "render",
+        s(&store),
+        "-o",
+        s(&png),
+        "--tf",
+        s(&tf),
+        "--size",
+        "8x8",
+    ]);
+    std::fs::write(&tf, r#"{"points": [[5, 1, 0, 0, 0.5], [-5, 0, 0, 1, 2]]}"#).unwrap();
+    fails(
+        &["render", s(&store), "-o", s(&png), "--tf", s(&tf)],
+        &["tf.json", "point 1"],
+    );
+    fails(
+        &["render", s(&store), "-o", s(&png), "--size", "0x5"],
+        &["WxH"],
+    );
+    fails(
+        &["render", s(&store), "-o", s(&png), "--preset", "bone"],
+        &["ct-bone", "grey"],
+    );
+    fails(
+        &["render", s(&store), "-o", s(&png), "--elevation", "90"],
+        &["elevation"],
+    );
+    fails(
+        &["render", s(&store), "-o", s(&png), "--level", "7"],
+        &["level 7"],
+    );
+    fails(
+        &["render", s(&store), "-o", s(&png), "--step", "0"],
+        &["step 0"],
+    );
+    // Never inside a store.
+    fails(
+        &["render", s(&store), "-o", s(&store.join("x.png"))],
+        &["store"],
+    );
+}

@@ -1,0 +1,108 @@
+//! `brickvol render`: direct volume rendering of a store level to a PNG with the baseline CPU ray
+//! caster (every sample; the accelerated renderer of issue 6 will replace it behind the same flags).
+
+use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use brickvol_render::{Aabb, Camera, Projection, RenderOptions, TransferFunction, render};
+use brickvol_store::StoreOptions;
+
+use crate::cli::RenderArgs;
+use crate::output::{Output, Rules};
+
+pub fn run(args: &RenderArgs) -> Result<ExitCode> {
+    let out = Output::prepare(
+        &args.output,
+        &Rules {
+            flag: "-o",
+            replace: true,
+            replace_hint: "",
+            stores: &[&args.store],
+            neighbours: &[],
+        },
+    )?;
+    let format = image::ImageFormat::from_path(&args.output)
+        .ok()
+        .filter(|f| f.writing_enabled())
+        .with_context(|| format!("{}: name the image .png", args.output.display()))?;
+    let store = super::open_store(&args.store, StoreOptions::default().cache_bytes)?;
+    super::check_level(&store, &args.store, args.level)?;
+    let range = store.manifest().value_range.unwrap_or([0.0, 1.0]);
+    let range = [range[0] as f32, range[1] as f32];
+    let tf = match &args.tf {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("cannot read the transfer function {}", path.display()))?;
+            TransferFunction::from_json(&text, &path.display().to_string())?
+        }
+        None => TransferFunction::preset(&args.preset, range)
+            .with_context(|| "--preset: pick one of ct-bone, ct-soft, mri, grey, or give --tf")?,
+    };
+    let projection = if args.ortho {
+        Projection::Orthographic { height: 1.0 }
+    } else {
+        Projection::Perspective {
+            fov_y_deg: args.fov,
+        }
+    };
+    let bounds = Aabb::of_grid(store.layout().grid());
+    let cam = Camera::orbit(
+        &bounds,
+        args.azimuth,
+        args.elevation,
+        args.zoom,
+        projection,
+        [args.size.0, args.size.1],
+    )?;
+    let opts = RenderOptions {
+        level: args.level,
+        step: args.step,
+        ert: args.ert,
+        ..Default::default()
+    };
+    let t = Instant::now();
+    let (img, stats) = render(&store, &cam, &tf, &opts)?;
+    let seconds = t.elapsed().as_secs_f64();
+    let rgba = image::RgbaImage::from_raw(img.width, img.height, img.to_rgba8())
+        .context("image buffer of the wrong size (a bug)")?;
+    let rgb = image::DynamicImage::ImageRgba8(rgba).into_rgb8();
+    let temp = out.begin()?;
+    let write = || -> std::io::Result<()> {
+        let mut w = std::io::BufWriter::new(std::fs::File::create(temp)?);
+        rgb.write_to(&mut w, format)
+            .map_err(std::io::Error::other)?;
+        w.into_inner().map_err(|e| e.into_error())?.sync_all()
+    };
+    write().with_context(|| format!("cannot write {}", args.output.display()))?;
+    out.commit()?;
+    if args.json {
+        let j = serde_json::json!({
+            "output": args.output,
+            "seconds": seconds,
+            "samples": stats.samples,
+            "rays_in_volume": stats.rays_in_volume,
+            "width": img.width,
+            "height": img.height,
+            "level": args.level,
+            "step": args.step,
+            "ert_epsilon": args.ert,
+            "samples_per_second": stats.samples as f64 / seconds.max(1e-9),
+        });
+        println!("{}", serde_json::to_string_pretty(&j)?);
+    } else {
+        eprintln!(
+            "wrote {} ({}×{}, level {}, step {} voxel, ERT ε {}): {} samples in {:.2} s ({:.1} M samples/s)",
+            args.output.display(),
+            img.width,
+            img.height,
+            args.level,
+            args.step,
+            args.ert,
+            stats.samples,
+            seconds,
+            stats.samples as f64 / seconds.max(1e-9) / 1e6
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
