@@ -1,8 +1,11 @@
-//! The baseline CPU ray caster: direct volume rendering of one store level, every pixel's ray
-//! clipped to the volume's box and sampled on its global lattice through an [`Accessor`].
+//! The CPU ray caster: direct volume rendering of one store level, every pixel's ray clipped to the
+//! volume's box and sampled on its global lattice through an [`Accessor`].
 //!
-//! This is the reference the accelerated renderer (empty-space skipping, level of detail,
-//! brick-by-brick marching on views, streaming) will be measured against: it samples everything.
+//! Empty-space skipping decides from the index alone: a brick whose value range the transfer
+//! function (as the renderer classifies, through its table) maps to zero opacity is crossed without
+//! sampling, jumping to the lattice sample where the ray leaves it. Every sample taken is one the
+//! full renderer takes, so the image is bit for bit the same (`ess: false` gives the reference).
+//! Level of detail, macro-cells, marching on brick views and streaming come next (issue 6).
 
 use brickvol_store::{Accessor, Store, StoreError};
 use brickvol_volume::{Scalar, ScalarType};
@@ -26,6 +29,9 @@ pub struct RenderOptions {
     pub ert: f32,
     /// Straight RGB behind the volume.
     pub background: [f32; 3],
+    /// Empty-space skipping: lattice samples in bricks whose value range the transfer function
+    /// maps to zero opacity are not taken (the image is bit for bit the same).
+    pub ess: bool,
 }
 
 impl Default for RenderOptions {
@@ -35,6 +41,7 @@ impl Default for RenderOptions {
             step: 0.5,
             ert: 0.002,
             background: [0.0; 3],
+            ess: true,
         }
     }
 }
@@ -71,6 +78,8 @@ pub struct FrameStats {
     pub samples: u64,
     /// Rays that met the volume's box.
     pub rays_in_volume: u64,
+    /// Lattice samples not taken because their brick is invisible under the transfer function.
+    pub samples_skipped: u64,
 }
 
 /// What went wrong rendering.
@@ -135,6 +144,29 @@ impl<'a> Classifier<'a> {
         }
     }
 
+    /// Whether any value in `[lo, hi]` (a brick's range, widened by an ulp for interpolation
+    /// rounding) can classify to a non-zero opacity here: the table entries whose cells meet the
+    /// range, or the exact function.
+    fn may_be_visible(&self, lo: f32, hi: f32) -> bool {
+        if lo.is_nan() || hi.is_nan() || lo > hi {
+            // Empty or NaN range: an all-NaN brick, transparent.
+            return false;
+        }
+        if lo == hi {
+            // Every corner of every cell holds this value, and a trilinear sample of equal
+            // corners is that value exactly: its classification decides.
+            return self.classify(lo).1 > 0.0;
+        }
+        if self.table.is_empty() {
+            let widen = |v: f32| v.abs() * 1e-6 + 1e-30;
+            return self.tf.max_opacity(lo - widen(lo), hi + widen(hi)) > 0.0;
+        }
+        let idx = |v: f32| ((v - self.lo) * self.scale).clamp(0.0, (TABLE - 1) as f32);
+        let i0 = (idx(lo).floor() as usize).saturating_sub(1);
+        let i1 = (idx(hi).ceil() as usize + 1).min(TABLE - 1);
+        self.table[i0..=i1].iter().any(|c| c[3] > 0.0)
+    }
+
     #[inline]
     fn classify(&self, v: f32) -> ([f32; 3], f32) {
         if v.is_nan() {
@@ -150,6 +182,89 @@ impl<'a> Classifier<'a> {
         let (a, b) = (self.table[i], self.table[i + 1]);
         let c: [f32; 4] = std::array::from_fn(|k| a[k] + (b[k] - a[k]) * t);
         ([c[0], c[1], c[2]], c[3])
+    }
+}
+
+/// Which bricks of a level can show anything under the transfer function, from the index alone.
+struct Skipper {
+    visible: Vec<bool>,
+    bricks: [usize; 3],
+    brick: f64,
+    top: [f64; 3],
+}
+
+impl Skipper {
+    fn new(store: &Store, level: usize, classify: &Classifier) -> Result<Skipper, RenderError> {
+        let table = store.level_table(level)?;
+        let shape = *table.shape();
+        let own: Vec<bool> = table
+            .iter()
+            .map(|r| classify.may_be_visible(r.min, r.max))
+            .collect();
+        let [nx, ny, nz] = shape.bricks;
+        // A sample's trilinear cell reaches one voxel past its brick's core; an apron of 1 holds
+        // that voxel, without one it is in the next brick, whose range then counts too.
+        let visible = if store.layout().apron() >= 1 {
+            own
+        } else {
+            let at = |x: usize, y: usize, z: usize| own[(z * ny + y) * nx + x];
+            (0..nx * ny * nz)
+                .map(|i| {
+                    let (x, y, z) = (i % nx, i / nx % ny, i / nx / ny);
+                    (0..8).any(|k| {
+                        let (a, b, c) = (x + (k & 1), y + (k >> 1 & 1), z + (k >> 2 & 1));
+                        a < nx && b < ny && c < nz && at(a, b, c)
+                    })
+                })
+                .collect()
+        };
+        Ok(Skipper {
+            visible,
+            bricks: shape.bricks,
+            brick: store.layout().brick() as f64,
+            top: shape.dims.map(|d| d.saturating_sub(1) as f64),
+        })
+    }
+
+    /// The brick holding level point `q` once clamped into the level, as the sampler clamps it.
+    #[inline]
+    fn brick_of(&self, q: [f64; 3]) -> [usize; 3] {
+        std::array::from_fn(|a| {
+            let c = q[a].max(0.0).min(self.top[a]);
+            ((c / self.brick) as usize).min(self.bricks[a] - 1)
+        })
+    }
+
+    #[inline]
+    fn is_visible(&self, c: [usize; 3]) -> bool {
+        self.visible[(c[2] * self.bricks[1] + c[1]) * self.bricks[0] + c[0]]
+    }
+
+    /// The ray parameter where `q(t) = oq + dq·t` leaves brick `c` (its core, open to infinity on
+    /// the sides where the brick is at the level's border, since clamped points belong to it).
+    fn exit(&self, c: [usize; 3], oq: [f64; 3], dq: [f64; 3]) -> f64 {
+        let mut t = f64::INFINITY;
+        for a in 0..3 {
+            let lo = if c[a] == 0 {
+                f64::NEG_INFINITY
+            } else {
+                c[a] as f64 * self.brick
+            };
+            let hi = if c[a] + 1 == self.bricks[a] {
+                f64::INFINITY
+            } else {
+                (c[a] + 1) as f64 * self.brick
+            };
+            let ta = if dq[a] > 0.0 {
+                (hi - oq[a]) / dq[a]
+            } else if dq[a] < 0.0 {
+                (lo - oq[a]) / dq[a]
+            } else {
+                f64::INFINITY
+            };
+            t = t.min(ta);
+        }
+        t
     }
 }
 
@@ -179,6 +294,13 @@ fn render_typed<T: Scalar>(
     let voxel = grid.spacing.iter().copied().fold(f64::INFINITY, f64::min) as f32;
     let dt = opts.step * voxel;
     let classify = Classifier::new(tf, store.manifest().value_range, opts.step);
+    let skipper = if opts.ess {
+        Some(Skipper::new(store, opts.level, &classify)?)
+    } else {
+        None
+    };
+    let level_voxel: [f64; 3] =
+        std::array::from_fn(|a| grid.spacing[a] * brickvol_store::Layout::scale(opts.level));
     let [w, h] = cam.size();
     let (w, h) = (w as usize, h as usize);
     let mut pixels = vec![[0f32; 4]; w * h];
@@ -195,15 +317,40 @@ fn render_typed<T: Scalar>(
                     && let Some((first, last)) = lattice_range(t0, t1, dt)
                 {
                     stats.rays_in_volume += 1;
-                    for i in first..=last {
+                    // The ray in level coordinates, for the exits from skipped bricks.
+                    let oq = lay.world_to_level(opts.level, ray.origin.as_dvec3().to_array());
+                    let dq: [f64; 3] =
+                        std::array::from_fn(|k| f64::from(ray.dir[k]) / level_voxel[k]);
+                    // Samples are located in f32 (`ray.at`): a jump stops this far short of the
+                    // exact exit, and the samples before the exit are checked one by one.
+                    let margin = 1e-3 * f64::from(voxel) + 1e-5 * f64::from(t1.abs());
+                    let mut i = first;
+                    while i <= last {
                         let p: Vec3 = ray.at(i as f32 * dt);
                         let q = lay.world_to_level(opts.level, p.as_dvec3().to_array());
+                        if let Some(sk) = &skipper {
+                            let c = sk.brick_of(q);
+                            if !sk.is_visible(c) {
+                                let t_exit = sk.exit(c, oq, dq) - margin;
+                                let next = if t_exit.is_finite() {
+                                    ((t_exit / f64::from(dt)).floor().max(0.0) as u64)
+                                        .saturating_add(1)
+                                } else {
+                                    last + 1
+                                };
+                                let next = next.clamp(i + 1, last + 1);
+                                stats.samples_skipped += next - i;
+                                i = next;
+                                continue;
+                            }
+                        }
                         let (rgb, alpha) = classify.classify(acc.sample(q)?);
                         a.add(rgb, alpha);
                         stats.samples += 1;
                         if opts.ert > 0.0 && a.saturated(opts.ert) {
                             break;
                         }
+                        i += 1;
                     }
                 }
                 let c = a.over(opts.background);
@@ -215,6 +362,7 @@ fn render_typed<T: Scalar>(
     let stats = rows.iter().fold(FrameStats::default(), |s, r| FrameStats {
         samples: s.samples + r.samples,
         rays_in_volume: s.rays_in_volume + r.rays_in_volume,
+        samples_skipped: s.samples_skipped + r.samples_skipped,
     });
     Ok((
         Image {

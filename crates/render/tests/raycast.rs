@@ -248,3 +248,116 @@ fn bad_options_are_clear_errors() {
         assert!(e.contains(needle), "{e}");
     }
 }
+
+/// Empty-space skipping takes fewer samples and changes no pixel, bit for bit, with and without an
+/// apron, at every level, from outside and from inside the volume.
+#[test]
+fn empty_space_skipping_changes_no_pixel() {
+    let d = [40usize, 36, 33];
+    let blobs = [
+        ([8.0, 9.0, 7.0], 5.0),
+        ([30.0, 25.0, 24.0], 6.5),
+        ([21.0, 8.0, 27.0], 3.5),
+    ];
+    let values: Vec<u16> = (0..d[0] * d[1] * d[2])
+        .map(|i| {
+            let p = [
+                (i % d[0]) as f64,
+                (i / d[0] % d[1]) as f64,
+                (i / d[0] / d[1]) as f64,
+            ];
+            blobs
+                .iter()
+                .map(|(c, r)| {
+                    let dist = (0..3).map(|a| (p[a] - c[a]).powi(2)).sum::<f64>().sqrt();
+                    (1000.0 * (1.0 - dist / r)).max(0.0)
+                })
+                .fold(0.0, f64::max) as u16
+        })
+        .collect();
+    let tf = TransferFunction::new(
+        vec![
+            ControlPoint {
+                value: 100.0,
+                rgba: [0.2, 0.3, 0.9, 0.0],
+            },
+            ControlPoint {
+                value: 600.0,
+                rgba: [1.0, 0.9, 0.7, 0.6],
+            },
+        ],
+        "blobs",
+    )
+    .unwrap();
+    // And a half-space of bright voxels starting exactly at a brick face (x = 16): a skip that
+    // overshoots the exit of an empty brick drops the first samples of the bright one.
+    let half: Vec<u16> = (0..d[0] * d[1] * d[2])
+        .map(|i| if i % d[0] >= 16 { 900 } else { 0 })
+        .collect();
+    for (vol, apron) in [(&values, 0usize), (&values, 1), (&half, 0), (&half, 1)] {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("b.bvol");
+        let grid = Grid::new(d).with_spacing([1.0, 0.9, 1.2]);
+        let mut r = MemoryReader::new(grid, vol);
+        let opts = BuildOptions {
+            brick: 8,
+            apron,
+            ..Default::default()
+        };
+        build(&mut r, &out, &opts, &NoProgress).unwrap();
+        let store = Store::open(&out).unwrap();
+        let bounds = Aabb::of_grid(&grid);
+        for level in 0..2 {
+            // Azimuth 270 looks along +x, into the bright half through the empty one.
+            for (az, el, zoom) in [
+                (0.0, 0.0, 1.0),
+                (40.0, 25.0, 1.3),
+                (200.0, -35.0, 6.0),
+                (270.0, 5.0, 1.0),
+            ] {
+                let cam = Camera::orbit(
+                    &bounds,
+                    az,
+                    el,
+                    zoom,
+                    Projection::Perspective { fov_y_deg: 50.0 },
+                    [48, 40],
+                )
+                .unwrap();
+                let base = RenderOptions {
+                    level,
+                    step: 0.6,
+                    ert: 0.0,
+                    ess: false,
+                    ..Default::default()
+                };
+                let (full, s_full) = render(&store, &cam, &tf, &base).unwrap();
+                let (fast, s_fast) = render(
+                    &store,
+                    &cam,
+                    &tf,
+                    &RenderOptions {
+                        ess: true,
+                        ..base.clone()
+                    },
+                )
+                .unwrap();
+                let what = format!("apron {apron} level {level} az {az} zoom {zoom}");
+                assert!(fast == full, "{what}: skipping changed the image");
+                assert_eq!(
+                    s_full.samples,
+                    s_fast.samples + s_fast.samples_skipped,
+                    "{what}"
+                );
+                // Level 1 has 3³ bricks, which the blobs (with apron 0, their neighbours) fill.
+                if level == 0 {
+                    assert!(s_fast.samples_skipped > 0, "{what}: nothing skipped");
+                }
+                assert!(
+                    full.pixels.iter().any(|p| p[3] > 0.05),
+                    "{what}: blobs not visible"
+                );
+            }
+        }
+    }
+}

@@ -33,6 +33,27 @@ fn render_writes_a_png_of_the_volume() {
     ]);
     let j: serde_json::Value = serde_json::from_str(&o.stdout).unwrap();
     assert!(j["samples"].as_u64().unwrap() > 0, "{o}");
+    let o2 = ok(&[
+        "render",
+        s(&store),
+        "-o",
+        s(&png),
+        "--size",
+        "40x30",
+        "--azimuth",
+        "-30",
+        "--elevation",
+        "20",
+        "--json",
+        "--no-ess",
+    ]);
+    let j2: serde_json::Value = serde_json::from_str(&o2.stdout).unwrap();
+    assert_eq!(j2["samples_skipped"], 0);
+    assert_eq!(
+        j2["samples"].as_u64(),
+        Some(j["samples"].as_u64().unwrap() + j["samples_skipped"].as_u64().unwrap()),
+        "every lattice sample is either taken or skipped"
+    );
     let img = image::open(&png).unwrap();
     assert_eq!(img.dimensions(), (40, 30));
     // The grey preset over a signed distance: the corners of the image see the black background,

@@ -155,6 +155,9 @@ pub struct RenderArgs {
     /// Orthographic projection instead of perspective.
     #[arg(long)]
     pub ortho: bool,
+    /// Sample every brick, also those the transfer function makes invisible (for measuring).
+    #[arg(long)]
+    pub no_ess: bool,
     #[arg(long)]
     pub json: bool,
 }

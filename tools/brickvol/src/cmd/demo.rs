@@ -63,6 +63,7 @@ pub fn run(out: &Path, dims: [usize; 3]) -> Result<ExitCode> {
         zoom: 1.0,
         fov: 30.0,
         ortho: false,
+        no_ess: false,
         json: false,
     })?;
     let report = verify(&store, 1, &|_, _| {});

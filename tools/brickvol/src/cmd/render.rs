@@ -1,5 +1,5 @@
-//! `brickvol render`: direct volume rendering of a store level to a PNG with the baseline CPU ray
-//! caster (every sample; the accelerated renderer of issue 6 will replace it behind the same flags).
+//! `brickvol render`: direct volume rendering of a store level to a PNG with the CPU ray caster
+//! (brick-level empty-space skipping; `--no-ess` samples everything).
 
 use std::process::ExitCode;
 use std::time::Instant;
@@ -59,6 +59,7 @@ pub fn run(args: &RenderArgs) -> Result<ExitCode> {
         level: args.level,
         step: args.step,
         ert: args.ert,
+        ess: !args.no_ess,
         ..Default::default()
     };
     let t = Instant::now();
@@ -82,6 +83,8 @@ pub fn run(args: &RenderArgs) -> Result<ExitCode> {
             "seconds": seconds,
             "samples": stats.samples,
             "rays_in_volume": stats.rays_in_volume,
+            "samples_skipped": stats.samples_skipped,
+            "empty_space_skipping": !args.no_ess,
             "width": img.width,
             "height": img.height,
             "level": args.level,
