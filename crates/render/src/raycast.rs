@@ -9,7 +9,6 @@
 
 use brickvol_store::{Accessor, Store, StoreError};
 use brickvol_volume::{Scalar, ScalarType};
-use glam::Vec3;
 use rayon::prelude::*;
 
 use crate::{
@@ -317,17 +316,18 @@ fn render_typed<T: Scalar>(
                     && let Some((first, last)) = lattice_range(t0, t1, dt)
                 {
                     stats.rays_in_volume += 1;
-                    // The ray in level coordinates, for the exits from skipped bricks.
+                    // The ray in level coordinates: q(t) = oq + dq·t.
                     let oq = lay.world_to_level(opts.level, ray.origin.as_dvec3().to_array());
                     let dq: [f64; 3] =
                         std::array::from_fn(|k| f64::from(ray.dir[k]) / level_voxel[k]);
-                    // Samples are located in f32 (`ray.at`): a jump stops this far short of the
-                    // exact exit, and the samples before the exit are checked one by one.
+                    // A jump stops this far short of the computed exit (rounding of q and of the
+                    // exit), and the samples before the exit are checked one by one.
                     let margin = 1e-3 * f64::from(voxel) + 1e-5 * f64::from(t1.abs());
                     let mut i = first;
                     while i <= last {
-                        let p: Vec3 = ray.at(i as f32 * dt);
-                        let q = lay.world_to_level(opts.level, p.as_dvec3().to_array());
+                        // From the sample's own t (never accumulated), in f64.
+                        let t = i as f64 * f64::from(dt);
+                        let q: [f64; 3] = std::array::from_fn(|k| oq[k] + dq[k] * t);
                         if let Some(sk) = &skipper {
                             let c = sk.brick_of(q);
                             if !sk.is_visible(c) {
