@@ -15,9 +15,25 @@ use crate::{
     Aabb, Camera, TransferFunction, composite::Accumulator, correct_opacity, lattice_range,
 };
 
+/// What a ray computes.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Mode {
+    /// Direct volume rendering: emission–absorption under the transfer function.
+    #[default]
+    Dvr,
+    /// Maximum intensity projection: the largest sample value, mapped by the transfer function.
+    Mip,
+    /// Minimum intensity projection: the smallest sample value.
+    MinIp,
+    /// The mean sample value (an X-ray-like average).
+    Average,
+}
+
 /// How to render.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RenderOptions {
+    /// What each ray computes.
+    pub mode: Mode,
     /// The store level to sample (0 = finest).
     pub level: usize,
     /// The ray step in level-0 voxels of the finest spacing; the transfer function's opacities are
@@ -29,13 +45,15 @@ pub struct RenderOptions {
     /// Straight RGB behind the volume.
     pub background: [f32; 3],
     /// Empty-space skipping: lattice samples in bricks whose value range the transfer function
-    /// maps to zero opacity are not taken (the image is bit for bit the same).
+    /// maps to zero opacity are not taken (the image is bit for bit the same). DVR only: the
+    /// projections take every sample.
     pub ess: bool,
 }
 
 impl Default for RenderOptions {
     fn default() -> Self {
         RenderOptions {
+            mode: Mode::Dvr,
             level: 0,
             step: 0.5,
             ert: 0.002,
@@ -184,6 +202,42 @@ impl<'a> Classifier<'a> {
     }
 }
 
+/// The running max, min and mean of a ray's sample values (NaN excluded).
+#[derive(Default)]
+struct Projected {
+    n: u64,
+    max: f32,
+    min: f32,
+    sum: f64,
+}
+
+impl Projected {
+    #[inline]
+    fn add(&mut self, v: f32) {
+        if self.n == 0 {
+            (self.max, self.min) = (v, v);
+        } else {
+            self.max = self.max.max(v);
+            self.min = self.min.min(v);
+        }
+        self.sum += f64::from(v);
+        self.n += 1;
+    }
+
+    /// The projection of `mode`; `None` for DVR or a ray without a number.
+    fn value(&self, mode: Mode) -> Option<f32> {
+        if self.n == 0 {
+            return None;
+        }
+        match mode {
+            Mode::Dvr => None,
+            Mode::Mip => Some(self.max),
+            Mode::MinIp => Some(self.min),
+            Mode::Average => Some((self.sum / self.n as f64) as f32),
+        }
+    }
+}
+
 /// Which bricks of a level can show anything under the transfer function, from the index alone.
 struct Skipper {
     visible: Vec<bool>,
@@ -293,7 +347,7 @@ fn render_typed<T: Scalar>(
     let voxel = grid.spacing.iter().copied().fold(f64::INFINITY, f64::min) as f32;
     let dt = opts.step * voxel;
     let classify = Classifier::new(tf, store.manifest().value_range, opts.step);
-    let skipper = if opts.ess {
+    let skipper = if opts.ess && opts.mode == Mode::Dvr {
         Some(Skipper::new(store, opts.level, &classify)?)
     } else {
         None
@@ -312,6 +366,7 @@ fn render_typed<T: Scalar>(
             for (x, px) in row.iter_mut().enumerate() {
                 let ray = cam.ray(x as f32 + 0.5, y as f32 + 0.5);
                 let mut a = Accumulator::default();
+                let mut proj = Projected::default();
                 if let Some((t0, t1)) = bounds.clip(&ray)
                     && let Some((first, last)) = lattice_range(t0, t1, dt)
                 {
@@ -344,14 +399,28 @@ fn render_typed<T: Scalar>(
                                 continue;
                             }
                         }
-                        let (rgb, alpha) = classify.classify(acc.sample(q)?);
-                        a.add(rgb, alpha);
+                        let v = acc.sample(q)?;
                         stats.samples += 1;
+                        i += 1;
+                        if opts.mode != Mode::Dvr {
+                            // NaN samples take no part in a projection.
+                            if !v.is_nan() {
+                                proj.add(v);
+                            }
+                            continue;
+                        }
+                        let (rgb, alpha) = classify.classify(v);
+                        a.add(rgb, alpha);
                         if opts.ert > 0.0 && a.saturated(opts.ert) {
                             break;
                         }
-                        i += 1;
                     }
+                }
+                if let Some(v) = proj.value(opts.mode) {
+                    // The projected value's colour, with its opacity, over the background.
+                    let c = tf.eval(v);
+                    a.rgb = [c[0] * c[3], c[1] * c[3], c[2] * c[3]];
+                    a.alpha = c[3];
                 }
                 let c = a.over(opts.background);
                 *px = [c[0], c[1], c[2], a.alpha];

@@ -361,3 +361,57 @@ fn empty_space_skipping_changes_no_pixel() {
         }
     }
 }
+
+/// Projections of a ramp v = 10·z viewed along +z: the maximum, minimum and mean of the samples
+/// through the whole depth, mapped by a grey ramp of full opacity.
+#[test]
+fn projections_of_a_ramp_are_its_max_min_and_mean() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = [6usize, 5, 20];
+    let values: Vec<u16> = (0..d[0] * d[1] * d[2])
+        .map(|i| (10 * (i / 30)) as u16)
+        .collect();
+    let store = store_of(dir.path(), Grid::new(d), &values, 8);
+    let tf = TransferFunction::new(
+        vec![
+            ControlPoint {
+                value: 0.0,
+                rgba: [0.0, 0.0, 0.0, 1.0],
+            },
+            ControlPoint {
+                value: 190.0,
+                rgba: [1.0, 1.0, 1.0, 1.0],
+            },
+        ],
+        "grey",
+    )
+    .unwrap();
+    let cam = Camera::look_at(
+        Vec3::new(2.5, 2.0, -10.0),
+        Vec3::new(2.5, 2.0, 0.0),
+        Vec3::Y,
+        Projection::Orthographic { height: 3.0 },
+        [6, 6],
+    )
+    .unwrap();
+    for (mode, want) in [
+        (brickvol_render::Mode::Mip, 1.0f32),
+        (brickvol_render::Mode::MinIp, 0.0),
+        (brickvol_render::Mode::Average, 0.5),
+    ] {
+        let opts = RenderOptions {
+            mode,
+            step: 0.5,
+            ..Default::default()
+        };
+        let (img, stats) = render(&store, &cam, &tf, &opts).unwrap();
+        assert_eq!(
+            stats.samples,
+            36 * 39,
+            "{mode:?}: every sample of every ray, z = 0, 0.5, …, 19"
+        );
+        for p in &img.pixels {
+            assert!((p[0] - want).abs() < 1e-6 && p[3] == 1.0, "{mode:?}: {p:?}");
+        }
+    }
+}

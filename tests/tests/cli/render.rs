@@ -61,6 +61,22 @@ fn render_writes_a_png_of_the_volume() {
     let px = |x, y| img.get_pixel(x, y).0;
     assert_eq!(px(0, 0), [0, 0, 0, 255]);
     assert!(px(20, 15)[0] > 20, "centre {:?}", px(20, 15));
+    for mode in ["mip", "minip", "avg"] {
+        ok(&[
+            "render",
+            s(&store),
+            "-o",
+            s(&png),
+            "--size",
+            "8x8",
+            "--mode",
+            mode,
+        ]);
+    }
+    fails(
+        &["render", s(&store), "-o", s(&png), "--mode", "xray"],
+        &["dvr", "mip"],
+    );
     // A transfer function file, and one that is wrong.
     let tf = dir.path().join("tf.json");
     std::fs::write(

@@ -123,6 +123,10 @@ pub struct RenderArgs {
     pub store: PathBuf,
     #[arg(short, long)]
     pub output: PathBuf,
+    /// What each ray computes: dvr (emission–absorption), mip, minip, avg (projections mapped by
+    /// the transfer function).
+    #[arg(long, value_enum, default_value_t = RenderMode::Dvr)]
+    pub mode: RenderMode,
     /// Transfer function preset: ct-bone, ct-soft (HU), mri, grey (over the value range).
     #[arg(long, default_value = "grey")]
     pub preset: String,
@@ -160,6 +164,14 @@ pub struct RenderArgs {
     pub no_ess: bool,
     #[arg(long)]
     pub json: bool,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum RenderMode {
+    Dvr,
+    Mip,
+    Minip,
+    Avg,
 }
 
 fn parse_size(s: &str) -> Result<(u32, u32), String> {

@@ -52,6 +52,7 @@ pub fn run(out: &Path, dims: [usize; 3]) -> Result<ExitCode> {
     super::render::run(&crate::cli::RenderArgs {
         store: store.clone(),
         output: out.join("render-bone.png"),
+        mode: crate::cli::RenderMode::Dvr,
         preset: "ct-bone".into(),
         tf: None,
         size: (256, 256),

@@ -5,10 +5,10 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use brickvol_render::{Aabb, Camera, Projection, RenderOptions, TransferFunction, render};
+use brickvol_render::{Aabb, Camera, Mode, Projection, RenderOptions, TransferFunction, render};
 use brickvol_store::StoreOptions;
 
-use crate::cli::RenderArgs;
+use crate::cli::{RenderArgs, RenderMode};
 use crate::output::{Output, Rules};
 
 pub fn run(args: &RenderArgs) -> Result<ExitCode> {
@@ -56,6 +56,12 @@ pub fn run(args: &RenderArgs) -> Result<ExitCode> {
         [args.size.0, args.size.1],
     )?;
     let opts = RenderOptions {
+        mode: match args.mode {
+            RenderMode::Dvr => Mode::Dvr,
+            RenderMode::Mip => Mode::Mip,
+            RenderMode::Minip => Mode::MinIp,
+            RenderMode::Avg => Mode::Average,
+        },
         level: args.level,
         step: args.step,
         ert: args.ert,
