@@ -88,6 +88,23 @@ impl Image {
     }
 }
 
+impl Image {
+    /// The image as a PFM (portable float map: `PF`, size, `-1` for little-endian, then f32 RGB
+    /// rows from the bottom up), for measuring errors without 8-bit rounding.
+    pub fn to_pfm(&self) -> Vec<u8> {
+        let mut out = format!("PF\n{} {}\n-1.0\n", self.width, self.height).into_bytes();
+        out.reserve(self.pixels.len() * 12);
+        for row in self.pixels.chunks(self.width.max(1) as usize).rev() {
+            for p in row {
+                for c in &p[..3] {
+                    out.extend_from_slice(&c.to_le_bytes());
+                }
+            }
+        }
+        out
+    }
+}
+
 /// What a frame cost.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct FrameStats {

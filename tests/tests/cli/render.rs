@@ -61,6 +61,35 @@ fn render_writes_a_png_of_the_volume() {
     let px = |x, y| img.get_pixel(x, y).0;
     assert_eq!(px(0, 0), [0, 0, 0, 255]);
     assert!(px(20, 15)[0] > 20, "centre {:?}", px(20, 15));
+    // The float image: a PFM header and 12 bytes a pixel; the bottom-left pixel first.
+    let pfm = dir.path().join("r.pfm");
+    ok(&[
+        "render",
+        s(&store),
+        "-o",
+        s(&png),
+        "--size",
+        "40x30",
+        "--float",
+        s(&pfm),
+    ]);
+    let bytes = std::fs::read(&pfm).unwrap();
+    let header = b"PF\n40 30\n-1.0\n";
+    assert_eq!(&bytes[..header.len()], header);
+    assert_eq!(bytes.len(), header.len() + 40 * 30 * 12);
+    let first = f32::from_le_bytes(bytes[header.len()..header.len() + 4].try_into().unwrap());
+    assert_eq!(first, 0.0, "the bottom-left corner sees the background");
+    fails(
+        &[
+            "render",
+            s(&store),
+            "-o",
+            s(&png),
+            "--float",
+            s(&dir.path().join("x.exr")),
+        ],
+        &[".pfm"],
+    );
     for mode in ["mip", "minip", "avg"] {
         ok(&[
             "render",

@@ -22,6 +22,24 @@ pub fn run(args: &RenderArgs) -> Result<ExitCode> {
             neighbours: &[],
         },
     )?;
+    let float = match &args.float {
+        Some(path) => {
+            if path.extension().and_then(|e| e.to_str()) != Some("pfm") {
+                anyhow::bail!("--float {}: name the float image .pfm", path.display());
+            }
+            Some(Output::prepare(
+                path,
+                &Rules {
+                    flag: "--float",
+                    replace: true,
+                    replace_hint: "",
+                    stores: &[&args.store],
+                    neighbours: &[],
+                },
+            )?)
+        }
+        None => None,
+    };
     let format = image::ImageFormat::from_path(&args.output)
         .ok()
         .filter(|f| f.writing_enabled())
@@ -83,6 +101,16 @@ pub fn run(args: &RenderArgs) -> Result<ExitCode> {
     };
     write().with_context(|| format!("cannot write {}", args.output.display()))?;
     out.commit()?;
+    if let (Some(f), Some(path)) = (float, &args.float) {
+        let temp = f.begin()?;
+        let write = || -> std::io::Result<()> {
+            let file = std::fs::File::create(temp)?;
+            std::io::Write::write_all(&mut &file, &img.to_pfm())?;
+            file.sync_all()
+        };
+        write().with_context(|| format!("cannot write {}", path.display()))?;
+        f.commit()?;
+    }
     if args.json {
         let j = serde_json::json!({
             "output": args.output,
