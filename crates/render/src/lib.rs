@@ -9,7 +9,7 @@
 //! | [`correct_opacity`] | opacity correction for a ray step other than the reference step |
 //! | [`TfError`] | what is wrong with a transfer function, where, and what to do |
 //! | [`lattice_range`], [`composite`], [`Accumulator`] | front-to-back emission–absorption on one global lattice per ray, with early ray termination bounded by ε |
-//! | [`render`], [`RenderOptions`], [`Mode`], [`Image`], [`FrameStats`], [`RenderError`] | the DVR ray caster over one store level, with brick-level empty-space skipping that changes no pixel (`ess: false` samples everything: the reference) |
+//! | [`render`], [`RenderOptions`], [`Mode`], [`Shading`], [`Image`], [`FrameStats`], [`RenderError`] | the DVR ray caster over one store level, with brick-level empty-space skipping that changes no pixel (`ess: false` samples everything: the reference) |
 //! | [`Camera`], [`Projection`], [`Ray`], [`Aabb`], [`CameraError`], [`MAX_PIXELS`] | perspective and orthographic cameras in world units (look-at, orbit around a volume's box), pixel rays, projection, ray–box clipping |
 #![warn(missing_docs)]
 
@@ -20,5 +20,5 @@ mod tf;
 
 pub use camera::{Aabb, Camera, CameraError, MAX_PIXELS, Projection, Ray};
 pub use composite::{Accumulator, composite, lattice_range};
-pub use raycast::{FrameStats, Image, Mode, RenderError, RenderOptions, render};
+pub use raycast::{FrameStats, Image, Mode, RenderError, RenderOptions, Shading, render};
 pub use tf::{ControlPoint, PRESETS, TfError, TransferFunction, correct_opacity};

@@ -29,11 +29,60 @@ pub enum Mode {
     Average,
 }
 
+/// Blinn–Phong coefficients: a sample of colour `c` with unit normal `n` (the negated gradient,
+/// in world units) lit by a headlight along the view `v` becomes
+/// `c · (ambient + diffuse · |n·v|) + specular · |n·v|^shininess` (two-sided; the half vector of a
+/// headlight is the view). Where the gradient vanishes (below `1e-6` of the value range per
+/// voxel) there is no normal and the sample keeps its colour `c` (the fallback).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Shading {
+    /// Ambient weight.
+    pub ambient: f32,
+    /// Diffuse weight (`ambient + diffuse = 1` keeps a surface facing the light at its colour).
+    pub diffuse: f32,
+    /// Specular weight.
+    pub specular: f32,
+    /// Specular exponent.
+    pub shininess: f32,
+}
+
+impl Default for Shading {
+    fn default() -> Self {
+        Shading {
+            ambient: 0.3,
+            diffuse: 0.7,
+            specular: 0.2,
+            shininess: 32.0,
+        }
+    }
+}
+
+impl Shading {
+    /// The shaded colour of `c` for gradient `g` (world units) seen along unit `view`;
+    /// `min_gradient` is the magnitude below which there is no normal.
+    #[inline]
+    pub fn shade(&self, c: [f32; 3], g: [f32; 3], view: [f32; 3], min_gradient: f32) -> [f32; 3] {
+        let len = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
+        if len.is_nan() || len <= min_gradient {
+            return c;
+        }
+        let ndv = ((g[0] * view[0] + g[1] * view[1] + g[2] * view[2]) / len)
+            .abs()
+            .min(1.0);
+        let k = self.ambient + self.diffuse * ndv;
+        let spec = self.specular * ndv.powf(self.shininess);
+        [c[0] * k + spec, c[1] * k + spec, c[2] * k + spec].map(|v| v.min(1.0))
+    }
+}
+
 /// How to render.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RenderOptions {
     /// What each ray computes.
     pub mode: Mode,
+    /// Blinn–Phong shading of DVR samples from central-difference gradients, with a headlight
+    /// (see [`Shading`]); `None` renders unshaded colours.
+    pub shading: Option<Shading>,
     /// The store level to sample (0 = finest).
     pub level: usize,
     /// The ray step in level-0 voxels of the finest spacing; the transfer function's opacities are
@@ -54,6 +103,7 @@ impl Default for RenderOptions {
     fn default() -> Self {
         RenderOptions {
             mode: Mode::Dvr,
+            shading: Some(Shading::default()),
             level: 0,
             step: 0.5,
             ert: 0.002,
@@ -369,6 +419,11 @@ fn render_typed<T: Scalar>(
     } else {
         None
     };
+    // No normal below a millionth of the value range per world unit of the finest voxel.
+    let min_gradient = store
+        .manifest()
+        .value_range
+        .map_or(0.0, |[lo, hi]| ((hi - lo) * 1e-6) as f32 / voxel);
     let level_voxel: [f64; 3] =
         std::array::from_fn(|a| grid.spacing[a] * brickvol_store::Layout::scale(opts.level));
     let [w, h] = cam.size();
@@ -395,6 +450,7 @@ fn render_typed<T: Scalar>(
                     // A jump stops this far short of the computed exit (rounding of q and of the
                     // exit), and the samples before the exit are checked one by one.
                     let margin = 1e-3 * f64::from(voxel) + 1e-5 * f64::from(t1.abs());
+                    let view = (-ray.dir).to_array();
                     let mut i = first;
                     while i <= last {
                         // From the sample's own t (never accumulated), in f64.
@@ -426,7 +482,15 @@ fn render_typed<T: Scalar>(
                             }
                             continue;
                         }
-                        let (rgb, alpha) = classify.classify(v);
+                        let (mut rgb, alpha) = classify.classify(v);
+                        if let Some(sh) = &opts.shading
+                            && alpha > 0.0
+                        {
+                            let g = acc.gradient(q)?;
+                            let gw: [f32; 3] =
+                                std::array::from_fn(|k| g[k] / level_voxel[k] as f32);
+                            rgb = sh.shade(rgb, gw, view, min_gradient);
+                        }
                         a.add(rgb, alpha);
                         if opts.ert > 0.0 && a.saturated(opts.ert) {
                             break;

@@ -164,6 +164,7 @@ fn bricked_rendering_equals_an_unbricked_renderer_and_any_thread_count() {
     let opts = RenderOptions {
         step: 0.5,
         ert: 0.0,
+        shading: None,
         ..Default::default()
     };
     let (img, stats) = render(&store, &cam, &tf, &opts).unwrap();
@@ -413,5 +414,92 @@ fn projections_of_a_ramp_are_its_max_min_and_mean() {
         for p in &img.pixels {
             assert!((p[0] - want).abs() < 1e-6 && p[3] == 1.0, "{mode:?}: {p:?}");
         }
+    }
+}
+
+/// A ramp along x seen head-on is lit fully (`ambient + diffuse = 1` plus the specular); seen at
+/// 60° the diffuse term falls to cos 60°; a constant volume keeps its colour (no normal).
+#[test]
+fn shading_follows_the_gradient_and_falls_back_where_it_vanishes() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = [20usize, 12, 12];
+    let values: Vec<u16> = (0..d[0] * d[1] * d[2])
+        .map(|i| (100 + 10 * (i % 20)) as u16)
+        .collect();
+    let store = store_of(
+        dir.path(),
+        Grid::new(d).with_spacing([0.5, 1.0, 1.0]),
+        &values,
+        8,
+    );
+    let c = [0.3f32, 0.4, 0.5];
+    let tf = TransferFunction::new(
+        vec![ControlPoint {
+            value: 0.0,
+            rgba: [c[0], c[1], c[2], 0.5],
+        }],
+        "flat",
+    )
+    .unwrap();
+    let sh = brickvol_render::Shading::default();
+    for (deg, ndv) in [(0.0f32, 1.0f32), (60.0, 0.5)] {
+        // Looking along −x, tilted by `deg` about z; the gradient is along +x.
+        let (s, co) = deg.to_radians().sin_cos();
+        let target = Vec3::new(4.75, 5.5, 5.5);
+        let eye = target + Vec3::new(co, s, 0.0) * 30.0;
+        let cam = Camera::look_at(
+            eye,
+            target,
+            Vec3::Z,
+            Projection::Orthographic { height: 2.0 },
+            [1, 1],
+        )
+        .unwrap();
+        let opts = RenderOptions {
+            step: 0.25,
+            ert: 0.0,
+            ..Default::default()
+        };
+        let (img, _) = render(&store, &cam, &tf, &opts).unwrap();
+        let a = img.pixels[0][3];
+        let k = sh.ambient + sh.diffuse * ndv;
+        let spec = sh.specular * ndv.powf(sh.shininess);
+        for (got, cc) in img.pixels[0].iter().zip(c) {
+            let want = (cc * k + spec).min(1.0) * a;
+            assert!(
+                (got - want).abs() < 2e-4,
+                "{deg}°: {:?} vs {want}",
+                img.pixels[0]
+            );
+        }
+    }
+    // The same function on a constant volume: no gradient, the unshaded colour.
+    let flat = store_of(
+        &dir.path().join("f"),
+        Grid::new(d),
+        &vec![100u16; d.iter().product()],
+        8,
+    );
+    let cam = Camera::look_at(
+        Vec3::new(40.0, 5.5, 5.5),
+        Vec3::new(9.5, 5.5, 5.5),
+        Vec3::Z,
+        Projection::Orthographic { height: 2.0 },
+        [1, 1],
+    )
+    .unwrap();
+    let (img, _) = render(
+        &flat,
+        &cam,
+        &tf,
+        &RenderOptions {
+            ert: 0.0,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let a = img.pixels[0][3];
+    for (got, cc) in img.pixels[0].iter().zip(c) {
+        assert!((got - cc * a).abs() < 1e-5);
     }
 }

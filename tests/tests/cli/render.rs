@@ -90,6 +90,15 @@ fn render_writes_a_png_of_the_volume() {
         ],
         &[".pfm"],
     );
+    ok(&[
+        "render",
+        s(&store),
+        "-o",
+        s(&png),
+        "--size",
+        "8x8",
+        "--no-shade",
+    ]);
     for mode in ["mip", "minip", "avg"] {
         ok(&[
             "render",

@@ -162,6 +162,9 @@ pub struct RenderArgs {
     /// Sample every brick, also those the transfer function makes invisible (for measuring).
     #[arg(long)]
     pub no_ess: bool,
+    /// Unshaded colours (DVR shades with Blinn–Phong from gradients and a headlight by default).
+    #[arg(long)]
+    pub no_shade: bool,
     /// Also write the image as 32-bit float RGB (PFM), for error measurements.
     #[arg(long, value_name = "OUT.pfm")]
     pub float: Option<PathBuf>,

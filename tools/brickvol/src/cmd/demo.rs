@@ -65,6 +65,7 @@ pub fn run(out: &Path, dims: [usize; 3]) -> Result<ExitCode> {
         fov: 30.0,
         ortho: false,
         no_ess: false,
+        no_shade: false,
         float: None,
         json: false,
     })?;

@@ -84,6 +84,7 @@ pub fn run(args: &RenderArgs) -> Result<ExitCode> {
         step: args.step,
         ert: args.ert,
         ess: !args.no_ess,
+        shading: (!args.no_shade).then(brickvol_render::Shading::default),
         ..Default::default()
     };
     let t = Instant::now();
