@@ -8,6 +8,7 @@ mod common;
 mod crash;
 mod demo;
 mod errors;
+mod histogram;
 mod info;
 mod memory;
 mod memory_budgets;

@@ -64,6 +64,9 @@ pub enum Command {
     Slice(SliceArgs),
     /// Render a store level as a PNG: direct volume rendering under a transfer function.
     Render(RenderArgs),
+    /// Plot the volume's value histogram as SVG (from the brick histograms, no voxel read), with a
+    /// transfer function's opacity over it.
+    Histogram(HistogramArgs),
     /// Benchmarks with tables and plots in an output folder.
     Bench {
         #[command(subcommand)]
@@ -168,6 +171,21 @@ pub struct RenderArgs {
     /// Also write the image as 32-bit float RGB (PFM), for error measurements.
     #[arg(long, value_name = "OUT.pfm")]
     pub float: Option<PathBuf>,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Args)]
+pub struct HistogramArgs {
+    pub store: PathBuf,
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// Draw this preset's opacity over the histogram.
+    #[arg(long)]
+    pub preset: Option<String>,
+    /// Draw this transfer function's opacity over the histogram.
+    #[arg(long)]
+    pub tf: Option<PathBuf>,
     #[arg(long)]
     pub json: bool,
 }

@@ -5,6 +5,7 @@ pub mod build;
 pub mod demo;
 pub mod extract;
 pub mod generate;
+pub mod histogram;
 pub mod info;
 pub mod render;
 pub mod slice;
@@ -32,6 +33,7 @@ pub fn run(command: Command) -> Result<ExitCode> {
         Command::Extract(args) => extract::run(&args),
         Command::Slice(args) => slice::run(&args),
         Command::Render(args) => render::run(&args),
+        Command::Histogram(args) => histogram::run(&args),
         Command::Bench { what } => bench::run(what),
     }
 }
