@@ -126,13 +126,13 @@ pub struct Image {
 }
 
 impl Image {
-    /// 8-bit RGBA (opaque: the background is composited), for PNG.
-    pub fn to_rgba8(&self) -> Vec<u8> {
+    /// 8-bit RGB (the background is composited), for PNG.
+    pub fn to_rgb8(&self) -> Vec<u8> {
         self.pixels
             .iter()
             .flat_map(|p| {
                 let q = |v: f32| (v.clamp(0.0, 1.0) * 255.0).round() as u8;
-                [q(p[0]), q(p[1]), q(p[2]), 255]
+                [q(p[0]), q(p[1]), q(p[2])]
             })
             .collect()
     }

@@ -18,36 +18,17 @@ fn render_writes_a_png_of_the_volume() {
         s(&store),
     ]);
     let png = dir.path().join("r.png");
-    let o = ok(&[
-        "render",
-        s(&store),
-        "-o",
-        s(&png),
-        "--size",
-        "40x30",
-        "--azimuth",
-        "-30",
-        "--elevation",
-        "20",
-        "--json",
-    ]);
-    let j: serde_json::Value = serde_json::from_str(&o.stdout).unwrap();
-    assert!(j["samples"].as_u64().unwrap() > 0, "{o}");
-    let o2 = ok(&[
-        "render",
-        s(&store),
-        "-o",
-        s(&png),
-        "--size",
-        "40x30",
-        "--azimuth",
-        "-30",
-        "--elevation",
-        "20",
-        "--json",
-        "--no-ess",
-    ]);
-    let j2: serde_json::Value = serde_json::from_str(&o2.stdout).unwrap();
+    // The same view with and without empty-space skipping, stats as JSON.
+    let view = |extra: &[&str]| -> serde_json::Value {
+        let mut args = vec!["render", s(&store), "-o", s(&png), "--size", "40x30"];
+        args.extend(["--azimuth", "-30", "--elevation", "20", "--json"]);
+        args.extend(extra);
+        let o = ok(&args);
+        serde_json::from_str(&o.stdout).unwrap_or_else(|e| panic!("{e}: {o}"))
+    };
+    let j2 = view(&["--no-ess"]);
+    let j = view(&[]);
+    assert!(j["samples"].as_u64().unwrap() > 0, "{j}");
     assert_eq!(j2["samples_skipped"], 0);
     assert_eq!(
         j2["samples"].as_u64(),

@@ -1,4 +1,5 @@
-//! Output files of `extract`, `slice` and `gen`, written so that nothing a user holds is lost.
+//! Output files of `extract`, `slice`, `render`, `histogram` and `gen`, written so that nothing a
+//! user holds is lost.
 //!
 //! [`Output::prepare`] checks the path before any work: it must name a file, not inside a store
 //! (a directory holding a brickvol manifest or a build's marker, or the store being read), not
@@ -179,6 +180,37 @@ impl Output {
             temp,
             committed: false,
         })
+    }
+
+    /// A file computed from `store` (an image, a plot): replaced after success if it exists, never
+    /// inside the store or one of its files.
+    pub fn from_store(path: &Path, flag: &str, store: &Path) -> Result<Output> {
+        Output::prepare(
+            path,
+            &Rules {
+                flag,
+                replace: true,
+                replace_hint: "",
+                stores: &[store],
+                neighbours: &[],
+            },
+        )
+    }
+
+    /// Writes the whole output through `write` (buffered), syncs it to disk and moves it into
+    /// place; on any error the old file stays and the temporary is removed.
+    pub fn write_with(
+        self,
+        write: impl FnOnce(&mut std::io::BufWriter<std::fs::File>) -> std::io::Result<()>,
+    ) -> Result<()> {
+        let temp = self.begin()?;
+        let done = (|| -> std::io::Result<()> {
+            let mut w = std::io::BufWriter::new(std::fs::File::create(temp)?);
+            write(&mut w)?;
+            w.into_inner().map_err(|e| e.into_error())?.sync_all()
+        })();
+        done.with_context(|| format!("cannot write {}", self.target.display()))?;
+        self.commit()
     }
 
     /// Creates the parent directories (as `build` does) and returns where the writer writes.

@@ -9,22 +9,13 @@ use brickvol_render::TransferFunction;
 use brickvol_store::StoreOptions;
 
 use crate::cli::HistogramArgs;
-use crate::output::{Output, Rules};
+use crate::output::Output;
 
 pub fn run(args: &HistogramArgs) -> Result<ExitCode> {
     if args.output.extension().and_then(|e| e.to_str()) != Some("svg") {
         bail!("-o {}: name the plot .svg", args.output.display());
     }
-    let out = Output::prepare(
-        &args.output,
-        &Rules {
-            flag: "-o",
-            replace: true,
-            replace_hint: "",
-            stores: &[&args.store],
-            neighbours: &[],
-        },
-    )?;
+    let out = Output::from_store(&args.output, "-o", &args.store)?;
     let store = super::open_store(&args.store, StoreOptions::default().cache_bytes)?;
     let Some(hists) = store.brick_histograms() else {
         bail!(
@@ -64,9 +55,7 @@ pub fn run(args: &HistogramArgs) -> Result<ExitCode> {
         tf.as_ref(),
         &args.store.display().to_string(),
     );
-    let temp = out.begin()?;
-    std::fs::write(temp, svg).with_context(|| format!("cannot write {}", args.output.display()))?;
-    out.commit()?;
+    out.write_with(|w| std::io::Write::write_all(w, svg.as_bytes()))?;
     let voxels: f64 = bins.iter().sum();
     if args.json {
         let j = serde_json::json!({

@@ -55,3 +55,11 @@ pub fn check_level(store: &Store, path: &Path, level: usize) -> Result<()> {
     }
     Ok(())
 }
+
+/// The image format named by `path`'s extension (`.png`), for `flag`.
+pub fn image_format(path: &Path) -> Result<image::ImageFormat> {
+    image::ImageFormat::from_path(path)
+        .ok()
+        .filter(|f| f.writing_enabled())
+        .with_context(|| format!("{}: name the image .png", path.display()))
+}

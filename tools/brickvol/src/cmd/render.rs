@@ -9,41 +9,20 @@ use brickvol_render::{Aabb, Camera, Mode, Projection, RenderOptions, TransferFun
 use brickvol_store::StoreOptions;
 
 use crate::cli::{RenderArgs, RenderMode};
-use crate::output::{Output, Rules};
+use crate::output::Output;
 
 pub fn run(args: &RenderArgs) -> Result<ExitCode> {
-    let out = Output::prepare(
-        &args.output,
-        &Rules {
-            flag: "-o",
-            replace: true,
-            replace_hint: "",
-            stores: &[&args.store],
-            neighbours: &[],
-        },
-    )?;
+    let out = Output::from_store(&args.output, "-o", &args.store)?;
     let float = match &args.float {
         Some(path) => {
             if path.extension().and_then(|e| e.to_str()) != Some("pfm") {
                 anyhow::bail!("--float {}: name the float image .pfm", path.display());
             }
-            Some(Output::prepare(
-                path,
-                &Rules {
-                    flag: "--float",
-                    replace: true,
-                    replace_hint: "",
-                    stores: &[&args.store],
-                    neighbours: &[],
-                },
-            )?)
+            Some(Output::from_store(path, "--float", &args.store)?)
         }
         None => None,
     };
-    let format = image::ImageFormat::from_path(&args.output)
-        .ok()
-        .filter(|f| f.writing_enabled())
-        .with_context(|| format!("{}: name the image .png", args.output.display()))?;
+    let format = super::image_format(&args.output)?;
     let store = super::open_store(&args.store, StoreOptions::default().cache_bytes)?;
     super::check_level(&store, &args.store, args.level)?;
     let range = store.manifest().value_range.unwrap_or([0.0, 1.0]);
@@ -90,27 +69,11 @@ pub fn run(args: &RenderArgs) -> Result<ExitCode> {
     let t = Instant::now();
     let (img, stats) = render(&store, &cam, &tf, &opts)?;
     let seconds = t.elapsed().as_secs_f64();
-    let rgba = image::RgbaImage::from_raw(img.width, img.height, img.to_rgba8())
+    let rgb = image::RgbImage::from_raw(img.width, img.height, img.to_rgb8())
         .context("image buffer of the wrong size (a bug)")?;
-    let rgb = image::DynamicImage::ImageRgba8(rgba).into_rgb8();
-    let temp = out.begin()?;
-    let write = || -> std::io::Result<()> {
-        let mut w = std::io::BufWriter::new(std::fs::File::create(temp)?);
-        rgb.write_to(&mut w, format)
-            .map_err(std::io::Error::other)?;
-        w.into_inner().map_err(|e| e.into_error())?.sync_all()
-    };
-    write().with_context(|| format!("cannot write {}", args.output.display()))?;
-    out.commit()?;
-    if let (Some(f), Some(path)) = (float, &args.float) {
-        let temp = f.begin()?;
-        let write = || -> std::io::Result<()> {
-            let file = std::fs::File::create(temp)?;
-            std::io::Write::write_all(&mut &file, &img.to_pfm())?;
-            file.sync_all()
-        };
-        write().with_context(|| format!("cannot write {}", path.display()))?;
-        f.commit()?;
+    out.write_with(|w| rgb.write_to(w, format).map_err(std::io::Error::other))?;
+    if let Some(f) = float {
+        f.write_with(|w| std::io::Write::write_all(w, &img.to_pfm()))?;
     }
     if args.json {
         let j = serde_json::json!({

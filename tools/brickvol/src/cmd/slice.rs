@@ -3,12 +3,12 @@
 use std::path::Path;
 use std::process::ExitCode;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use brickvol_store::StoreOptions;
 use brickvol_volume::Region;
 
 use crate::cli::{Axis, SliceArgs};
-use crate::output::{Output, Rules};
+use crate::output::Output;
 
 pub fn run(args: &SliceArgs) -> Result<ExitCode> {
     slice_png(
@@ -30,20 +30,8 @@ pub fn slice_png(
     window: Option<(f64, f64)>,
     output: &Path,
 ) -> Result<()> {
-    let out = Output::prepare(
-        output,
-        &Rules {
-            flag: "-o",
-            replace: true,
-            replace_hint: "",
-            stores: &[path],
-            neighbours: &[],
-        },
-    )?;
-    let format = image::ImageFormat::from_path(output)
-        .ok()
-        .filter(|f| f.writing_enabled())
-        .with_context(|| format!("{}: name the image .png", output.display()))?;
+    let out = Output::from_store(output, "-o", path)?;
+    let format = super::image_format(output)?;
 
     let store = super::open_store(path, StoreOptions::default().cache_bytes)?;
     super::check_level(&store, path, level)?;
@@ -89,15 +77,7 @@ pub fn slice_png(
         img.put_pixel(x as u32, y as u32, image::Luma([g.round() as u8]));
     }
     // Written under a temporary name, synced, then renamed over whatever was at -o.
-    let temp = out.begin()?;
-    let write = || -> std::io::Result<()> {
-        let mut w = std::io::BufWriter::new(std::fs::File::create(temp)?);
-        img.write_to(&mut w, format)
-            .map_err(std::io::Error::other)?;
-        w.into_inner().map_err(|e| e.into_error())?.sync_all()
-    };
-    write().with_context(|| format!("cannot write {}", output.display()))?;
-    out.commit()?;
+    out.write_with(|w| img.write_to(w, format).map_err(std::io::Error::other))?;
     eprintln!(
         "wrote {} ({}×{} slice {} = {i} of level {level}, window {c},{width})",
         output.display(),
