@@ -271,6 +271,49 @@ impl Camera {
         }
     }
 
+    /// The side of one pixel in world units at distance `d` along the view (the same at every
+    /// distance for an orthographic camera).
+    pub fn pixel_size_at(&self, d: f32) -> f32 {
+        let h = self.size[1] as f32;
+        match self.projection {
+            Projection::Perspective { .. } => 2.0 * self.half_h * d.max(0.0) / h,
+            Projection::Orthographic { .. } => 2.0 * self.half_h / h,
+        }
+    }
+
+    /// Whether any part of the box `[min, max]` can be in the image (conservative: `false` only
+    /// when the box's projected corners all lie beyond one side of the image, with a pixel's
+    /// margin, or the whole box is behind a perspective camera).
+    pub fn may_see(&self, min: Vec3, max: Vec3) -> bool {
+        let [w, h] = self.size.map(|v| v as f32);
+        let (mut lo, mut hi) = ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]);
+        let mut behind = 0;
+        for n in 0..8 {
+            let p = Vec3::new(
+                if n & 1 == 0 { min.x } else { max.x },
+                if n & 2 == 0 { min.y } else { max.y },
+                if n & 4 == 0 { min.z } else { max.z },
+            );
+            match self.project(p) {
+                Some((xy, _)) => {
+                    for a in 0..2 {
+                        lo[a] = lo[a].min(xy[a]);
+                        hi[a] = hi[a].max(xy[a]);
+                    }
+                }
+                None => behind += 1,
+            }
+        }
+        if behind == 8 {
+            return false;
+        }
+        if behind > 0 {
+            // The box reaches behind the eye: its projection is unbounded.
+            return true;
+        }
+        !(hi[0] < -1.0 || lo[0] > w + 1.0 || hi[1] < -1.0 || lo[1] > h + 1.0)
+    }
+
     /// Where world point `p` lands in the image, in pixels, with its distance along the view; `None`
     /// behind a perspective camera.
     pub fn project(&self, p: Vec3) -> Option<([f32; 2], f32)> {

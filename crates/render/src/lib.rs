@@ -14,11 +14,15 @@
 #![warn(missing_docs)]
 
 mod camera;
+mod classify;
 mod composite;
+mod plan;
 mod raycast;
 mod tf;
 
 pub use camera::{Aabb, Camera, CameraError, MAX_PIXELS, Projection, Ray};
 pub use composite::{Accumulator, composite, lattice_range};
-pub use raycast::{FrameStats, Image, Mode, RenderError, RenderOptions, Shading, render};
+pub use raycast::{
+    FrameStats, Image, Mode, RenderError, RenderOptions, Renderer, Shading, Wait, render,
+};
 pub use tf::{ControlPoint, PRESETS, TfError, TransferFunction, correct_opacity};

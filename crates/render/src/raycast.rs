@@ -1,19 +1,38 @@
-//! The CPU ray caster: direct volume rendering of one store level, every pixel's ray clipped to the
-//! volume's box and sampled on its global lattice through an [`Accessor`].
+//! The CPU ray caster: direct volume rendering, projections and isosurfaces through the bricked
+//! store, touching only the bricks the frame's cut ([`crate::plan`]) draws.
 //!
-//! Empty-space skipping decides from the index alone: a brick whose value range the transfer
-//! function (as the renderer classifies, through its table) maps to zero opacity is crossed without
-//! sampling, jumping to the lattice sample where the ray leaves it. Every sample taken is one the
-//! full renderer takes, so the image is bit for bit the same (`ess: false` gives the reference).
-//! Level of detail, macro-cells, marching on brick views and streaming come next (issue 6).
+//! Every pixel's ray is clipped to the volume's voxel-centre box and sampled on its global lattice
+//! `t = i·Δt`. The ray walks the cells of the cut (bricks of the finest allowed level) brick to
+//! brick: inside a cell drawn by one brick with no coarser neighbour the samples of the whole run
+//! are taken from that brick's typed view in batches ([`BrickView::sample_many`]); in a seam band
+//! (see [`crate::plan`]) each sample interpolates between the two levels around its `λ`.
+//!
+//! - **Empty-space skipping** leaves out cells whose brick the transfer function maps to zero
+//!   opacity over its `[min, max]` (as the renderer classifies, through its table): every sample
+//!   it skips would have added nothing, so images are bit for bit the same (`ess: false` samples
+//!   and loads them).
+//! - **Early ray termination** stops at accumulated opacity `≥ 1 − ε`: each colour channel is then
+//!   within `ε` of the full ray's.
+//! - **Level of detail** per brick from the pixel tolerance and the transfer-function-space
+//!   estimate; each frame reports a first-order estimate of its error: along each ray
+//!   `E = Σ T_i · s(v_i) · σ_i`, with `T_i` the transmittance before sample `i`, `s` the slope of
+//!   the premultiplied step classification at its value and `σ_i` the RMS data error of the level
+//!   it came from (0 at level 0); the frame's estimate is the RMS of `E` over the pixels.
+//! - **Streaming**: with a [`Renderer`], the frame's bricks are requested front to back, coarse
+//!   first; what is not resident yet is drawn from its nearest resident ancestor and the frame is
+//!   marked progressive.
 
-use brickvol_store::{Accessor, Store, StoreError};
+use std::collections::{HashMap, HashSet};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use brickvol_store::{Accessor, Brick, BrickKey, Layout, Prefetcher, Store, StoreError};
 use brickvol_volume::{Scalar, ScalarType};
 use rayon::prelude::*;
 
-use crate::{
-    Aabb, Camera, TransferFunction, composite::Accumulator, correct_opacity, lattice_range,
-};
+use crate::classify::Classifier;
+use crate::plan::{Plan, PlanOptions, Relevance, bin_slopes};
+use crate::{Aabb, Camera, TransferFunction, composite::Accumulator, lattice_range};
 
 /// What a ray computes.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -27,6 +46,10 @@ pub enum Mode {
     MinIp,
     /// The mean sample value (an X-ray-like average).
     Average,
+    /// The first crossing of [`RenderOptions::iso`] along the ray (a sample at or above it after
+    /// one below it, or the first sample when it is already above), refined by bisection on the
+    /// interpolated field and shaded, in the transfer function's colour at the isovalue.
+    Iso,
 }
 
 /// Blinn–Phong coefficients: a sample of colour `c` with unit normal `n` (the negated gradient,
@@ -80,11 +103,14 @@ impl Shading {
 pub struct RenderOptions {
     /// What each ray computes.
     pub mode: Mode,
-    /// Blinn–Phong shading of DVR samples from central-difference gradients, with a headlight
-    /// (see [`Shading`]); `None` renders unshaded colours.
+    /// Blinn–Phong shading of DVR and isosurface samples from central-difference gradients, with a
+    /// headlight (see [`Shading`]); `None` renders unshaded colours.
     pub shading: Option<Shading>,
-    /// The store level to sample (0 = finest).
+    /// The finest store level drawn (0 = the data).
     pub level: usize,
+    /// Level of detail: the pixels a voxel may project to before its brick is refined. 0 draws
+    /// every brick at `level`.
+    pub tolerance: f32,
     /// The ray step in level-0 voxels of the finest spacing; the transfer function's opacities are
     /// per one such voxel and are corrected for the step.
     pub step: f32,
@@ -93,10 +119,12 @@ pub struct RenderOptions {
     pub ert: f32,
     /// Straight RGB behind the volume.
     pub background: [f32; 3],
-    /// Empty-space skipping: lattice samples in bricks whose value range the transfer function
-    /// maps to zero opacity are not taken (the image is bit for bit the same). DVR only: the
-    /// projections take every sample.
+    /// Empty-space skipping: bricks that cannot show anything are neither loaded nor sampled (the
+    /// image is bit for bit the same). DVR: zero opacity over the brick's range; isosurfaces: the
+    /// brick's maximum below the isovalue; projections: all-NaN bricks.
     pub ess: bool,
+    /// The isovalue of [`Mode::Iso`].
+    pub iso: f32,
 }
 
 impl Default for RenderOptions {
@@ -105,10 +133,12 @@ impl Default for RenderOptions {
             mode: Mode::Dvr,
             shading: Some(Shading::default()),
             level: 0,
+            tolerance: 0.0,
             step: 0.5,
             ert: 0.002,
             background: [0.0; 3],
             ess: true,
+            iso: 0.0,
         }
     }
 }
@@ -155,15 +185,53 @@ impl Image {
     }
 }
 
-/// What a frame cost.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+/// What a frame cost, what it drew and how far it may be from the reference.
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct FrameStats {
     /// Samples taken over all rays.
     pub samples: u64,
     /// Rays that met the volume's box.
     pub rays_in_volume: u64,
-    /// Lattice samples not taken because their brick is invisible under the transfer function.
+    /// Lattice samples not taken: in bricks left out by empty-space skipping, outside the view,
+    /// or with nothing resident to draw.
     pub samples_skipped: u64,
+    /// Bricks in the frame's cut (each covers its part of the volume at its level).
+    pub bricks_in_cut: u64,
+    /// Bricks of the cut that are drawn.
+    pub bricks_used: u64,
+    /// Bricks of the cut left out because they cannot show anything (empty-space skipping).
+    pub bricks_skipped: u64,
+    /// Bricks of the cut outside the view.
+    pub bricks_culled: u64,
+    /// Drawn bricks not resident: drawn from a coarser ancestor, or not at all.
+    pub bricks_missing: u64,
+    /// Bricks decoded for this frame.
+    pub bricks_decoded: u64,
+    /// Stored (compressed) bytes of the bricks decoded for this frame.
+    pub bytes_read: u64,
+    /// Bytes of the bricks this frame draws (its working set).
+    pub working_set_bytes: u64,
+    /// Cache lookups that found their brick resident, over all lookups, during this frame.
+    pub cache_hit_rate: f64,
+    /// Drawn bricks per level (index = level).
+    pub bricks_per_level: Vec<u64>,
+    /// The first-order estimate of the frame's RMS colour error against the finest level (see
+    /// the module documentation), and its largest ray.
+    pub error_estimate: f32,
+    /// The largest ray's estimate.
+    pub error_estimate_max: f32,
+    /// The per-channel bound of early ray termination (its ε).
+    pub ert_bound: f32,
+    /// Something drawn was not resident: a later frame will be finer.
+    pub progressive: bool,
+    /// The cut was kept coarser than the tolerance asks to fit the cache.
+    pub budget_limited: bool,
+    /// Seconds choosing the cut, loading bricks, and casting rays.
+    pub seconds_plan: f64,
+    /// See `seconds_plan`.
+    pub seconds_load: f64,
+    /// See `seconds_plan`.
+    pub seconds_render: f64,
 }
 
 /// What went wrong rendering.
@@ -177,95 +245,60 @@ pub enum RenderError {
     Store(#[from] StoreError),
 }
 
-/// Renders `store` at `opts.level` under `tf` from `cam`. Rows run in parallel on the current rayon
-/// pool; the image does not depend on the number of threads.
+/// How long a [`Renderer`] frame waits for the bricks it requests.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Wait {
+    /// Draw what was resident when the frame began.
+    Nothing,
+    /// Wait for the coarsest level's bricks over what is drawn, so no part of the volume is
+    /// missing, then draw the finest of what was resident and those.
+    Coarse,
+    /// Wait until every brick of the cut is resident: a complete frame.
+    Complete,
+}
+
+/// Renders `store` under `tf` from `cam`, loading every brick the frame's cut needs first (in
+/// parallel, through the store's cache): a complete frame. Rays run in parallel on the current
+/// rayon pool; the image does not depend on the number of threads.
 pub fn render(
     store: &Store,
     cam: &Camera,
     tf: &TransferFunction,
     opts: &RenderOptions,
 ) -> Result<(Image, FrameStats), RenderError> {
-    match store.scalar() {
-        ScalarType::U8 => render_typed::<u8>(store, cam, tf, opts),
-        ScalarType::U16 => render_typed::<u16>(store, cam, tf, opts),
-        ScalarType::I16 => render_typed::<i16>(store, cam, tf, opts),
-        ScalarType::F32 => render_typed::<f32>(store, cam, tf, opts),
-    }
+    frame(store, None, cam, tf, opts, Wait::Complete)
 }
 
-/// The transfer function as a lookup table over the store's value range (linear between 4096
-/// entries; exact away from the table cells holding control points), or exact evaluation where the
-/// range is a single value.
-struct Classifier<'a> {
-    tf: &'a TransferFunction,
-    ratio: f32,
-    table: Vec<[f32; 4]>,
-    lo: f32,
-    scale: f32,
+/// A renderer that streams: its frames request their bricks from decode threads, front to back
+/// and coarse first, and draw what is resident.
+pub struct Renderer {
+    store: Arc<Store>,
+    prefetcher: Prefetcher,
 }
 
-const TABLE: usize = 4096;
-
-impl<'a> Classifier<'a> {
-    fn new(tf: &'a TransferFunction, range: Option<[f64; 2]>, ratio: f32) -> Self {
-        let (lo, hi) = range.map_or((0.0, 0.0), |[a, b]| (a as f32, b as f32));
-        let table = if lo < hi {
-            tf.bake(lo, hi, TABLE, ratio).unwrap_or_default()
-        } else {
-            Vec::new()
-        };
-        let scale = if table.is_empty() {
-            0.0
-        } else {
-            (TABLE - 1) as f32 / (hi - lo)
-        };
-        Classifier {
-            tf,
-            ratio,
-            table,
-            lo,
-            scale,
+impl Renderer {
+    /// A renderer over `store` with `threads` decode threads.
+    pub fn new(store: Arc<Store>, threads: usize) -> Renderer {
+        Renderer {
+            prefetcher: Prefetcher::new(store.clone(), threads),
+            store,
         }
     }
 
-    /// Whether any value in `[lo, hi]` (a brick's range, widened by an ulp for interpolation
-    /// rounding) can classify to a non-zero opacity here: the table entries whose cells meet the
-    /// range, or the exact function.
-    fn may_be_visible(&self, lo: f32, hi: f32) -> bool {
-        if lo.is_nan() || hi.is_nan() || lo > hi {
-            // Empty or NaN range: an all-NaN brick, transparent.
-            return false;
-        }
-        if lo == hi {
-            // Every corner of every cell holds this value, and a trilinear sample of equal
-            // corners is that value exactly: its classification decides.
-            return self.classify(lo).1 > 0.0;
-        }
-        if self.table.is_empty() {
-            let widen = |v: f32| v.abs() * 1e-6 + 1e-30;
-            return self.tf.max_opacity(lo - widen(lo), hi + widen(hi)) > 0.0;
-        }
-        let idx = |v: f32| ((v - self.lo) * self.scale).clamp(0.0, (TABLE - 1) as f32);
-        let i0 = (idx(lo).floor() as usize).saturating_sub(1);
-        let i1 = (idx(hi).ceil() as usize + 1).min(TABLE - 1);
-        self.table[i0..=i1].iter().any(|c| c[3] > 0.0)
+    /// The store.
+    pub fn store(&self) -> &Store {
+        &self.store
     }
 
-    #[inline]
-    fn classify(&self, v: f32) -> ([f32; 3], f32) {
-        if v.is_nan() {
-            return ([0.0; 3], 0.0);
-        }
-        if self.table.is_empty() {
-            let c = self.tf.eval(v);
-            return ([c[0], c[1], c[2]], correct_opacity(c[3], self.ratio));
-        }
-        let x = ((v - self.lo) * self.scale).clamp(0.0, (TABLE - 1) as f32);
-        let i = (x as usize).min(TABLE - 2);
-        let t = x - i as f32;
-        let (a, b) = (self.table[i], self.table[i + 1]);
-        let c: [f32; 4] = std::array::from_fn(|k| a[k] + (b[k] - a[k]) * t);
-        ([c[0], c[1], c[2]], c[3])
+    /// One frame: requests the cut's bricks, waits as `wait` says, draws.
+    pub fn frame(
+        &self,
+        cam: &Camera,
+        tf: &TransferFunction,
+        opts: &RenderOptions,
+        wait: Wait,
+    ) -> Result<(Image, FrameStats), RenderError> {
+        frame(&self.store, Some(&self.prefetcher), cam, tf, opts, wait)
     }
 }
 
@@ -297,7 +330,7 @@ impl Projected {
             return None;
         }
         match mode {
-            Mode::Dvr => None,
+            Mode::Dvr | Mode::Iso => None,
             Mode::Mip => Some(self.max),
             Mode::MinIp => Some(self.min),
             Mode::Average => Some((self.sum / self.n as f64) as f32),
@@ -305,95 +338,31 @@ impl Projected {
     }
 }
 
-/// Which bricks of a level can show anything under the transfer function, from the index alone.
-struct Skipper {
-    visible: Vec<bool>,
-    bricks: [usize; 3],
-    brick: f64,
-    top: [f64; 3],
-}
-
-impl Skipper {
-    fn new(store: &Store, level: usize, classify: &Classifier) -> Result<Skipper, RenderError> {
-        let table = store.level_table(level)?;
-        let shape = *table.shape();
-        let own: Vec<bool> = table
-            .iter()
-            .map(|r| classify.may_be_visible(r.min, r.max))
-            .collect();
-        let [nx, ny, nz] = shape.bricks;
-        // A sample's trilinear cell reaches one voxel past its brick's core; an apron of 1 holds
-        // that voxel, without one it is in the next brick, whose range then counts too.
-        let visible = if store.layout().apron() >= 1 {
-            own
-        } else {
-            let at = |x: usize, y: usize, z: usize| own[(z * ny + y) * nx + x];
-            (0..nx * ny * nz)
-                .map(|i| {
-                    let (x, y, z) = (i % nx, i / nx % ny, i / nx / ny);
-                    (0..8).any(|k| {
-                        let (a, b, c) = (x + (k & 1), y + (k >> 1 & 1), z + (k >> 2 & 1));
-                        a < nx && b < ny && c < nz && at(a, b, c)
-                    })
-                })
-                .collect()
-        };
-        Ok(Skipper {
-            visible,
-            bricks: shape.bricks,
-            brick: store.layout().brick() as f64,
-            top: shape.dims.map(|d| d.saturating_sub(1) as f64),
-        })
-    }
-
-    /// The brick holding level point `q` once clamped into the level, as the sampler clamps it.
-    #[inline]
-    fn brick_of(&self, q: [f64; 3]) -> [usize; 3] {
-        std::array::from_fn(|a| {
-            let c = q[a].max(0.0).min(self.top[a]);
-            ((c / self.brick) as usize).min(self.bricks[a] - 1)
-        })
-    }
-
-    #[inline]
-    fn is_visible(&self, c: [usize; 3]) -> bool {
-        self.visible[(c[2] * self.bricks[1] + c[1]) * self.bricks[0] + c[0]]
-    }
-
-    /// The ray parameter where `q(t) = oq + dq·t` leaves brick `c` (its core, open to infinity on
-    /// the sides where the brick is at the level's border, since clamped points belong to it).
-    fn exit(&self, c: [usize; 3], oq: [f64; 3], dq: [f64; 3]) -> f64 {
-        let mut t = f64::INFINITY;
-        for a in 0..3 {
-            let lo = if c[a] == 0 {
-                f64::NEG_INFINITY
-            } else {
-                c[a] as f64 * self.brick
-            };
-            let hi = if c[a] + 1 == self.bricks[a] {
-                f64::INFINITY
-            } else {
-                (c[a] + 1) as f64 * self.brick
-            };
-            let ta = if dq[a] > 0.0 {
-                (hi - oq[a]) / dq[a]
-            } else if dq[a] < 0.0 {
-                (lo - oq[a]) / dq[a]
-            } else {
-                f64::INFINITY
-            };
-            t = t.min(ta);
-        }
-        t
+/// Transfer-function visibility of a brick's range (DVR).
+struct Visible<'a>(&'a Classifier<'a>);
+impl Relevance for Visible<'_> {
+    fn may_show(&self, lo: f32, hi: f32) -> bool {
+        self.0.may_be_visible(lo, hi)
     }
 }
 
-fn render_typed<T: Scalar>(
-    store: &Store,
-    cam: &Camera,
-    tf: &TransferFunction,
-    opts: &RenderOptions,
-) -> Result<(Image, FrameStats), RenderError> {
+/// A brick can hold the isosurface or its inside (values ≥ the isovalue).
+struct Reaches(f32);
+impl Relevance for Reaches {
+    fn may_show(&self, lo: f32, hi: f32) -> bool {
+        !(lo.is_nan() || hi.is_nan() || lo > hi) && hi >= self.0
+    }
+}
+
+/// A brick holds a number (projections ignore NaN).
+struct HasNumbers;
+impl Relevance for HasNumbers {
+    fn may_show(&self, lo: f32, hi: f32) -> bool {
+        !(lo.is_nan() || hi.is_nan() || lo > hi)
+    }
+}
+
+fn check(opts: &RenderOptions, store: &Store) -> Result<(), RenderError> {
     if !(opts.step > 0.0 && opts.step.is_finite()) {
         return Err(RenderError::Invalid(format!(
             "step {}: must be a positive number of voxels",
@@ -406,120 +375,775 @@ fn render_typed<T: Scalar>(
             opts.ert
         )));
     }
-    // Fails early, with the store's words, for a level that is not there or a wrong type.
-    Accessor::<T>::new(store, opts.level)?;
-    let lay = store.layout();
-    let grid = lay.grid();
-    let bounds = Aabb::of_grid(grid);
+    if !(opts.tolerance >= 0.0 && opts.tolerance.is_finite()) {
+        return Err(RenderError::Invalid(format!(
+            "level-of-detail tolerance {} px: must be a finite number of pixels ≥ 0 (0 draws the \
+             finest level)",
+            opts.tolerance
+        )));
+    }
+    if opts.mode == Mode::Iso && !opts.iso.is_finite() {
+        return Err(RenderError::Invalid(format!(
+            "isovalue {}: must be a finite number",
+            opts.iso
+        )));
+    }
+    store.level(opts.level)?;
+    Ok(())
+}
+
+/// Coarse first, then front to back: what a request queue serves first is smallest.
+fn priority(layout: &Layout, key: BrickKey, distance: f32) -> f32 {
+    let top = layout.level_count() - 1;
+    (top - key.level as usize) as f32 * 1e9 + distance
+}
+
+fn frame(
+    store: &Store,
+    prefetcher: Option<&Prefetcher>,
+    cam: &Camera,
+    tf: &TransferFunction,
+    opts: &RenderOptions,
+    wait: Wait,
+) -> Result<(Image, FrameStats), RenderError> {
+    check(opts, store)?;
+    let started = Instant::now();
+    let layout = store.layout();
+    let grid = layout.grid();
     let voxel = grid.spacing.iter().copied().fold(f64::INFINITY, f64::min) as f32;
-    let dt = opts.step * voxel;
     let classify = Classifier::new(tf, store.manifest().value_range, opts.step);
-    let skipper = if opts.ess && opts.mode == Mode::Dvr {
-        Some(Skipper::new(store, opts.level, &classify)?)
-    } else {
-        None
+    let relevance: Box<dyn Relevance + '_> = match opts.mode {
+        Mode::Dvr => Box::new(Visible(&classify)),
+        Mode::Iso => Box::new(Reaches(opts.iso)),
+        _ => Box::new(HasNumbers),
     };
-    // No normal below a millionth of the value range per world unit of the finest voxel.
-    let min_gradient = store
-        .manifest()
-        .value_range
-        .map_or(0.0, |[lo, hi]| ((hi - lo) * 1e-6) as f32 / voxel);
-    let level_voxel: [f64; 3] =
-        std::array::from_fn(|a| grid.spacing[a] * brickvol_store::Layout::scale(opts.level));
-    let [w, h] = cam.size();
-    let (w, h) = (w as usize, h as usize);
-    let mut pixels = vec![[0f32; 4]; w * h];
-    let rows: Vec<FrameStats> = pixels
-        .par_chunks_mut(w)
-        .enumerate()
-        .map(|(y, row)| -> Result<FrameStats, RenderError> {
-            let mut acc = Accessor::<T>::new(store, opts.level)?;
-            let mut stats = FrameStats::default();
-            for (x, px) in row.iter_mut().enumerate() {
-                let ray = cam.ray(x as f32 + 0.5, y as f32 + 0.5);
-                let mut a = Accumulator::default();
-                let mut proj = Projected::default();
-                if let Some((t0, t1)) = bounds.clip(&ray)
-                    && let Some((first, last)) = lattice_range(t0, t1, dt)
-                {
-                    stats.rays_in_volume += 1;
-                    // The ray in level coordinates: q(t) = oq + dq·t.
-                    let oq = lay.world_to_level(opts.level, ray.origin.as_dvec3().to_array());
-                    let dq: [f64; 3] =
-                        std::array::from_fn(|k| f64::from(ray.dir[k]) / level_voxel[k]);
-                    // A jump stops this far short of the computed exit (rounding of q and of the
-                    // exit), and the samples before the exit are checked one by one.
-                    let margin = 1e-3 * f64::from(voxel) + 1e-5 * f64::from(t1.abs());
-                    let view = (-ray.dir).to_array();
-                    let mut i = first;
-                    while i <= last {
-                        // From the sample's own t (never accumulated), in f64.
-                        let t = i as f64 * f64::from(dt);
-                        let q: [f64; 3] = std::array::from_fn(|k| oq[k] + dq[k] * t);
-                        if let Some(sk) = &skipper {
-                            let c = sk.brick_of(q);
-                            if !sk.is_visible(c) {
-                                let t_exit = sk.exit(c, oq, dq) - margin;
-                                let next = if t_exit.is_finite() {
-                                    ((t_exit / f64::from(dt)).floor().max(0.0) as u64)
-                                        .saturating_add(1)
-                                } else {
-                                    last + 1
-                                };
-                                let next = next.clamp(i + 1, last + 1);
-                                stats.samples_skipped += next - i;
-                                i = next;
-                                continue;
+    let slopes = bin_slopes(store, tf);
+    let budget = store.cache().budget() / 4 * 3;
+    let mut plan = Plan::new(
+        store,
+        cam,
+        relevance.as_ref(),
+        slopes.as_deref(),
+        tf,
+        &PlanOptions {
+            min_level: opts.level,
+            tolerance: opts.tolerance,
+            ess: opts.ess,
+            budget,
+        },
+    );
+    let needed = plan.needed(layout);
+    let seconds_plan = started.elapsed().as_secs_f64();
+
+    let loading = Instant::now();
+    let cache_before = store.cache().stats();
+    let resident_before: HashSet<BrickKey> = needed
+        .iter()
+        .filter(|(k, _)| store.cache().contains(k))
+        .map(|(k, _)| *k)
+        .collect();
+    // The bricks this frame may draw, held for its duration.
+    let mut held: HashMap<BrickKey, Arc<Brick>> = HashMap::new();
+    match prefetcher {
+        None => {
+            let got: Vec<(BrickKey, Arc<Brick>)> = needed
+                .par_iter()
+                .map(|(k, _)| store.brick(*k).map(|b| (*k, b)))
+                .collect::<Result<_, _>>()?;
+            held.extend(got);
+        }
+        Some(p) => {
+            for k in &resident_before {
+                if let Some(b) = store.cache().peek(k) {
+                    held.insert(*k, b);
+                }
+            }
+            // The coarsest-level ancestors of what is drawn: a frame with no hole.
+            let top = layout.level_count() - 1;
+            let mut tier: Vec<(BrickKey, f32)> = Vec::new();
+            let mut seen = HashSet::new();
+            for (k, d) in &needed {
+                let mut a = *k;
+                while (a.level as usize) < top {
+                    a = layout.parent(a).expect("below the top level");
+                }
+                if seen.insert(a) {
+                    tier.push((a, *d));
+                }
+            }
+            p.begin_frame();
+            p.request_batch(
+                tier.iter()
+                    .chain(&needed)
+                    .map(|&(k, d)| (k, priority(layout, k, d))),
+            );
+            let errors = |p: &Prefetcher| -> Result<(), RenderError> {
+                match p.take_errors().into_iter().next() {
+                    Some((_, e)) => Err(e.into()),
+                    None => Ok(()),
+                }
+            };
+            match wait {
+                Wait::Nothing => {}
+                Wait::Coarse => {
+                    for (k, _) in &tier {
+                        loop {
+                            if let Some(b) = store.cache().peek(k) {
+                                held.insert(*k, b);
+                                break;
                             }
-                        }
-                        let v = acc.sample(q)?;
-                        stats.samples += 1;
-                        i += 1;
-                        if opts.mode != Mode::Dvr {
-                            // NaN samples take no part in a projection.
-                            if !v.is_nan() {
-                                proj.add(v);
+                            errors(p)?;
+                            if p.pending() == 0 {
+                                // Evicted or never queued (resident when asked): decode here.
+                                held.insert(*k, store.brick(*k)?);
+                                break;
                             }
-                            continue;
-                        }
-                        let (mut rgb, alpha) = classify.classify(v);
-                        if let Some(sh) = &opts.shading
-                            && alpha > 0.0
-                        {
-                            let g = acc.gradient(q)?;
-                            let gw: [f32; 3] =
-                                std::array::from_fn(|k| g[k] / level_voxel[k] as f32);
-                            rgb = sh.shade(rgb, gw, view, min_gradient);
-                        }
-                        a.add(rgb, alpha);
-                        if opts.ert > 0.0 && a.saturated(opts.ert) {
-                            break;
+                            std::thread::sleep(Duration::from_micros(200));
                         }
                     }
                 }
-                if let Some(v) = proj.value(opts.mode) {
-                    // The projected value's colour, with its opacity, over the background.
-                    let c = tf.eval(v);
-                    a.rgb = [c[0] * c[3], c[1] * c[3], c[2] * c[3]];
-                    a.alpha = c[3];
+                Wait::Complete => {
+                    // The cut fits the cache, so what is decoded stays; whatever was evicted by
+                    // another user of the cache in between is decoded here.
+                    p.wait_idle();
+                    errors(p)?;
+                    for (k, _) in &needed {
+                        let b = match store.cache().peek(k) {
+                            Some(b) => b,
+                            None => store.brick(*k)?,
+                        };
+                        held.insert(*k, b);
+                    }
                 }
-                let c = a.over(opts.background);
-                *px = [c[0], c[1], c[2], a.alpha];
             }
-            Ok(stats)
-        })
+            errors(p)?;
+        }
+    }
+    let missing = plan.resolve(store, &|k| held.get(&k).cloned());
+    let cache_after = store.cache().stats();
+    let decoded: Vec<BrickKey> = held
+        .keys()
+        .filter(|k| !resident_before.contains(k))
+        .copied()
+        .collect();
+    let bytes_read = decoded
+        .iter()
+        .filter_map(|k| store.record(*k))
+        .map(|r| u64::from(r.length))
+        .sum();
+    let seconds_load = loading.elapsed().as_secs_f64();
+
+    let rendering = Instant::now();
+    let (image, rays) = match store.scalar() {
+        ScalarType::U8 => cast_all::<u8>(store, &plan, &classify, tf, cam, opts, voxel),
+        ScalarType::U16 => cast_all::<u16>(store, &plan, &classify, tf, cam, opts, voxel),
+        ScalarType::I16 => cast_all::<i16>(store, &plan, &classify, tf, cam, opts, voxel),
+        ScalarType::F32 => cast_all::<f32>(store, &plan, &classify, tf, cam, opts, voxel),
+    }?;
+    let seconds_render = rendering.elapsed().as_secs_f64();
+
+    let mut per_level = vec![0u64; layout.level_count()];
+    let mut stats = FrameStats {
+        samples: rays.samples,
+        rays_in_volume: rays.rays,
+        samples_skipped: rays.skipped,
+        bricks_in_cut: plan.nodes.len() as u64,
+        bricks_missing: missing,
+        bricks_decoded: decoded.len() as u64,
+        bytes_read,
+        ert_bound: opts.ert,
+        progressive: missing > 0,
+        budget_limited: plan.budget_limited,
+        seconds_plan,
+        seconds_load,
+        seconds_render,
+        ..Default::default()
+    };
+    for n in &plan.nodes {
+        if n.culled {
+            stats.bricks_culled += 1;
+        } else if !n.drawn(opts.ess) {
+            stats.bricks_skipped += 1;
+        } else {
+            stats.bricks_used += 1;
+            if let Some(l) = n.draw_level() {
+                per_level[l] += 1;
+                stats.working_set_bytes += n.chain[0].resident_bytes() as u64;
+            }
+        }
+    }
+    stats.bricks_per_level = per_level;
+    let lookups = (cache_after.hits + cache_after.misses)
+        .saturating_sub(cache_before.hits + cache_before.misses);
+    stats.cache_hit_rate = if lookups == 0 {
+        1.0
+    } else {
+        cache_after.hits.saturating_sub(cache_before.hits) as f64 / lookups as f64
+    };
+    let px = (image.width as u64 * image.height as u64).max(1) as f64;
+    stats.error_estimate = (rays.err2 / px).sqrt() as f32;
+    stats.error_estimate_max = rays.err_max;
+    Ok((image, stats))
+}
+
+/// Per-ray counts, summed over the frame.
+#[derive(Default)]
+struct RayCounts {
+    samples: u64,
+    rays: u64,
+    skipped: u64,
+    err2: f64,
+    err_max: f32,
+}
+
+impl RayCounts {
+    fn merge(mut self, o: RayCounts) -> RayCounts {
+        self.samples += o.samples;
+        self.rays += o.rays;
+        self.skipped += o.skipped;
+        self.err2 += o.err2;
+        self.err_max = self.err_max.max(o.err_max);
+        self
+    }
+}
+
+/// Pixels per tile edge.
+const TILE: usize = 8;
+/// Samples per batch of the brick-run path.
+const BATCH: usize = 32;
+
+/// What every ray of a frame shares.
+struct Ctx<'a> {
+    plan: &'a Plan,
+    classify: &'a Classifier<'a>,
+    tf: &'a TransferFunction,
+    opts: &'a RenderOptions,
+    layout: &'a Layout,
+    bounds: Aabb,
+    dt: f32,
+    /// Per level, `dims − 1` (where positions clamp) and the world size of its voxel per axis.
+    tops: Vec<[f64; 3]>,
+    level_voxel: Vec<[f64; 3]>,
+    apron0: bool,
+    min_gradient: f32,
+}
+
+/// Per-thread scratch: batch buffers, and accessors for stores without an apron.
+struct Lane<'s, T> {
+    accessors: Vec<Option<Accessor<'s, T>>>,
+    pos: [[f32; 3]; BATCH],
+    vals: [f32; BATCH],
+}
+
+fn cast_all<T: Scalar>(
+    store: &Store,
+    plan: &Plan,
+    classify: &Classifier,
+    tf: &TransferFunction,
+    cam: &Camera,
+    opts: &RenderOptions,
+    voxel: f32,
+) -> Result<(Image, RayCounts), RenderError> {
+    let layout = store.layout();
+    let grid = layout.grid();
+    let levels = layout.level_count();
+    let ctx = Ctx {
+        plan,
+        classify,
+        tf,
+        opts,
+        layout,
+        bounds: Aabb::of_grid(grid),
+        dt: opts.step * voxel,
+        tops: (0..levels)
+            .map(|l| {
+                layout
+                    .level(l)
+                    .expect("level")
+                    .dims
+                    .map(|d| d.saturating_sub(1) as f64)
+            })
+            .collect(),
+        level_voxel: (0..levels)
+            .map(|l| std::array::from_fn(|a| grid.spacing[a] * Layout::scale(l)))
+            .collect(),
+        apron0: layout.apron() == 0,
+        // No normal below a millionth of the value range per world unit of the finest voxel.
+        min_gradient: store
+            .manifest()
+            .value_range
+            .map_or(0.0, |[lo, hi]| ((hi - lo) * 1e-6) as f32 / voxel),
+    };
+    let [w, h] = cam.size().map(|v| v as usize);
+    let (tx, ty) = (w.div_ceil(TILE), h.div_ceil(TILE));
+    let mut tiles: Vec<(u32, u32)> = (0..ty as u32)
+        .flat_map(|y| (0..tx as u32).map(move |x| (x, y)))
+        .collect();
+    tiles.sort_by_key(|&(x, y)| morton2(x, y));
+    let done: Vec<TileResult> = tiles
+        .par_iter()
+        .map_init(
+            || Lane::<T> {
+                accessors: (0..levels).map(|_| None).collect(),
+                pos: [[0.0; 3]; BATCH],
+                vals: [0.0; BATCH],
+            },
+            |lane, &(tx, ty)| -> Result<_, RenderError> {
+                let mut px = Vec::with_capacity(TILE * TILE);
+                let mut counts = RayCounts::default();
+                for y in ty as usize * TILE..(ty as usize * TILE + TILE).min(h) {
+                    for x in tx as usize * TILE..(tx as usize * TILE + TILE).min(w) {
+                        let ray = cam.ray(x as f32 + 0.5, y as f32 + 0.5);
+                        px.push(ctx.cast(store, lane, &ray, &mut counts)?);
+                    }
+                }
+                Ok(((tx, ty), px, counts))
+            },
+        )
         .collect::<Result<_, _>>()?;
-    let stats = rows.iter().fold(FrameStats::default(), |s, r| FrameStats {
-        samples: s.samples + r.samples,
-        rays_in_volume: s.rays_in_volume + r.rays_in_volume,
-        samples_skipped: s.samples_skipped + r.samples_skipped,
-    });
+    let mut pixels = vec![[0f32; 4]; w * h];
+    let mut counts = RayCounts::default();
+    for ((tx, ty), px, c) in done {
+        let (x0, y0) = (tx as usize * TILE, ty as usize * TILE);
+        let tw = (x0 + TILE).min(w) - x0;
+        for (i, p) in px.into_iter().enumerate() {
+            pixels[(y0 + i / tw) * w + x0 + i % tw] = p;
+        }
+        counts = counts.merge(c);
+    }
     Ok((
         Image {
             width: w as u32,
             height: h as u32,
             pixels,
         },
-        stats,
+        counts,
     ))
+}
+
+/// A tile's position, its pixels (row by row) and counts.
+type TileResult = ((u32, u32), Vec<[f32; 4]>, RayCounts);
+
+/// A ray in each level's voxel coordinates: `q_l(t) = o[l] + d[l]·t`.
+struct LevelRay {
+    o: Vec<[f64; 3]>,
+    d: Vec<[f64; 3]>,
+}
+
+/// What the next sample does to a ray.
+enum Step {
+    Go,
+    Stop,
+    /// An isosurface crossing between these two ray parameters.
+    Hit(f64, f64),
+}
+
+/// The state of one ray.
+struct RayState {
+    acc: Accumulator,
+    proj: Projected,
+    err: f32,
+    /// Isosurface: the previous sample (its t, and whether it was at or above the isovalue).
+    prev: Option<(f64, bool)>,
+}
+
+impl Ctx<'_> {
+    /// Level-`l` position clamped into the level, relative to a payload origin, in f32.
+    #[inline]
+    fn local(&self, l: usize, q: [f64; 3], origin: [i64; 3]) -> [f32; 3] {
+        let top = self.tops[l];
+        std::array::from_fn(|a| (q[a].max(0.0).min(top[a]) - origin[a] as f64) as f32)
+    }
+
+    /// A sample of `brick` (at its level) at level-0 position `p0`.
+    fn sample_brick<'s, T: Scalar>(
+        &self,
+        store: &'s Store,
+        lane: &mut Lane<'s, T>,
+        brick: &Brick,
+        p0: [f64; 3],
+    ) -> Result<f32, RenderError> {
+        let l = brick.key().level as usize;
+        let q = Layout::level0_to_level(l, p0);
+        let Some(view) = brick.view::<T>() else {
+            return Ok(f32::NAN);
+        };
+        let p = self.local(l, q, view.origin());
+        if self.apron0 {
+            let top = (view.edge() - 1) as f32;
+            if p.iter().any(|&c| c < 0.0 || c > top) {
+                if lane.accessors[l].is_none() {
+                    lane.accessors[l] = Some(Accessor::new(store, l)?);
+                }
+                let acc = lane.accessors[l].as_mut().expect("made above");
+                return Ok(acc.sample(q)?);
+            }
+        }
+        Ok(view.sample(p))
+    }
+
+    /// The sampled field at level-0 position `p0` (its seam blend included) with the RMS data
+    /// error of what it came from; `None` where no brick is drawn.
+    fn sample_at<'s, T: Scalar>(
+        &self,
+        store: &'s Store,
+        lane: &mut Lane<'s, T>,
+        p0: [f64; 3],
+    ) -> Result<Option<(f32, f32)>, RenderError> {
+        let plan = self.plan;
+        let m = plan.min_level;
+        let q = Layout::level0_to_level(m, p0);
+        let qm: [f64; 3] = std::array::from_fn(|a| q[a].max(0.0).min(plan.top[a]));
+        let c = plan.cell_of(qm);
+        let node = &plan.nodes[plan.cells[c] as usize];
+        let Some(first) = node.chain.first() else {
+            return Ok(None);
+        };
+        let band = plan.band_of.get(c).copied().unwrap_or(u32::MAX);
+        if band == u32::MAX {
+            return Ok(Some((
+                self.sample_brick(store, lane, first, p0)?,
+                node.sigma[0],
+            )));
+        }
+        let band = &plan.bands[band as usize];
+        let lambda = plan.lambda(band, qm);
+        let rel = (lambda - band.own).max(0.0);
+        let j = (rel.floor() as usize).min(node.chain.len() - 1);
+        let f = rel - j as f32;
+        let v0 = self.sample_brick(store, lane, &node.chain[j], p0)?;
+        if f > 0.0 && j + 1 < node.chain.len() {
+            let v1 = self.sample_brick(store, lane, &node.chain[j + 1], p0)?;
+            Ok(Some((
+                v0 + (v1 - v0) * f,
+                node.sigma[j].max(node.sigma[j + 1]),
+            )))
+        } else {
+            Ok(Some((v0, node.sigma[j])))
+        }
+    }
+
+    /// Central-difference gradient of the sampled field at `p0` in world units, with steps of one
+    /// voxel of `level`; where a neighbouring position has nothing drawn, `brick` (clamped) serves.
+    fn gradient_at<'s, T: Scalar>(
+        &self,
+        store: &'s Store,
+        lane: &mut Lane<'s, T>,
+        p0: [f64; 3],
+        brick: &Brick,
+    ) -> Result<[f32; 3], RenderError> {
+        let l = brick.key().level as usize;
+        let s = Layout::scale(l);
+        let mut g = [0f32; 3];
+        for a in 0..3 {
+            let mut v = [0f32; 2];
+            for (k, sign) in [(0, -1.0), (1, 1.0)] {
+                let mut p = p0;
+                p[a] += sign * s;
+                v[k] = match self.sample_at(store, lane, p)? {
+                    Some((x, _)) => x,
+                    None => self.sample_brick(store, lane, brick, p)?,
+                };
+            }
+            g[a] = (v[1] - v[0]) * 0.5 / self.level_voxel[l][a] as f32;
+        }
+        Ok(g)
+    }
+
+    /// The level-`min_level` ray parameter where `q = o + d·t` leaves cell `c` (open to infinity
+    /// on the sides where the cell is at the level's border, since clamped positions belong to it).
+    fn exit(&self, c: [usize; 3], o: [f64; 3], d: [f64; 3]) -> f64 {
+        let (b, g) = (self.plan.brick, self.plan.grid);
+        let mut t = f64::INFINITY;
+        for a in 0..3 {
+            let ta = if d[a] > 0.0 && c[a] + 1 < g[a] {
+                ((c[a] + 1) as f64 * b - o[a]) / d[a]
+            } else if d[a] < 0.0 && c[a] > 0 {
+                (c[a] as f64 * b - o[a]) / d[a]
+            } else {
+                f64::INFINITY
+            };
+            t = t.min(ta);
+        }
+        t
+    }
+
+    /// Takes one sample into the ray; `grad` computes the gradient (world units) when shading
+    /// needs it.
+    #[inline]
+    fn take(
+        &self,
+        st: &mut RayState,
+        v: f32,
+        sigma: f32,
+        t: f64,
+        view: [f32; 3],
+        grad: impl FnOnce() -> Result<[f32; 3], RenderError>,
+    ) -> Result<Step, RenderError> {
+        match self.opts.mode {
+            Mode::Dvr => {
+                let (mut rgb, alpha) = self.classify.classify(v);
+                if alpha > 0.0 {
+                    if let Some(sh) = &self.opts.shading {
+                        rgb = sh.shade(rgb, grad()?, view, self.min_gradient);
+                    }
+                    st.err += (1.0 - st.acc.alpha) * self.classify.slope(v) * sigma;
+                    st.acc.add(rgb, alpha);
+                    if self.opts.ert > 0.0 && st.acc.saturated(self.opts.ert) {
+                        return Ok(Step::Stop);
+                    }
+                }
+                Ok(Step::Go)
+            }
+            Mode::Iso => {
+                if v.is_nan() {
+                    st.prev = None;
+                    return Ok(Step::Go);
+                }
+                let inside = v >= self.opts.iso;
+                let step = match st.prev {
+                    _ if !inside => Step::Go,
+                    Some((tp, false)) => Step::Hit(tp, t),
+                    Some((_, true)) => Step::Go,
+                    None => Step::Hit(t, t),
+                };
+                st.prev = Some((t, inside));
+                Ok(step)
+            }
+            _ => {
+                // NaN samples take no part in a projection.
+                if !v.is_nan() {
+                    st.proj.add(v);
+                }
+                Ok(Step::Go)
+            }
+        }
+    }
+
+    /// Casts one ray: its pixel (RGB over the background, and the volume's opacity).
+    fn cast<'s, T: Scalar>(
+        &self,
+        store: &'s Store,
+        lane: &mut Lane<'s, T>,
+        ray: &crate::Ray,
+        counts: &mut RayCounts,
+    ) -> Result<[f32; 4], RenderError> {
+        let opts = self.opts;
+        let mut st = RayState {
+            acc: Accumulator::default(),
+            proj: Projected::default(),
+            err: 0.0,
+            prev: None,
+        };
+        let span = self
+            .bounds
+            .clip(ray)
+            .and_then(|(t0, t1)| lattice_range(t0, t1, self.dt));
+        if let Some((first, last)) = span {
+            counts.rays += 1;
+            self.march(store, lane, ray, first, last, &mut st, counts)?;
+        }
+        if let Some(v) = st.proj.value(opts.mode) {
+            // The projected value's colour, with its opacity, over the background.
+            let c = self.tf.eval(v);
+            st.acc.rgb = [c[0] * c[3], c[1] * c[3], c[2] * c[3]];
+            st.acc.alpha = c[3];
+        }
+        counts.err2 += f64::from(st.err) * f64::from(st.err);
+        counts.err_max = counts.err_max.max(st.err);
+        let c = st.acc.over(opts.background);
+        Ok([c[0], c[1], c[2], st.acc.alpha])
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn march<'s, T: Scalar>(
+        &self,
+        store: &'s Store,
+        lane: &mut Lane<'s, T>,
+        ray: &crate::Ray,
+        first: u64,
+        last: u64,
+        st: &mut RayState,
+        counts: &mut RayCounts,
+    ) -> Result<(), RenderError> {
+        let plan = self.plan;
+        let m = plan.min_level;
+        let dt = f64::from(self.dt);
+        let o0 = self
+            .layout
+            .world_to_level0(ray.origin.as_dvec3().to_array());
+        let spacing = self.layout.grid().spacing;
+        let d0: [f64; 3] = std::array::from_fn(|a| f64::from(ray.dir[a]) / spacing[a]);
+        let lr = LevelRay {
+            o: (0..self.tops.len())
+                .map(|l| Layout::level0_to_level(l, o0))
+                .collect(),
+            d: (0..self.tops.len())
+                .map(|l| d0.map(|v| v / Layout::scale(l)))
+                .collect(),
+        };
+        let view = (-ray.dir).to_array();
+        let p0_at = |t: f64| -> [f64; 3] { std::array::from_fn(|a| o0[a] + d0[a] * t) };
+        let mut i = first;
+        while i <= last {
+            let t = i as f64 * dt;
+            let qm: [f64; 3] =
+                std::array::from_fn(|a| (lr.o[m][a] + lr.d[m][a] * t).max(0.0).min(plan.top[a]));
+            let c = plan.cell_of(qm);
+            let t_exit = self.exit(plan.cell_coords(c), lr.o[m], lr.d[m]);
+            let end = if t_exit.is_finite() {
+                ((t_exit / dt).ceil().max(0.0) as u64).clamp(i + 1, last + 1)
+            } else {
+                last + 1
+            };
+            let node = &plan.nodes[plan.cells[c] as usize];
+            if node.chain.is_empty() || (plan.ess && !node.visible) {
+                counts.skipped += end - i;
+                if opts_iso(self.opts) {
+                    // As if the skipped samples (all below the isovalue) had been taken.
+                    st.prev = Some(((end - 1) as f64 * dt, false));
+                }
+                i = end;
+                continue;
+            }
+            let banded = plan.band_of.get(c).is_some_and(|&b| b != u32::MAX);
+            let mut hit = None;
+            if banded || self.apron0 {
+                // Sample by sample through the seam blend.
+                while i < end {
+                    let t = i as f64 * dt;
+                    let p0 = p0_at(t);
+                    counts.samples += 1;
+                    i += 1;
+                    let Some((v, sigma)) = self.sample_at(store, lane, p0)? else {
+                        continue;
+                    };
+                    let brick = &node.chain[0];
+                    match self.take(st, v, sigma, t, view, || {
+                        self.gradient_at(store, lane, p0, brick)
+                    })? {
+                        Step::Go => {}
+                        Step::Stop => return Ok(()),
+                        Step::Hit(a, b) => {
+                            hit = Some((a, b));
+                            break;
+                        }
+                    }
+                }
+            } else {
+                // One brick for the whole run: batches through its view.
+                let brick = &node.chain[0];
+                let sigma = node.sigma[0];
+                let l = brick.key().level as usize;
+                let Some(bv) = brick.view::<T>() else {
+                    return Err(RenderError::Invalid(
+                        "a brick of another type (a bug)".into(),
+                    ));
+                };
+                let origin = bv.origin();
+                let (o, d) = (lr.o[l], lr.d[l]);
+                let inner = (bv.edge() as f32 - 2.0).max(1.0);
+                'run: while i < end {
+                    let n = ((end - i) as usize).min(BATCH);
+                    for k in 0..n {
+                        let t = (i + k as u64) as f64 * dt;
+                        let q: [f64; 3] = std::array::from_fn(|a| o[a] + d[a] * t);
+                        lane.pos[k] = self.local(l, q, origin);
+                    }
+                    let (pos, vals) = (&lane.pos, &mut lane.vals);
+                    bv.sample_many(&pos[..n], &mut vals[..n]);
+                    for k in 0..n {
+                        let (v, p) = (lane.vals[k], lane.pos[k]);
+                        let t = (i + k as u64) as f64 * dt;
+                        counts.samples += 1;
+                        let step = self.take(st, v, sigma, t, view, || {
+                            if p.iter().all(|&c| (1.0..=inner).contains(&c)) {
+                                let g = bv.gradient(p);
+                                Ok(std::array::from_fn(|a| {
+                                    g[a] / self.level_voxel[l][a] as f32
+                                }))
+                            } else {
+                                self.gradient_at(store, lane, p0_at(t), brick)
+                            }
+                        })?;
+                        match step {
+                            Step::Go => {}
+                            Step::Stop => return Ok(()),
+                            Step::Hit(a, b) => {
+                                i += k as u64 + 1;
+                                hit = Some((a, b));
+                                break 'run;
+                            }
+                        }
+                    }
+                    i += n as u64;
+                }
+            }
+            if let Some((a, b)) = hit {
+                self.refine_hit(store, lane, st, a, b, &p0_at, view, counts)?;
+                return Ok(());
+            }
+        }
+        Ok(())
+    }
+
+    /// Bisection of an isosurface crossing between ray parameters `a` (below) and `b` (at or
+    /// above), then the shaded surface colour.
+    #[allow(clippy::too_many_arguments)]
+    fn refine_hit<'s, T: Scalar>(
+        &self,
+        store: &'s Store,
+        lane: &mut Lane<'s, T>,
+        st: &mut RayState,
+        mut a: f64,
+        mut b: f64,
+        p0_at: &dyn Fn(f64) -> [f64; 3],
+        view: [f32; 3],
+        counts: &mut RayCounts,
+    ) -> Result<(), RenderError> {
+        let iso = self.opts.iso;
+        for _ in 0..if a < b { 12 } else { 0 } {
+            let mid = 0.5 * (a + b);
+            counts.samples += 1;
+            match self.sample_at(store, lane, p0_at(mid))? {
+                Some((v, _)) if v >= iso => b = mid,
+                _ => a = mid,
+            }
+        }
+        let p0 = p0_at(b);
+        let c = self.tf.eval(iso);
+        let mut rgb = [c[0], c[1], c[2]];
+        if let Some(sh) = &self.opts.shading {
+            let plan = self.plan;
+            let m = plan.min_level;
+            let q = Layout::level0_to_level(m, p0);
+            let qm: [f64; 3] = std::array::from_fn(|k| q[k].max(0.0).min(plan.top[k]));
+            let node = &plan.nodes[plan.cells[plan.cell_of(qm)] as usize];
+            if let Some(brick) = node.chain.first() {
+                let g = self.gradient_at(store, lane, p0, brick)?;
+                rgb = sh.shade(rgb, g, view, self.min_gradient);
+            }
+        }
+        st.acc = Accumulator::default();
+        st.acc.add(rgb, 1.0);
+        Ok(())
+    }
+}
+
+/// Interleaves the bits of x and y (x in bit 0): the order tiles are handed out in.
+fn morton2(x: u32, y: u32) -> u64 {
+    fn spread(v: u32) -> u64 {
+        let mut x = u64::from(v);
+        x = (x | x << 16) & 0x0000_ffff_0000_ffff;
+        x = (x | x << 8) & 0x00ff_00ff_00ff_00ff;
+        x = (x | x << 4) & 0x0f0f_0f0f_0f0f_0f0f;
+        x = (x | x << 2) & 0x3333_3333_3333_3333;
+        x = (x | x << 1) & 0x5555_5555_5555_5555;
+        x
+    }
+    spread(x) | spread(y) << 1
+}
+
+fn opts_iso(o: &RenderOptions) -> bool {
+    o.mode == Mode::Iso
 }

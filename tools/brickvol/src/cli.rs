@@ -127,9 +127,12 @@ pub struct RenderArgs {
     #[arg(short, long)]
     pub output: PathBuf,
     /// What each ray computes: dvr (emission–absorption), mip, minip, avg (projections mapped by
-    /// the transfer function).
+    /// the transfer function), iso (the first crossing of --iso, shaded).
     #[arg(long, value_enum, default_value_t = RenderMode::Dvr)]
     pub mode: RenderMode,
+    /// The isovalue of --mode iso, in data units.
+    #[arg(long, allow_negative_numbers = true)]
+    pub iso: Option<f32>,
     /// Transfer function preset: ct-bone, ct-soft (HU), mri, grey (over the value range).
     #[arg(long, default_value = "grey")]
     pub preset: String,
@@ -145,8 +148,24 @@ pub struct RenderArgs {
     /// Early ray termination at opacity 1 − EPS (0 = off).
     #[arg(long, default_value_t = 0.002)]
     pub ert: f32,
+    /// The finest level drawn (0 = the data).
     #[arg(long, default_value_t = 0)]
     pub level: usize,
+    /// Level of detail: pixels a voxel may project to before its brick is refined (0 = every
+    /// brick at --level).
+    #[arg(long, default_value_t = 1.0)]
+    pub tolerance: f32,
+    /// Brick cache budget in MiB; the frame's bricks are kept within 3/4 of it (coarser if
+    /// needed, reported as budget_limited).
+    #[arg(long, default_value_t = 1024)]
+    pub cache: u64,
+    /// Wait for every brick of the frame before drawing (without it the frame is drawn once the
+    /// coarsest level over the view is in, from the finest bricks resident then: progressive).
+    #[arg(long)]
+    pub until_complete: bool,
+    /// Threads decoding bricks (default: one per core).
+    #[arg(long)]
+    pub decode_threads: Option<usize>,
     /// Degrees about the volume's z axis (0 = from −y, the front in LPS).
     #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
     pub azimuth: f32,
@@ -196,6 +215,7 @@ pub enum RenderMode {
     Mip,
     Minip,
     Avg,
+    Iso,
 }
 
 fn parse_size(s: &str) -> Result<(u32, u32), String> {

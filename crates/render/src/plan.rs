@@ -1,0 +1,523 @@
+//! A frame's working set: which brick draws each part of the volume, at which level, and what
+//! must be resident for it — found from the index alone (records and per-brick histograms), before
+//! any voxel is read.
+//!
+//! **The cut.** From the coarsest level down, a brick is refined while it is in view, can show
+//! something under the transfer function, lies above the finest allowed level, and either the
+//! pixel tolerance is 0 or one of its voxels projects to more than `tolerance` pixels and its
+//! transfer-function-space error estimate is not 0. Refinement goes largest projected voxel first
+//! and stops where the bricks drawn would not fit in `budget` bytes (the frame is then
+//! *budget-limited*: coarser than asked, never over the cache).
+//!
+//! The estimate (Ljung, Lundström & Ynnerman 2004) weighs the transfer function's opacity slope by
+//! the brick's histogram of level-0 values, scaled by the level's RMS data error:
+//! `σ_l · sqrt(Σ_j p_j · L_j²)` with `p_j` the share of bin `j` and `L_j` the opacity Lipschitz
+//! constant over it. It is 0 exactly where the data are flat at this level (`σ_l = 0`) or every
+//! populated bin lies where the function is constant: there a coarse brick classifies as its
+//! level-0 voxels do. The stored worst-case bounds (`error_max`) are valid but vacuous for this
+//! use and are not consulted.
+//!
+//! **No seams.** Bricks of different levels meet without a jump in the sampled field: a sample
+//! takes a real-valued level `λ(p) = max(r_own, max_n r_n · (1 − d_n(p) / W))` over the visible
+//! neighbour cells `n` (relative levels `r`, L∞ distance `d_n` to the neighbour's box, band
+//! `W = B/2` voxels), and interpolates between the samples of the two levels around `λ` from its
+//! own brick's ancestors. `λ` is continuous (a maximum of continuous functions, each 0 beyond one
+//! cell), equals the brick's own level away from coarser neighbours, and reaches the neighbour's
+//! level on the shared face, where both sides sample the same level of one continuous interpolant.
+//! This is an equivalent of Ljung et al. 2006's interblock interpolation that needs only the
+//! ancestors a coarse-first streamer loads anyway.
+
+use std::cmp::Ordering;
+use std::collections::{BinaryHeap, HashSet};
+use std::sync::Arc;
+
+use brickvol_store::{Brick, BrickKey, BrickRecord, Layout, Store};
+use glam::Vec3;
+
+use crate::{Camera, TransferFunction};
+
+/// What the cut is asked to do.
+pub(crate) struct PlanOptions {
+    /// The finest level drawn.
+    pub min_level: usize,
+    /// Pixels a voxel may project to before its brick is refined (0: always the finest level).
+    pub tolerance: f32,
+    /// Invisible bricks are left out (not loaded, not sampled).
+    pub ess: bool,
+    /// Bytes the drawn bricks may take.
+    pub budget: u64,
+}
+
+/// How a brick's values can matter to the frame.
+pub(crate) trait Relevance {
+    /// Whether values in `[lo, hi]` can show anything.
+    fn may_show(&self, lo: f32, hi: f32) -> bool;
+}
+
+/// A brick of the cut.
+pub(crate) struct Node {
+    /// The brick the level of detail chose.
+    pub key: BrickKey,
+    /// Whether the transfer function can show anything in it.
+    pub visible: bool,
+    /// Outside the view.
+    pub culled: bool,
+    /// Bytes its brick keeps resident.
+    pub bytes: u64,
+    /// Distance from the eye to its box (world units), for request order.
+    pub distance: f32,
+    /// Its voxels' projected size in pixels.
+    pub projected: f32,
+    /// The transfer-function-space error estimate (opacity per reference step).
+    pub estimate: f32,
+    /// Resolved for drawing: `chain[0]` the brick drawn (the chosen one, or while it loads its
+    /// nearest resident ancestor), `chain[j]` the ancestor `j` levels above it (for seam bands).
+    pub chain: Vec<Arc<Brick>>,
+    /// RMS data error (against level 0) of each brick of `chain`.
+    pub sigma: Vec<f32>,
+}
+
+impl Node {
+    /// Whether this node is drawn at all (with `ess` off invisible bricks are sampled too).
+    pub fn drawn(&self, ess: bool) -> bool {
+        !self.culled && (self.visible || !ess)
+    }
+
+    /// The level drawn (after residency), if any brick is.
+    pub fn draw_level(&self) -> Option<usize> {
+        self.chain.first().map(|b| b.key().level as usize)
+    }
+}
+
+/// A seam band: the coarser visible neighbours of a cell.
+pub(crate) struct Band {
+    /// The cell's own relative level.
+    pub own: f32,
+    /// Neighbour boxes `[lo, hi]` in level-`min_level` voxel coordinates with their relative
+    /// levels (only those above `own`).
+    pub neighbours: Vec<([f64; 3], [f64; 3], f32)>,
+    /// The largest neighbour level.
+    pub max: f32,
+}
+
+/// The working set of one frame.
+pub(crate) struct Plan {
+    pub min_level: usize,
+    /// Brick edge B.
+    pub brick: f64,
+    /// Cells (bricks of `min_level`) per axis.
+    pub grid: [usize; 3],
+    /// `dims − 1` of `min_level`: where sample positions clamp.
+    pub top: [f64; 3],
+    /// Per cell (x fastest), the node drawing it.
+    pub cells: Vec<u32>,
+    pub nodes: Vec<Node>,
+    /// Per cell, its band in `bands` or `u32::MAX`.
+    pub band_of: Vec<u32>,
+    pub bands: Vec<Band>,
+    /// Half-width of the seam band in level-`min_level` voxels.
+    pub band_width: f64,
+    /// The cut stopped refining to stay within the budget.
+    pub budget_limited: bool,
+    pub ess: bool,
+}
+
+struct ByProjected(f32, usize);
+impl PartialEq for ByProjected {
+    fn eq(&self, o: &Self) -> bool {
+        self.cmp(o) == Ordering::Equal
+    }
+}
+impl Eq for ByProjected {}
+impl PartialOrd for ByProjected {
+    fn partial_cmp(&self, o: &Self) -> Option<Ordering> {
+        Some(self.cmp(o))
+    }
+}
+impl Ord for ByProjected {
+    fn cmp(&self, o: &Self) -> Ordering {
+        self.0.total_cmp(&o.0).then(o.1.cmp(&self.1))
+    }
+}
+
+/// The world box a brick's samples can come from: its core's level-0 footprint, grown by one of
+/// its voxels, within the volume's voxel-centre box.
+fn world_box(layout: &Layout, key: BrickKey) -> (Vec3, Vec3) {
+    let l = key.level as usize;
+    let core = layout.core(key);
+    let s = Layout::scale(l);
+    let grid = layout.grid();
+    let top = grid.dims.map(|d| d.saturating_sub(1) as f64);
+    let lo: [f64; 3] =
+        std::array::from_fn(|a| (core.lo[a] as f64 * s - 0.5 - s).clamp(0.0, top[a]));
+    let hi: [f64; 3] =
+        std::array::from_fn(|a| (core.hi[a] as f64 * s - 0.5 + s).clamp(0.0, top[a]));
+    let (wl, wh) = (layout.level0_to_world(lo), layout.level0_to_world(hi));
+    let v = |p: [f64; 3]| Vec3::new(p[0] as f32, p[1] as f32, p[2] as f32);
+    (v(wl).min(v(wh)), v(wl).max(v(wh)))
+}
+
+fn distance_to_box(p: Vec3, lo: Vec3, hi: Vec3) -> f32 {
+    (lo - p).max(p - hi).max(Vec3::ZERO).length()
+}
+
+/// Per histogram bin, the transfer function's opacity Lipschitz constant over it.
+pub(crate) fn bin_slopes(store: &Store, tf: &TransferFunction) -> Option<Vec<f64>> {
+    let h = store.brick_histograms()?;
+    Some(
+        (0..h.bins())
+            .map(|j| {
+                let (lo, hi) = h.bin_edges(j);
+                tf.lipschitz(lo as f32, hi as f32)
+            })
+            .collect(),
+    )
+}
+
+impl Plan {
+    /// The cut for this camera, relevance and options (no brick resolved yet).
+    pub(crate) fn new(
+        store: &Store,
+        cam: &Camera,
+        relevance: &dyn Relevance,
+        slopes: Option<&[f64]>,
+        tf: &TransferFunction,
+        opts: &PlanOptions,
+    ) -> Plan {
+        let layout = store.layout();
+        let grid = layout.grid();
+        let max_spacing = grid.spacing.iter().copied().fold(0.0, f64::max) as f32;
+        let payload_bytes = (layout.payload_voxels() * store.scalar().size()) as u64 + 64;
+        let apron0 = layout.apron() == 0;
+        let eye = cam.eye();
+        let m = opts.min_level.min(layout.level_count() - 1);
+
+        let record = |k: BrickKey| -> &BrickRecord { store.record(k).expect("keys of the layout") };
+        let make = |key: BrickKey| -> Node {
+            let rec = record(key);
+            let mut visible = relevance.may_show(rec.min, rec.max);
+            if apron0 && !visible {
+                // A sample's cell reaches into the next brick along each axis.
+                visible = (1..8u32).any(|n| {
+                    let c: [u32; 3] = std::array::from_fn(|a| key.coord[a] + (n >> a & 1));
+                    let k = BrickKey::new(key.level, c);
+                    layout.contains(k) && {
+                        let r = record(k);
+                        relevance.may_show(r.min, r.max)
+                    }
+                });
+            }
+            let (lo, hi) = world_box(layout, key);
+            let culled = !cam.may_see(lo, hi);
+            let distance = distance_to_box(eye, lo, hi);
+            let voxel = Layout::scale(key.level as usize) as f32 * max_spacing;
+            let projected = voxel / cam.pixel_size_at(distance).max(f32::MIN_POSITIVE);
+            let sigma = f64::from(rec.error_rms);
+            let estimate = if sigma == 0.0 {
+                0.0
+            } else {
+                match (slopes, store.histogram(key)) {
+                    (Some(sl), Some(row)) => {
+                        let total: f64 = row.iter().map(|&c| f64::from(c)).sum();
+                        if total <= 0.0 {
+                            0.0
+                        } else {
+                            let s2: f64 = row
+                                .iter()
+                                .zip(sl)
+                                .map(|(&c, &l)| if c > 0.0 { f64::from(c) * l * l } else { 0.0 })
+                                .sum();
+                            (sigma * (s2 / total).sqrt()) as f32
+                        }
+                    }
+                    _ => (sigma * tf.lipschitz(rec.min, rec.max)) as f32,
+                }
+            };
+            let bytes = if rec.is_uniform() { 64 } else { payload_bytes };
+            Node {
+                key,
+                visible,
+                culled,
+                bytes,
+                distance,
+                projected,
+                estimate,
+                chain: Vec::new(),
+                sigma: Vec::new(),
+            }
+        };
+        let cost = |n: &Node| if n.drawn(opts.ess) { n.bytes } else { 0 };
+        let splits = |n: &Node| {
+            n.key.level as usize > m
+                && n.drawn(opts.ess)
+                && (opts.tolerance <= 0.0 || (n.projected > opts.tolerance && n.estimate > 0.0))
+        };
+
+        let top = layout.level_count() - 1;
+        let mut all: Vec<Node> = layout.bricks(top).map(make).collect();
+        let mut used: u64 = all.iter().map(cost).sum();
+        let mut heap: BinaryHeap<ByProjected> = all
+            .iter()
+            .enumerate()
+            .filter(|(_, n)| splits(n))
+            .map(|(i, n)| ByProjected(n.projected, i))
+            .collect();
+        let mut split = vec![false; all.len()];
+        let mut budget_limited = false;
+        while let Some(ByProjected(_, i)) = heap.pop() {
+            let kids: Vec<Node> = layout.children(all[i].key).map(make).collect();
+            let grown = kids.iter().map(cost).sum::<u64>();
+            let after = used - cost(&all[i]) + grown;
+            if after > opts.budget {
+                budget_limited = true;
+                continue;
+            }
+            used = after;
+            split[i] = true;
+            for k in kids {
+                let j = all.len();
+                if splits(&k) {
+                    heap.push(ByProjected(k.projected, j));
+                }
+                all.push(k);
+                split.push(false);
+            }
+        }
+        let nodes: Vec<Node> = all
+            .into_iter()
+            .zip(split)
+            .filter(|(_, s)| !s)
+            .map(|(n, _)| n)
+            .collect();
+
+        let shape = *layout.level(m).expect("level exists");
+        let cellgrid = shape.bricks;
+        let mut cells = vec![u32::MAX; cellgrid.iter().product()];
+        for (i, n) in nodes.iter().enumerate() {
+            let k = 1usize << (n.key.level as usize - m);
+            let lo: [usize; 3] = std::array::from_fn(|a| n.key.coord[a] as usize * k);
+            let hi: [usize; 3] = std::array::from_fn(|a| (lo[a] + k).min(cellgrid[a]));
+            for z in lo[2]..hi[2] {
+                for y in lo[1]..hi[1] {
+                    for x in lo[0]..hi[0] {
+                        cells[(z * cellgrid[1] + y) * cellgrid[0] + x] = i as u32;
+                    }
+                }
+            }
+        }
+        debug_assert!(
+            cells.iter().all(|&c| c != u32::MAX),
+            "the cut covers the level"
+        );
+        Plan {
+            min_level: m,
+            brick: layout.brick() as f64,
+            grid: cellgrid,
+            top: shape.dims.map(|d| d.saturating_sub(1) as f64),
+            cells,
+            nodes,
+            band_of: Vec::new(),
+            bands: Vec::new(),
+            band_width: (layout.brick() as f64 * 0.5).max(0.5),
+            budget_limited,
+            ess: opts.ess,
+        }
+    }
+
+    /// The relative level of each node that takes part in seam bands: drawn, visible and (when
+    /// `resolved`) with a brick to draw.
+    fn relative_levels(&self, resolved: bool) -> Vec<Option<f32>> {
+        self.nodes
+            .iter()
+            .map(|n| {
+                if !n.visible || n.culled {
+                    return None;
+                }
+                let l = if resolved {
+                    n.draw_level()?
+                } else {
+                    n.key.level as usize
+                };
+                Some((l - self.min_level) as f32)
+            })
+            .collect()
+    }
+
+    /// The seam bands of every cell that has a coarser visible neighbour.
+    fn bands_for(&self, r: &[Option<f32>]) -> (Vec<u32>, Vec<Band>) {
+        let [gx, gy, gz] = self.grid;
+        let mut band_of = vec![u32::MAX; self.cells.len()];
+        let mut bands = Vec::new();
+        let b = self.brick;
+        for z in 0..gz {
+            for y in 0..gy {
+                for x in 0..gx {
+                    let i = (z * gy + y) * gx + x;
+                    let Some(own) = r[self.cells[i] as usize] else {
+                        continue;
+                    };
+                    let mut neighbours = Vec::new();
+                    for dz in -1i64..=1 {
+                        for dy in -1i64..=1 {
+                            for dx in -1i64..=1 {
+                                let c = [x as i64 + dx, y as i64 + dy, z as i64 + dz];
+                                if (dx, dy, dz) == (0, 0, 0)
+                                    || c.iter()
+                                        .zip(self.grid)
+                                        .any(|(&v, g)| v < 0 || v >= g as i64)
+                                {
+                                    continue;
+                                }
+                                let j = ((c[2] as usize * gy) + c[1] as usize) * gx + c[0] as usize;
+                                if let Some(rn) = r[self.cells[j] as usize]
+                                    && rn > own
+                                {
+                                    let lo = c.map(|v| v as f64 * b);
+                                    let hi = c.map(|v| (v + 1) as f64 * b);
+                                    neighbours.push((lo, hi, rn));
+                                }
+                            }
+                        }
+                    }
+                    if !neighbours.is_empty() {
+                        let max = neighbours.iter().map(|n| n.2).fold(own, f32::max);
+                        band_of[i] = bands.len() as u32;
+                        bands.push(Band {
+                            own,
+                            neighbours,
+                            max,
+                        });
+                    }
+                }
+            }
+        }
+        (band_of, bands)
+    }
+
+    /// Every brick a complete frame draws: the chosen bricks, and the ancestors their seam bands
+    /// sample, each with the distance of its nearest node.
+    pub(crate) fn needed(&self, layout: &Layout) -> Vec<(BrickKey, f32)> {
+        let r = self.relative_levels(false);
+        let (band_of, bands) = self.bands_for(&r);
+        let mut above = vec![0usize; self.nodes.len()];
+        for (c, &b) in band_of.iter().enumerate() {
+            if b != u32::MAX {
+                let n = self.cells[c] as usize;
+                let band = &bands[b as usize];
+                above[n] = above[n].max((band.max - band.own).ceil() as usize);
+            }
+        }
+        let mut seen = HashSet::new();
+        let mut out = Vec::new();
+        for (n, up) in self.nodes.iter().zip(above) {
+            if !n.drawn(self.ess) {
+                continue;
+            }
+            let mut k = Some(n.key);
+            for _ in 0..=up {
+                let Some(key) = k else { break };
+                if seen.insert(key) {
+                    out.push((key, n.distance));
+                }
+                k = layout.parent(key);
+            }
+        }
+        out
+    }
+
+    /// Resolves every drawn node to bricks through `fetch` (which answers a key with its brick if
+    /// it may be drawn now), walking up to the nearest ancestor where the chosen brick is
+    /// missing, then computes the seam bands of what is drawn and the ancestors they sample.
+    /// Returns the nodes drawn from an ancestor or not at all.
+    pub(crate) fn resolve(
+        &mut self,
+        store: &Store,
+        fetch: &dyn Fn(BrickKey) -> Option<Arc<Brick>>,
+    ) -> u64 {
+        let layout = store.layout();
+        let sigma = |b: &Arc<Brick>| store.record(b.key()).map_or(0.0, |r| r.error_rms);
+        let up_to = |key: BrickKey| -> Option<Arc<Brick>> {
+            let mut k = Some(key);
+            while let Some(key) = k {
+                if let Some(b) = fetch(key) {
+                    return Some(b);
+                }
+                k = layout.parent(key);
+            }
+            None
+        };
+        let ess = self.ess;
+        let mut missing = 0;
+        for n in &mut self.nodes {
+            n.chain.clear();
+            n.sigma.clear();
+            if !n.drawn(ess) {
+                continue;
+            }
+            match up_to(n.key) {
+                Some(b) => {
+                    if b.key() != n.key {
+                        missing += 1;
+                    }
+                    n.sigma.push(sigma(&b));
+                    n.chain.push(b);
+                }
+                None => missing += 1,
+            }
+        }
+        let r = self.relative_levels(true);
+        let (band_of, bands) = self.bands_for(&r);
+        for (c, &b) in band_of.iter().enumerate() {
+            if b == u32::MAX {
+                continue;
+            }
+            let n = &mut self.nodes[self.cells[c] as usize];
+            let band = &bands[b as usize];
+            let want = (band.max - band.own).ceil() as usize + 1;
+            while n.chain.len() < want {
+                let last = n.chain.last().expect("resolved").key();
+                let Some(parent) = layout.parent(last) else {
+                    break;
+                };
+                let Some(b) = up_to(parent) else { break };
+                n.sigma.push(sigma(&b));
+                n.chain.push(b);
+            }
+        }
+        self.band_of = band_of;
+        self.bands = bands;
+        missing
+    }
+
+    /// The cell of a clamped level-`min_level` position.
+    #[inline]
+    pub(crate) fn cell_of(&self, q: [f64; 3]) -> usize {
+        let c: [usize; 3] =
+            std::array::from_fn(|a| ((q[a] / self.brick) as usize).min(self.grid[a] - 1));
+        (c[2] * self.grid[1] + c[1]) * self.grid[0] + c[0]
+    }
+
+    /// The cell coordinates of cell index `i`.
+    #[inline]
+    pub(crate) fn cell_coords(&self, i: usize) -> [usize; 3] {
+        [
+            i % self.grid[0],
+            i / self.grid[0] % self.grid[1],
+            i / self.grid[0] / self.grid[1],
+        ]
+    }
+
+    /// `λ(p)` of a band at clamped level-`min_level` position `q` (relative level).
+    #[inline]
+    pub(crate) fn lambda(&self, band: &Band, q: [f64; 3]) -> f32 {
+        let mut l = band.own;
+        for (lo, hi, r) in &band.neighbours {
+            let d = (0..3)
+                .map(|a| (lo[a] - q[a]).max(q[a] - hi[a]).max(0.0))
+                .fold(0.0, f64::max);
+            let w = (1.0 - d / self.band_width).max(0.0) as f32;
+            l = l.max(r * w);
+        }
+        l
+    }
+}
