@@ -48,11 +48,21 @@ pub struct Aabb {
 
 impl Aabb {
     /// The box of a grid's voxel centres, `origin` to `origin + spacing · (dims − 1)`: where a
-    /// volume is sampled (a one-voxel axis is a flat box).
+    /// volume is sampled. A one-voxel axis gets half a voxel on either side, so a single slice
+    /// renders as a slab one voxel thick (its samples clamp to the one layer) rather than as a
+    /// flat box that rays cross without a sample.
     pub fn of_grid(grid: &Grid) -> Aabb {
-        let lo: [f32; 3] = std::array::from_fn(|a| grid.origin[a] as f32);
+        let pad = |a: usize| {
+            if grid.dims[a] <= 1 {
+                0.5 * grid.spacing[a]
+            } else {
+                0.0
+            }
+        };
+        let lo: [f32; 3] = std::array::from_fn(|a| (grid.origin[a] - pad(a)) as f32);
         let hi: [f32; 3] = std::array::from_fn(|a| {
-            (grid.origin[a] + grid.spacing[a] * grid.dims[a].saturating_sub(1) as f64) as f32
+            (grid.origin[a] + grid.spacing[a] * grid.dims[a].saturating_sub(1) as f64 + pad(a))
+                as f32
         });
         Aabb {
             min: Vec3::from(lo),
@@ -515,11 +525,11 @@ mod tests {
             }),
             None
         );
-        // A one-voxel-thick grid is a flat box that rays cross at one point.
+        // A one-voxel-thick grid is a slab one voxel deep around its layer.
         let flat = Aabb::of_grid(&Grid::new([8, 8, 1]));
         assert_eq!(
             flat.clip(&r([3.0, 3.0, -5.0], [0.0, 0.0, 1.0])),
-            Some((5.0, 5.0))
+            Some((4.5, 5.5))
         );
     }
 

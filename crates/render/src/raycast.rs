@@ -635,45 +635,16 @@ struct Lane<'s, T> {
     vals: [f32; BATCH],
 }
 
-fn cast_all<T: Scalar>(
-    store: &Store,
-    plan: &Plan,
-    classify: &Classifier,
-    tf: &TransferFunction,
+fn cast_all<'a, T: Scalar>(
+    store: &'a Store,
+    plan: &'a Plan,
+    classify: &'a Classifier<'a>,
+    tf: &'a TransferFunction,
     cam: &Camera,
-    opts: &RenderOptions,
+    opts: &'a RenderOptions,
     voxel: f32,
 ) -> Result<(Image, RayCounts), RenderError> {
-    let layout = store.layout();
-    let grid = layout.grid();
-    let levels = layout.level_count();
-    let ctx = Ctx {
-        plan,
-        classify,
-        tf,
-        opts,
-        layout,
-        bounds: Aabb::of_grid(grid),
-        dt: opts.step * voxel,
-        tops: (0..levels)
-            .map(|l| {
-                layout
-                    .level(l)
-                    .expect("level")
-                    .dims
-                    .map(|d| d.saturating_sub(1) as f64)
-            })
-            .collect(),
-        level_voxel: (0..levels)
-            .map(|l| std::array::from_fn(|a| grid.spacing[a] * Layout::scale(l)))
-            .collect(),
-        apron0: layout.apron() == 0,
-        // No normal below a millionth of the value range per world unit of the finest voxel.
-        min_gradient: store
-            .manifest()
-            .value_range
-            .map_or(0.0, |[lo, hi]| ((hi - lo) * 1e-6) as f32 / voxel),
-    };
+    let ctx = Ctx::new(store, plan, classify, tf, opts, voxel);
     let [w, h] = cam.size().map(|v| v as usize);
     let (tx, ty) = (w.div_ceil(TILE), h.div_ceil(TILE));
     let mut tiles: Vec<(u32, u32)> = (0..ty as u32)
@@ -684,7 +655,7 @@ fn cast_all<T: Scalar>(
         .par_iter()
         .map_init(
             || Lane::<T> {
-                accessors: (0..levels).map(|_| None).collect(),
+                accessors: (0..ctx.tops.len()).map(|_| None).collect(),
                 pos: [[0.0; 3]; BATCH],
                 vals: [0.0; BATCH],
             },
@@ -747,7 +718,47 @@ struct RayState {
     prev: Option<(f64, bool)>,
 }
 
-impl Ctx<'_> {
+impl<'a> Ctx<'a> {
+    fn new(
+        store: &'a Store,
+        plan: &'a Plan,
+        classify: &'a Classifier<'a>,
+        tf: &'a TransferFunction,
+        opts: &'a RenderOptions,
+        voxel: f32,
+    ) -> Ctx<'a> {
+        let layout = store.layout();
+        let grid = layout.grid();
+        let levels = layout.level_count();
+        Ctx {
+            plan,
+            classify,
+            tf,
+            opts,
+            layout,
+            bounds: Aabb::of_grid(grid),
+            dt: opts.step * voxel,
+            tops: (0..levels)
+                .map(|l| {
+                    layout
+                        .level(l)
+                        .expect("level")
+                        .dims
+                        .map(|d| d.saturating_sub(1) as f64)
+                })
+                .collect(),
+            level_voxel: (0..levels)
+                .map(|l| std::array::from_fn(|a| grid.spacing[a] * Layout::scale(l)))
+                .collect(),
+            apron0: layout.apron() == 0,
+            // No normal below a millionth of the value range per world unit of the finest voxel.
+            min_gradient: store
+                .manifest()
+                .value_range
+                .map_or(0.0, |[lo, hi]| ((hi - lo) * 1e-6) as f32 / voxel),
+        }
+    }
+
     /// Level-`l` position clamped into the level, relative to a payload origin, in f32.
     #[inline]
     fn local(&self, l: usize, q: [f64; 3], origin: [i64; 3]) -> [f32; 3] {
@@ -1146,4 +1157,106 @@ fn morton2(x: u32, y: u32) -> u64 {
 
 fn opts_iso(o: &RenderOptions) -> bool {
     o.mode == Mode::Iso
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use brickvol_store::{BuildOptions, NoProgress, build};
+    use brickvol_volume::{Grid, MemoryReader};
+    use glam::Vec3;
+
+    /// Where a cut mixes levels, the sampled field has no jump: along lines through the volume,
+    /// a step of `h` voxels changes the sample by about the field's slope times `h`, while the
+    /// levels themselves differ by far more than that where they meet.
+    #[test]
+    fn mixed_levels_meet_without_a_jump() {
+        let n = 48usize;
+        let f = |x: f32, y: f32, z: f32| {
+            0.25 * ((x - 20.0).powi(2) + (y - 24.0).powi(2) + 0.5 * (z - 30.0).powi(2))
+        };
+        let values: Vec<f32> = (0..n * n * n)
+            .map(|i| f((i % n) as f32, (i / n % n) as f32, (i / n / n) as f32))
+            .collect();
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("q.bvol");
+        let mut r = MemoryReader::new(Grid::new([n; 3]), &values);
+        let opts = BuildOptions {
+            brick: 8,
+            ..Default::default()
+        };
+        build(&mut r, &out, &opts, &NoProgress).unwrap();
+        let store = Store::open(&out).unwrap();
+        let tf = TransferFunction::preset("grey", [0.0, 700.0]).unwrap();
+        let classify = Classifier::new(&tf, store.manifest().value_range, 0.5);
+        // Near a corner, with room for a few dozen bricks: fine there, coarse far away.
+        let cam = Camera::look_at(
+            Vec3::new(-6.0, -6.0, -6.0),
+            Vec3::splat(24.0),
+            Vec3::Z,
+            crate::Projection::Perspective { fov_y_deg: 60.0 },
+            [64, 64],
+        )
+        .unwrap();
+        let payload = (store.layout().payload_voxels() * 4 + 64) as u64;
+        let mut plan = Plan::new(
+            &store,
+            &cam,
+            &HasNumbers,
+            None,
+            &tf,
+            &PlanOptions {
+                min_level: 0,
+                tolerance: 0.0,
+                ess: true,
+                budget: 40 * payload,
+            },
+        );
+        assert!(plan.budget_limited);
+        plan.resolve(&store, &|k| store.brick(k).ok());
+        let levels: HashSet<usize> = plan.nodes.iter().filter_map(|n| n.draw_level()).collect();
+        assert!(levels.len() >= 3, "levels {levels:?}");
+        assert!(!plan.bands.is_empty());
+        let ropts = RenderOptions::default();
+        let ctx = Ctx::new(&store, &plan, &classify, &tf, &ropts, 1.0);
+        let mut lane = Lane::<f32> {
+            accessors: (0..store.level_count()).map(|_| None).collect(),
+            pos: [[0.0; 3]; BATCH],
+            vals: [0.0; BATCH],
+        };
+        let mut fine = Accessor::<f32>::new(&store, 0).unwrap();
+        // |∇f| ≤ 0.5·sqrt(28² + 24² + (0.5·30)²) < 20 per voxel at every level.
+        let (h, slope) = (1e-3f64, 20.0f32);
+        let (mut worst, mut off_fine) = (0f32, 0f32);
+        let mut seed = 7u64;
+        let mut rnd = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for _ in 0..12 {
+            let a: [f64; 3] = std::array::from_fn(|_| rnd() * 47.0);
+            let b: [f64; 3] = std::array::from_fn(|_| rnd() * 47.0);
+            let len = (0..3).map(|k| (b[k] - a[k]).powi(2)).sum::<f64>().sqrt();
+            let steps = (len / h) as usize;
+            let at = |s: usize| -> [f64; 3] {
+                std::array::from_fn(|k| a[k] + (b[k] - a[k]) * (s as f64 * h / len))
+            };
+            let mut prev = ctx.sample_at(&store, &mut lane, at(0)).unwrap().unwrap().0;
+            for s in 1..steps {
+                let p = at(s);
+                let v = ctx.sample_at(&store, &mut lane, p).unwrap().unwrap().0;
+                worst = worst.max((v - prev).abs());
+                if s % 97 == 0 {
+                    off_fine = off_fine.max((v - fine.sample(p).unwrap()).abs());
+                }
+                prev = v;
+            }
+        }
+        let bound = 2.0 * slope * h as f32 + 1e-3;
+        assert!(worst <= bound, "largest step {worst} > {bound}");
+        // The coarse levels are really in use and differ from level 0 by many steps' worth.
+        assert!(off_fine > 50.0 * bound, "coarse vs fine {off_fine}");
+    }
 }
