@@ -19,6 +19,9 @@ pub(crate) struct Classifier<'a> {
     slope: Vec<f32>,
     lo: f32,
     scale: f32,
+    /// `visible_before[i]`: table entries below `i` with a non-zero opacity (a range query in
+    /// constant time).
+    visible_before: Vec<u32>,
 }
 
 impl<'a> Classifier<'a> {
@@ -43,6 +46,13 @@ impl<'a> Classifier<'a> {
                 (0..4).map(|k| (b[k] - a[k]).abs()).fold(0.0, f32::max) * scale
             })
             .collect();
+        let mut visible_before = Vec::with_capacity(table.len() + 1);
+        let mut n = 0u32;
+        visible_before.push(0);
+        for c in &table {
+            n += (c[3] > 0.0) as u32;
+            visible_before.push(n);
+        }
         Classifier {
             tf,
             ratio,
@@ -50,6 +60,7 @@ impl<'a> Classifier<'a> {
             slope,
             lo,
             scale,
+            visible_before,
         }
     }
 
@@ -73,7 +84,7 @@ impl<'a> Classifier<'a> {
         let idx = |v: f32| ((v - self.lo) * self.scale).clamp(0.0, (TABLE - 1) as f32);
         let i0 = (idx(lo).floor() as usize).saturating_sub(1);
         let i1 = (idx(hi).ceil() as usize + 1).min(TABLE - 1);
-        self.table[i0..=i1].iter().any(|c| c[3] > 0.0)
+        self.visible_before[i1 + 1] > self.visible_before[i0]
     }
 
     /// Straight colour and step opacity of value `v` (NaN: transparent).

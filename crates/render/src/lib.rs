@@ -18,6 +18,7 @@ mod classify;
 mod composite;
 mod plan;
 mod raycast;
+mod scene;
 mod tf;
 
 pub use camera::{Aabb, Camera, CameraError, MAX_PIXELS, Projection, Ray};
@@ -25,4 +26,5 @@ pub use composite::{Accumulator, composite, lattice_range};
 pub use raycast::{
     FrameStats, Image, Mode, RenderError, RenderOptions, Renderer, Shading, Wait, render,
 };
+pub use scene::{Scene, SceneCamera, SceneError};
 pub use tf::{ControlPoint, PRESETS, TfError, TransferFunction, correct_opacity};

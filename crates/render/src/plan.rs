@@ -49,7 +49,7 @@ pub(crate) struct PlanOptions {
 }
 
 /// How a brick's values can matter to the frame.
-pub(crate) trait Relevance {
+pub(crate) trait Relevance: Sync {
     /// Whether values in `[lo, hi]` can show anything.
     fn may_show(&self, lo: f32, hi: f32) -> bool;
 }
@@ -187,7 +187,8 @@ impl Plan {
         let layout = store.layout();
         let grid = layout.grid();
         let max_spacing = grid.spacing.iter().copied().fold(0.0, f64::max) as f32;
-        let payload_bytes = (layout.payload_voxels() * store.scalar().size()) as u64 + 64;
+        let payload_bytes =
+            Brick::payload_resident_bytes(layout.payload_edge(), store.scalar()) as u64;
         let apron0 = layout.apron() == 0;
         let eye = cam.eye();
         let m = opts.min_level.min(layout.level_count() - 1);
@@ -233,7 +234,11 @@ impl Plan {
                     _ => (sigma * tf.lipschitz(rec.min, rec.max)) as f32,
                 }
             };
-            let bytes = if rec.is_uniform() { 64 } else { payload_bytes };
+            let bytes = if rec.is_uniform() {
+                Brick::UNIFORM_BYTES as u64
+            } else {
+                payload_bytes
+            };
             Node {
                 key,
                 visible,

@@ -93,7 +93,13 @@ impl Shading {
             .abs()
             .min(1.0);
         let k = self.ambient + self.diffuse * ndv;
-        let spec = self.specular * ndv.powf(self.shininess);
+        // An integral exponent (the usual case) by repeated multiplication, not powf.
+        let spec = self.specular
+            * if self.shininess.fract() == 0.0 && self.shininess.abs() <= 1024.0 {
+                ndv.powi(self.shininess as i32)
+            } else {
+                ndv.powf(self.shininess)
+            };
         [c[0] * k + spec, c[1] * k + spec, c[2] * k + spec].map(|v| v.min(1.0))
     }
 }
@@ -195,6 +201,9 @@ pub struct FrameStats {
     /// Lattice samples not taken: in bricks left out by empty-space skipping, outside the view,
     /// or with nothing resident to draw.
     pub samples_skipped: u64,
+    /// Lattice samples not taken because a coarser brick's longer step stands for them (DVR
+    /// takes every `2^(l − level)`-th lattice sample in a brick of level `l`).
+    pub samples_merged: u64,
     /// Bricks in the frame's cut (each covers its part of the volume at its level).
     pub bricks_in_cut: u64,
     /// Bricks of the cut that are drawn.
@@ -535,10 +544,46 @@ fn frame(
 
     let rendering = Instant::now();
     let (image, rays) = match store.scalar() {
-        ScalarType::U8 => cast_all::<u8>(store, &plan, &classify, tf, cam, opts, voxel),
-        ScalarType::U16 => cast_all::<u16>(store, &plan, &classify, tf, cam, opts, voxel),
-        ScalarType::I16 => cast_all::<i16>(store, &plan, &classify, tf, cam, opts, voxel),
-        ScalarType::F32 => cast_all::<f32>(store, &plan, &classify, tf, cam, opts, voxel),
+        ScalarType::U8 => cast_all::<u8>(
+            store,
+            &plan,
+            relevance.as_ref(),
+            &classify,
+            tf,
+            cam,
+            opts,
+            voxel,
+        ),
+        ScalarType::U16 => cast_all::<u16>(
+            store,
+            &plan,
+            relevance.as_ref(),
+            &classify,
+            tf,
+            cam,
+            opts,
+            voxel,
+        ),
+        ScalarType::I16 => cast_all::<i16>(
+            store,
+            &plan,
+            relevance.as_ref(),
+            &classify,
+            tf,
+            cam,
+            opts,
+            voxel,
+        ),
+        ScalarType::F32 => cast_all::<f32>(
+            store,
+            &plan,
+            relevance.as_ref(),
+            &classify,
+            tf,
+            cam,
+            opts,
+            voxel,
+        ),
     }?;
     let seconds_render = rendering.elapsed().as_secs_f64();
 
@@ -547,6 +592,7 @@ fn frame(
         samples: rays.samples,
         rays_in_volume: rays.rays,
         samples_skipped: rays.skipped,
+        samples_merged: rays.merged,
         bricks_in_cut: plan.nodes.len() as u64,
         bricks_missing: missing,
         bricks_decoded: decoded.len() as u64,
@@ -592,6 +638,7 @@ struct RayCounts {
     samples: u64,
     rays: u64,
     skipped: u64,
+    merged: u64,
     err2: f64,
     err_max: f32,
 }
@@ -601,6 +648,7 @@ impl RayCounts {
         self.samples += o.samples;
         self.rays += o.rays;
         self.skipped += o.skipped;
+        self.merged += o.merged;
         self.err2 += o.err2;
         self.err_max = self.err_max.max(o.err_max);
         self
@@ -615,7 +663,14 @@ const BATCH: usize = 32;
 /// What every ray of a frame shares.
 struct Ctx<'a> {
     plan: &'a Plan,
+    /// What can show anything (the cut's rule), for macro-cells.
+    relevance: &'a dyn Relevance,
+    /// Per node, which of its drawn brick's macro-cells can show anything (made on first use).
+    macro_vis: Vec<std::sync::OnceLock<Vec<u8>>>,
     classify: &'a Classifier<'a>,
+    /// `tables[j]`: the classification for a step of `2^j` lattice steps (`tables[0]` is
+    /// `classify`'s, rebuilt).
+    tables: Vec<Classifier<'a>>,
     tf: &'a TransferFunction,
     opts: &'a RenderOptions,
     layout: &'a Layout,
@@ -633,18 +688,40 @@ struct Lane<'s, T> {
     accessors: Vec<Option<Accessor<'s, T>>>,
     pos: [[f32; 3]; BATCH],
     vals: [f32; BATCH],
+    /// Lattice index of each point of a batch, and the lattice steps it stands for.
+    idx: [u64; BATCH],
+    wt: [u32; BATCH],
+    /// Six gradient points per sample of a batch, and their values.
+    gpos: [[f32; 3]; 6 * BATCH],
+    gvals: [f32; 6 * BATCH],
 }
 
+impl<T> Lane<'_, T> {
+    fn new(levels: usize) -> Self {
+        Lane {
+            accessors: (0..levels).map(|_| None).collect(),
+            pos: [[0.0; 3]; BATCH],
+            vals: [0.0; BATCH],
+            idx: [0; BATCH],
+            wt: [1; BATCH],
+            gpos: [[0.0; 3]; 6 * BATCH],
+            gvals: [0.0; 6 * BATCH],
+        }
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
 fn cast_all<'a, T: Scalar>(
     store: &'a Store,
     plan: &'a Plan,
+    relevance: &'a dyn Relevance,
     classify: &'a Classifier<'a>,
     tf: &'a TransferFunction,
     cam: &Camera,
     opts: &'a RenderOptions,
     voxel: f32,
 ) -> Result<(Image, RayCounts), RenderError> {
-    let ctx = Ctx::new(store, plan, classify, tf, opts, voxel);
+    let ctx = Ctx::new(store, plan, relevance, classify, tf, opts, voxel);
     let [w, h] = cam.size().map(|v| v as usize);
     let (tx, ty) = (w.div_ceil(TILE), h.div_ceil(TILE));
     let mut tiles: Vec<(u32, u32)> = (0..ty as u32)
@@ -654,11 +731,7 @@ fn cast_all<'a, T: Scalar>(
     let done: Vec<TileResult> = tiles
         .par_iter()
         .map_init(
-            || Lane::<T> {
-                accessors: (0..ctx.tops.len()).map(|_| None).collect(),
-                pos: [[0.0; 3]; BATCH],
-                vals: [0.0; BATCH],
-            },
+            || Lane::<T>::new(ctx.tops.len()),
             |lane, &(tx, ty)| -> Result<_, RenderError> {
                 let mut px = Vec::with_capacity(TILE * TILE);
                 let mut counts = RayCounts::default();
@@ -695,12 +768,6 @@ fn cast_all<'a, T: Scalar>(
 /// A tile's position, its pixels (row by row) and counts.
 type TileResult = ((u32, u32), Vec<[f32; 4]>, RayCounts);
 
-/// A ray in each level's voxel coordinates: `q_l(t) = o[l] + d[l]·t`.
-struct LevelRay {
-    o: Vec<[f64; 3]>,
-    d: Vec<[f64; 3]>,
-}
-
 /// What the next sample does to a ray.
 enum Step {
     Go,
@@ -722,6 +789,7 @@ impl<'a> Ctx<'a> {
     fn new(
         store: &'a Store,
         plan: &'a Plan,
+        relevance: &'a dyn Relevance,
         classify: &'a Classifier<'a>,
         tf: &'a TransferFunction,
         opts: &'a RenderOptions,
@@ -730,9 +798,17 @@ impl<'a> Ctx<'a> {
         let layout = store.layout();
         let grid = layout.grid();
         let levels = layout.level_count();
+        let range = store.manifest().value_range;
         Ctx {
             plan,
+            relevance,
+            macro_vis: (0..plan.nodes.len())
+                .map(|_| std::sync::OnceLock::new())
+                .collect(),
             classify,
+            tables: (0..levels)
+                .map(|j| Classifier::new(tf, range, opts.step * (1u64 << j) as f32))
+                .collect(),
             tf,
             opts,
             layout,
@@ -757,6 +833,29 @@ impl<'a> Ctx<'a> {
                 .value_range
                 .map_or(0.0, |[lo, hi]| ((hi - lo) * 1e-6) as f32 / voxel),
         }
+    }
+
+    /// Per macro-cell of node `n`'s brick, 0 where it can show anything, else its Chebyshev
+    /// distance in cells to the nearest cell that can (capped at 255; the brick's border counts
+    /// as far): the `2d − 1` cells wide cube around an invisible cell at distance `d` is empty.
+    fn macro_skip(&self, n: usize, brick: &Brick) -> &[u8] {
+        self.macro_vis[n].get_or_init(|| {
+            let m = brick.macro_cells();
+            let mut d: Vec<u8> = m
+                .min
+                .iter()
+                .zip(&m.max)
+                .map(|(&lo, &hi)| {
+                    if self.relevance.may_show(lo, hi) {
+                        0
+                    } else {
+                        255
+                    }
+                })
+                .collect();
+            chessboard_distance(&mut d, m.cells);
+            d
+        })
     }
 
     /// Level-`l` position clamped into the level, relative to a payload origin, in f32.
@@ -985,23 +1084,21 @@ impl<'a> Ctx<'a> {
             .world_to_level0(ray.origin.as_dvec3().to_array());
         let spacing = self.layout.grid().spacing;
         let d0: [f64; 3] = std::array::from_fn(|a| f64::from(ray.dir[a]) / spacing[a]);
-        let lr = LevelRay {
-            o: (0..self.tops.len())
-                .map(|l| Layout::level0_to_level(l, o0))
-                .collect(),
-            d: (0..self.tops.len())
-                .map(|l| d0.map(|v| v / Layout::scale(l)))
-                .collect(),
+        // The ray in level-l voxel coordinates: q_l(t) = o + d·t.
+        let level_ray = |l: usize| -> ([f64; 3], [f64; 3]) {
+            let s = Layout::scale(l);
+            (Layout::level0_to_level(l, o0), d0.map(|v| v / s))
         };
+        let (om, dm) = level_ray(m);
         let view = (-ray.dir).to_array();
         let p0_at = |t: f64| -> [f64; 3] { std::array::from_fn(|a| o0[a] + d0[a] * t) };
         let mut i = first;
         while i <= last {
             let t = i as f64 * dt;
             let qm: [f64; 3] =
-                std::array::from_fn(|a| (lr.o[m][a] + lr.d[m][a] * t).max(0.0).min(plan.top[a]));
+                std::array::from_fn(|a| (om[a] + dm[a] * t).max(0.0).min(plan.top[a]));
             let c = plan.cell_of(qm);
-            let t_exit = self.exit(plan.cell_coords(c), lr.o[m], lr.d[m]);
+            let t_exit = self.exit(plan.cell_coords(c), om, dm);
             let end = if t_exit.is_finite() {
                 ((t_exit / dt).ceil().max(0.0) as u64).clamp(i + 1, last + 1)
             } else {
@@ -1052,20 +1149,147 @@ impl<'a> Ctx<'a> {
                     ));
                 };
                 let origin = bv.origin();
-                let (o, d) = (lr.o[l], lr.d[l]);
+                let (o, d) = level_ray(l);
                 let inner = (bv.edge() as f32 - 2.0).max(1.0);
+                // DVR in a coarser brick takes every 2^(l − m)-th lattice sample (the step per
+                // voxel of its level stays the same), each standing for the lattice steps up to
+                // the next one, with the opacity corrected for that length: the path through
+                // the run is conserved and every sample is still on the global lattice.
+                let dvr = self.opts.mode == Mode::Dvr;
+                let stride_log = if dvr {
+                    (l - m).min(self.tables.len() - 1)
+                } else {
+                    0
+                };
+                let stride = 1u64 << stride_log;
+                // Macro-cells of the brick that cannot show anything are crossed unsampled,
+                // resuming at the first lattice sample (a stride multiple) past the cell.
+                let skip = if plan.ess {
+                    Some((
+                        brick.macro_cells(),
+                        self.macro_skip(plan.cells[c] as usize, brick),
+                    ))
+                } else {
+                    None
+                };
+                let inv_d: [f64; 3] = std::array::from_fn(|a| 1.0 / d[a]);
+                let inv_dt = 1.0 / dt;
+                let ol: [f64; 3] = std::array::from_fn(|a| o[a] - origin[a] as f64);
                 'run: while i < end {
-                    let n = ((end - i) as usize).min(BATCH);
-                    for k in 0..n {
-                        let t = (i + k as u64) as f64 * dt;
+                    let mut n = 0;
+                    let mut j = i;
+                    while n < BATCH && j < end {
+                        let t = j as f64 * dt;
                         let q: [f64; 3] = std::array::from_fn(|a| o[a] + d[a] * t);
-                        lane.pos[k] = self.local(l, q, origin);
+                        let p = self.local(l, q, origin);
+                        if let Some((mc, dist)) = skip {
+                            let cell = mc.cell_of(p);
+                            let r = dist[mc.index(cell)];
+                            if r > 0 {
+                                if n > 0 {
+                                    // Composite what is gathered first (in order).
+                                    break;
+                                }
+                                let exit = macro_exit(cell, r as usize - 1, ol, inv_d);
+                                let mut next = ((exit * inv_dt).ceil().max(0.0) as u64).max(j + 1);
+                                // Up to a stride multiple (a power of two).
+                                next = ((next + stride - 1) & !(stride - 1)).min(end);
+                                counts.skipped += next - j;
+                                if self.opts.mode == Mode::Iso {
+                                    st.prev = Some(((next - 1) as f64 * dt, false));
+                                }
+                                j = next;
+                                i = next;
+                                continue;
+                            }
+                        }
+                        let next = ((j / stride + 1) * stride).min(end);
+                        lane.pos[n] = p;
+                        lane.idx[n] = j;
+                        lane.wt[n] = (next - j) as u32;
+                        counts.merged += next - j - 1;
+                        j = next;
+                        n += 1;
+                    }
+                    if n == 0 {
+                        continue 'run;
                     }
                     let (pos, vals) = (&lane.pos, &mut lane.vals);
                     bv.sample_many(&pos[..n], &mut vals[..n]);
+                    if self.opts.mode == Mode::Dvr {
+                        // Classify the batch, then the gradients of its visible samples in one
+                        // batch of six points each, then composite in order.
+                        let (mut rgba, mut shaded) = ([[0f32; 4]; BATCH], 0usize);
+                        let table = &self.tables[stride_log];
+                        for (k, out) in rgba.iter_mut().enumerate().take(n) {
+                            let w = lane.wt[k];
+                            let (c, a) = if w as u64 == stride {
+                                table.classify(lane.vals[k])
+                            } else {
+                                // A partial stride at the run's start or end.
+                                let (c, a) = self.classify.classify(lane.vals[k]);
+                                (c, 1.0 - (1.0 - a).powi(w as i32))
+                            };
+                            *out = [c[0], c[1], c[2], a];
+                        }
+                        if let Some(sh) = &self.opts.shading {
+                            let mut idx = [0u8; BATCH];
+                            for (k, out) in rgba.iter_mut().enumerate().take(n) {
+                                let p = lane.pos[k];
+                                if out[3] > 0.0 {
+                                    if p.iter().all(|&c| (1.0..=inner).contains(&c)) {
+                                        for a in 0..3 {
+                                            let (mut lo, mut hi) = (p, p);
+                                            lo[a] -= 1.0;
+                                            hi[a] += 1.0;
+                                            lane.gpos[6 * shaded + 2 * a] = lo;
+                                            lane.gpos[6 * shaded + 2 * a + 1] = hi;
+                                        }
+                                        idx[shaded] = k as u8;
+                                        shaded += 1;
+                                    } else {
+                                        // Next to the payload's edge: across bricks.
+                                        let t = lane.idx[k] as f64 * dt;
+                                        let g = self.gradient_at(store, lane, p0_at(t), brick)?;
+                                        let c = [out[0], out[1], out[2]];
+                                        let c = sh.shade(c, g, view, self.min_gradient);
+                                        out[..3].copy_from_slice(&c);
+                                    }
+                                }
+                            }
+                            let (gpos, gvals) = (&lane.gpos, &mut lane.gvals);
+                            bv.sample_many(&gpos[..6 * shaded], &mut gvals[..6 * shaded]);
+                            for (j, &k) in idx[..shaded].iter().enumerate() {
+                                let k = k as usize;
+                                let g: [f32; 3] = std::array::from_fn(|a| {
+                                    (lane.gvals[6 * j + 2 * a + 1] - lane.gvals[6 * j + 2 * a])
+                                        * 0.5
+                                        / self.level_voxel[l][a] as f32
+                                });
+                                let c = [rgba[k][0], rgba[k][1], rgba[k][2]];
+                                let c = sh.shade(c, g, view, self.min_gradient);
+                                rgba[k][..3].copy_from_slice(&c);
+                            }
+                        }
+                        for (k, c) in rgba[..n].iter().enumerate() {
+                            counts.samples += 1;
+                            if c[3] > 0.0 {
+                                st.err += (1.0 - st.acc.alpha)
+                                    * self.classify.slope(lane.vals[k])
+                                    * lane.wt[k] as f32
+                                    * sigma;
+                                st.acc.add([c[0], c[1], c[2]], c[3]);
+                                if self.opts.ert > 0.0 && st.acc.saturated(self.opts.ert) {
+                                    return Ok(());
+                                }
+                            }
+                        }
+                        i = j;
+                        continue 'run;
+                    }
                     for k in 0..n {
                         let (v, p) = (lane.vals[k], lane.pos[k]);
-                        let t = (i + k as u64) as f64 * dt;
+                        let t = lane.idx[k] as f64 * dt;
                         counts.samples += 1;
                         let step = self.take(st, v, sigma, t, view, || {
                             if p.iter().all(|&c| (1.0..=inner).contains(&c)) {
@@ -1081,13 +1305,13 @@ impl<'a> Ctx<'a> {
                             Step::Go => {}
                             Step::Stop => return Ok(()),
                             Step::Hit(a, b) => {
-                                i += k as u64 + 1;
+                                i = lane.idx[k] + 1;
                                 hit = Some((a, b));
                                 break 'run;
                             }
                         }
                     }
-                    i += n as u64;
+                    i = j;
                 }
             }
             if let Some((a, b)) = hit {
@@ -1141,6 +1365,65 @@ impl<'a> Ctx<'a> {
     }
 }
 
+/// The ray parameter where `p(t) = o + d·t` (payload-local; `inv_d = 1/d`) leaves the cube of
+/// macro-cells within Chebyshev distance `r` of cell `c`.
+#[inline]
+fn macro_exit(c: [usize; 3], r: usize, o: [f64; 3], inv_d: [f64; 3]) -> f64 {
+    let m = brickvol_store::MACRO_CELL as f64;
+    let mut t = f64::INFINITY;
+    for a in 0..3 {
+        let ta = if inv_d[a] > 0.0 && inv_d[a].is_finite() {
+            ((c[a] + r + 1) as f64 * m - o[a]) * inv_d[a]
+        } else if inv_d[a] < 0.0 && inv_d[a].is_finite() {
+            (c[a].saturating_sub(r) as f64 * m - o[a]) * inv_d[a]
+        } else {
+            f64::INFINITY
+        };
+        t = t.min(ta);
+    }
+    t
+}
+
+/// In place: cells at 0 stay 0, the others become their Chebyshev distance (in cells) to the
+/// nearest 0 (at most 255; a grid without a 0 is all 255). Two raster passes over the 26
+/// neighbours.
+fn chessboard_distance(d: &mut [u8], n: [usize; 3]) {
+    let at = |x: usize, y: usize, z: usize| (z * n[1] + y) * n[0] + x;
+    for pass in 0..2 {
+        let order: Vec<usize> = if pass == 0 {
+            (0..d.len()).collect()
+        } else {
+            (0..d.len()).rev().collect()
+        };
+        for i in order {
+            if d[i] == 0 {
+                continue;
+            }
+            let (x, y, z) = (i % n[0], i / n[0] % n[1], i / n[0] / n[1]);
+            let mut best = d[i];
+            for dz in -1i64..=1 {
+                for dy in -1i64..=1 {
+                    for dx in -1i64..=1 {
+                        let (a, b, c) = (x as i64 + dx, y as i64 + dy, z as i64 + dz);
+                        if a < 0
+                            || b < 0
+                            || c < 0
+                            || a >= n[0] as i64
+                            || b >= n[1] as i64
+                            || c >= n[2] as i64
+                        {
+                            continue;
+                        }
+                        let v = d[at(a as usize, b as usize, c as usize)];
+                        best = best.min(v.saturating_add(1));
+                    }
+                }
+            }
+            d[i] = best;
+        }
+    }
+}
+
 /// Interleaves the bits of x and y (x in bit 0): the order tiles are handed out in.
 fn morton2(x: u32, y: u32) -> u64 {
     fn spread(v: u32) -> u64 {
@@ -1165,6 +1448,52 @@ mod tests {
     use brickvol_store::{BuildOptions, NoProgress, build};
     use brickvol_volume::{Grid, MemoryReader};
     use glam::Vec3;
+
+    /// The chessboard distance transform equals the brute-force distance to the nearest 0.
+    #[test]
+    fn chessboard_distance_is_exact() {
+        let mut seed = 3u64;
+        for (n, density) in [
+            ([9usize, 9, 9], 40u64),
+            ([5, 7, 3], 10),
+            ([9, 9, 9], 2),
+            ([4, 4, 4], 0),
+        ] {
+            let len = n[0] * n[1] * n[2];
+            let mut d: Vec<u8> = (0..len)
+                .map(|_| {
+                    seed = seed
+                        .wrapping_mul(6364136223846793005)
+                        .wrapping_add(1442695040888963407);
+                    if (seed >> 33) % 100 < density { 0 } else { 255 }
+                })
+                .collect();
+            let zeros: Vec<[i64; 3]> = (0..len)
+                .filter(|&i| d[i] == 0)
+                .map(|i| {
+                    [
+                        (i % n[0]) as i64,
+                        (i / n[0] % n[1]) as i64,
+                        (i / n[0] / n[1]) as i64,
+                    ]
+                })
+                .collect();
+            chessboard_distance(&mut d, n);
+            for (i, &got) in d.iter().enumerate() {
+                let p = [
+                    (i % n[0]) as i64,
+                    (i / n[0] % n[1]) as i64,
+                    (i / n[0] / n[1]) as i64,
+                ];
+                let want = zeros
+                    .iter()
+                    .map(|z| (0..3).map(|a| (z[a] - p[a]).abs()).max().unwrap())
+                    .min()
+                    .map_or(255, |v| v.min(255) as u8);
+                assert_eq!(got, want, "{n:?} {p:?}");
+            }
+        }
+    }
 
     /// Where a cut mixes levels, the sampled field has no jump: along lines through the volume,
     /// a step of `h` voxels changes the sample by about the field's slope times `h`, while the
@@ -1218,12 +1547,8 @@ mod tests {
         assert!(levels.len() >= 3, "levels {levels:?}");
         assert!(!plan.bands.is_empty());
         let ropts = RenderOptions::default();
-        let ctx = Ctx::new(&store, &plan, &classify, &tf, &ropts, 1.0);
-        let mut lane = Lane::<f32> {
-            accessors: (0..store.level_count()).map(|_| None).collect(),
-            pos: [[0.0; 3]; BATCH],
-            vals: [0.0; BATCH],
-        };
+        let ctx = Ctx::new(&store, &plan, &HasNumbers, &classify, &tf, &ropts, 1.0);
+        let mut lane = Lane::<f32>::new(store.level_count());
         let mut fine = Accessor::<f32>::new(&store, 0).unwrap();
         // |∇f| ≤ 0.5·sqrt(28² + 24² + (0.5·30)²) < 20 per voxel at every level.
         let (h, slope) = (1e-3f64, 20.0f32);

@@ -245,7 +245,8 @@ fn streaming_frames_refine_from_coarse_to_complete_within_the_cache() {
     assert_eq!((st.bricks_decoded, st.bytes_read), (0, 0));
 
     // A cache of 12 bricks: the cut stays within 3/4 of it, coarser than asked.
-    let brick_bytes = (10u64.pow(3) * 2) + 64;
+    let brick_bytes =
+        brickvol_store::Brick::payload_resident_bytes(10, brickvol_volume::ScalarType::U16) as u64;
     let dir2 = tempfile::tempdir().unwrap();
     let small = store_of(dir2.path(), Grid::new(n), &values, 8, 12 * brick_bytes);
     let (_, st) = render(&small, &cam, &f, &opts).unwrap();

@@ -77,6 +77,109 @@ pub struct Brick {
     place: BrickPlace,
     scalar: ScalarType,
     data: BrickData,
+    /// Computed on first use and kept with the brick.
+    macro_cells: std::sync::OnceLock<MacroCells>,
+}
+
+/// Voxels per edge of a macro-cell.
+pub const MACRO_CELL: usize = 8;
+
+/// The value ranges of a brick's macro-cells: cell `c` along an axis holds the payload-local
+/// voxels `[8c, 8c + 8]` (both ends, so every trilinear sample at a local coordinate in
+/// `[8c, 8c + 8)` has its 8 corners inside), clamped to the payload. NaN voxels are left out
+/// (a NaN corner makes a sample NaN, which every user treats as empty); a cell of only NaN has
+/// `min > max`. Empty-space skipping inside a decoded brick (a ray crosses a cell whose range
+/// cannot show anything without sampling it) and active-cell culling inside a brick use them.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MacroCells {
+    /// Cells per axis.
+    pub cells: [usize; 3],
+    /// Per cell (x fastest), the smallest value.
+    pub min: Vec<f32>,
+    /// Per cell, the largest value.
+    pub max: Vec<f32>,
+}
+
+impl MacroCells {
+    /// The cell holding payload-local point `p` (clamped into the payload).
+    #[inline]
+    pub fn cell_of(&self, p: [f32; 3]) -> [usize; 3] {
+        std::array::from_fn(|a| ((p[a].max(0.0) as usize) / MACRO_CELL).min(self.cells[a] - 1))
+    }
+
+    /// The dense index of cell `c`.
+    #[inline]
+    pub fn index(&self, c: [usize; 3]) -> usize {
+        (c[2] * self.cells[1] + c[1]) * self.cells[0] + c[0]
+    }
+
+    fn of<T: Scalar>(view: &BrickView<'_, T>) -> MacroCells {
+        let e = view.edge();
+        let n = (e.saturating_sub(1)).div_ceil(MACRO_CELL).max(1);
+        let cells = [n; 3];
+        let count = n * n * n;
+        if let Some(v) = view.uniform_value() {
+            let v = v.to_f32();
+            let (lo, hi) = if v.is_nan() {
+                (f32::INFINITY, f32::NEG_INFINITY)
+            } else {
+                (v, v)
+            };
+            return MacroCells {
+                cells,
+                min: vec![lo; count],
+                max: vec![hi; count],
+            };
+        }
+        let s = view.voxels().expect("not uniform");
+        let (mut min, mut max) = (vec![f32::INFINITY; count], vec![f32::NEG_INFINITY; count]);
+        // Per row, the range of each cell's x span, then folded into the cells of (y, z).
+        let mut row_lo = vec![f32::INFINITY; n];
+        let mut row_hi = vec![f32::NEG_INFINITY; n];
+        for k in 0..e {
+            for j in 0..e {
+                let row = &s[(k * e + j) * e..(k * e + j + 1) * e];
+                for c in 0..n {
+                    let (a, b) = (c * MACRO_CELL, (c * MACRO_CELL + MACRO_CELL).min(e - 1));
+                    let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+                    for v in &row[a..=b] {
+                        let v = v.to_f32();
+                        // NaN fails both comparisons and is left out.
+                        if v < lo {
+                            lo = v;
+                        }
+                        if v > hi {
+                            hi = v;
+                        }
+                    }
+                    row_lo[c] = lo;
+                    row_hi[c] = hi;
+                }
+                // Row j belongs to cell j/8, and to the cell below when it is that cell's top.
+                let cells_of = |i: usize| {
+                    let c = (i / MACRO_CELL).min(n - 1);
+                    let below = (i.is_multiple_of(MACRO_CELL) && i > 0).then(|| i / MACRO_CELL - 1);
+                    std::iter::once(c).chain(below)
+                };
+                for cz in cells_of(k) {
+                    for cy in cells_of(j) {
+                        let base = (cz * n + cy) * n;
+                        for c in 0..n {
+                            let m = &mut min[base + c];
+                            if row_lo[c] < *m {
+                                *m = row_lo[c];
+                            }
+                            let m = &mut max[base + c];
+                            if row_hi[c] > *m {
+                                *m = row_hi[c];
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        MacroCells { cells, min, max }
+    }
 }
 
 impl Brick {
@@ -85,7 +188,18 @@ impl Brick {
             place,
             scalar,
             data,
+            macro_cells: std::sync::OnceLock::new(),
         }
+    }
+
+    /// The ranges of this brick's macro-cells, computed from its voxels on the first call and
+    /// kept with it.
+    pub fn macro_cells(&self) -> &MacroCells {
+        self.macro_cells.get_or_init(|| {
+            brickvol_volume::with_scalar!(self.scalar, T => {
+                MacroCells::of(&self.view::<T>().expect("the brick's own type"))
+            })
+        })
     }
 
     /// The brick's key.
@@ -106,9 +220,20 @@ impl Brick {
     /// Bytes this brick keeps resident (what the cache budget counts).
     pub fn resident_bytes(&self) -> usize {
         match &self.data {
-            BrickData::Uniform(_) => 64,
-            BrickData::Voxels(b) => b.len() + 64,
+            BrickData::Uniform(_) => Self::UNIFORM_BYTES,
+            BrickData::Voxels(_) => Self::payload_resident_bytes(self.place.edge, self.scalar),
         }
+    }
+
+    /// What a uniform brick keeps resident.
+    pub const UNIFORM_BYTES: usize = 64;
+
+    /// What a brick with a payload of edge `edge` keeps resident: its voxels, and its macro-cell
+    /// ranges (two f32 a cell, counted from the start so the budget does not move when they are
+    /// computed).
+    pub fn payload_resident_bytes(edge: usize, scalar: ScalarType) -> usize {
+        let cells = (edge.saturating_sub(1)).div_ceil(MACRO_CELL).max(1).pow(3);
+        edge.pow(3) * scalar.size() + 64 + 8 * cells
     }
 
     /// The value of a uniform brick (no payload stored), as stored: integers exactly, f32 bits
@@ -336,6 +461,81 @@ impl<'a, T: Scalar> BrickView<'a, T> {
                         self.cell([i, j, k]),
                     );
                 }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every macro-cell's range is the min and max over its voxels `[8c, 8c + 8]` (clamped),
+    /// NaN left out, an all-NaN cell empty; every trilinear sample in a cell lies in its range.
+    #[test]
+    fn macro_cells_hold_the_range_of_every_sample_inside() {
+        for edge in [2usize, 9, 10, 17, 66] {
+            let n = edge * edge * edge;
+            let mut seed = edge as u64;
+            let vals: Vec<f32> = (0..n)
+                .map(|i| {
+                    seed = seed
+                        .wrapping_mul(6364136223846793005)
+                        .wrapping_add(1442695040888963407);
+                    if i % 97 == 5 {
+                        f32::NAN
+                    } else {
+                        (seed >> 40) as f32 / 1000.0
+                    }
+                })
+                .collect();
+            let place = BrickPlace {
+                key: BrickKey::new(0, [0; 3]),
+                edge,
+                origin: [0; 3],
+                core_lo: [0; 3],
+                core_hi: [edge; 3],
+                cells_hi: [edge - 1; 3],
+            };
+            let view = BrickView::new(&vals, place);
+            let m = MacroCells::of(&view);
+            let nc = (edge - 1).div_ceil(MACRO_CELL).max(1);
+            assert_eq!(m.cells, [nc; 3]);
+            for cz in 0..nc {
+                for cy in 0..nc {
+                    for cx in 0..nc {
+                        let c = [cx, cy, cz];
+                        let span = |a: usize| {
+                            c[a] * MACRO_CELL..=(c[a] * MACRO_CELL + MACRO_CELL).min(edge - 1)
+                        };
+                        let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+                        for k in span(2) {
+                            for j in span(1) {
+                                for i in span(0) {
+                                    let v = vals[(k * edge + j) * edge + i];
+                                    if !v.is_nan() {
+                                        lo = lo.min(v);
+                                        hi = hi.max(v);
+                                    }
+                                }
+                            }
+                        }
+                        let at = m.index(c);
+                        assert_eq!((m.min[at], m.max[at]), (lo, hi), "edge {edge} cell {c:?}");
+                    }
+                }
+            }
+            for _ in 0..2000 {
+                seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
+                let p: [f32; 3] = std::array::from_fn(|a| {
+                    ((seed >> (10 + 15 * a)) & 0x7fff) as f32 / 32768.0 * (edge - 1) as f32
+                });
+                let v = view.sample(p);
+                let at = m.index(m.cell_of(p));
+                assert!(
+                    v.is_nan() || (m.min[at] <= v && v <= m.max[at]),
+                    "{p:?} {v}"
+                );
             }
         }
     }

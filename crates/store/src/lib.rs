@@ -50,7 +50,7 @@
 //! | [`build`], [`BuildOptions`], [`Progress`], [`NoProgress`], [`BuildSummary`], [`LevelSummary`], [`Phases`], [`estimate_memory`], [`partial_path`], [`resolve_path`] | the streaming build, what it reports, the paths it works with |
 //! | [`Store`], [`StoreOptions`] | an opened store: manifest, layout, records, bricks, regions, cuts |
 //! | [`Layout`], [`LevelShape`], [`BrickKey`] | geometry: levels, bricks, transforms, octree links |
-//! | [`Brick`], [`BrickPlace`], [`BrickView`], [`lerp`] | decoded bricks and the typed views kernels use |
+//! | [`Brick`], [`BrickPlace`], [`BrickView`], [`MacroCells`], [`MACRO_CELL`], [`lerp`] | decoded bricks, the typed views kernels use, the ranges of their macro-cells |
 //! | [`Accessor`] | sampling a level across bricks |
 //! | [`BrickCache`], [`CacheStats`] | the cache behind [`Store::brick`] |
 //! | [`Prefetcher`] | prioritized, frame-stamped decoding on threads |
@@ -78,7 +78,7 @@ mod store;
 mod verify;
 
 pub use accessor::Accessor;
-pub use brick::{Brick, BrickPlace, BrickView};
+pub use brick::{Brick, BrickPlace, BrickView, MACRO_CELL, MacroCells};
 pub use build::{
     BuildOptions, BuildSummary, LevelSummary, NoProgress, Phases, Progress, build, estimate_memory,
     partial_path, resolve_path,

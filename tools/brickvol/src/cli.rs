@@ -121,40 +121,45 @@ pub struct SliceArgs {
     pub output: PathBuf,
 }
 
-#[derive(Args)]
+#[derive(Args, Default)]
 pub struct RenderArgs {
     pub store: PathBuf,
     #[arg(short, long)]
     pub output: PathBuf,
+    /// A scene file (JSON: size, camera, mode, iso, preset or tf, step, ert, tolerance, level,
+    /// background, shading, ess); the flags below override its keys.
+    #[arg(long)]
+    pub scene: Option<PathBuf>,
     /// What each ray computes: dvr (emission–absorption), mip, minip, avg (projections mapped by
-    /// the transfer function), iso (the first crossing of --iso, shaded).
-    #[arg(long, value_enum, default_value_t = RenderMode::Dvr)]
-    pub mode: RenderMode,
+    /// the transfer function), iso (the first crossing of --iso, shaded). Default dvr.
+    #[arg(long, value_enum)]
+    pub mode: Option<RenderMode>,
     /// The isovalue of --mode iso, in data units.
     #[arg(long, allow_negative_numbers = true)]
     pub iso: Option<f32>,
     /// Transfer function preset: ct-bone, ct-soft (HU), mri, grey (over the value range).
-    #[arg(long, default_value = "grey")]
-    pub preset: String,
+    /// Default grey.
+    #[arg(long)]
+    pub preset: Option<String>,
     /// Transfer function file ({"points": [[value, r, g, b, a], ...]}); overrides --preset.
     #[arg(long)]
     pub tf: Option<PathBuf>,
-    /// Image size WxH in pixels.
-    #[arg(long, value_parser = parse_size, default_value = "512x512")]
-    pub size: (u32, u32),
-    /// Ray step in level-0 voxels.
-    #[arg(long, default_value_t = 0.5)]
-    pub step: f32,
-    /// Early ray termination at opacity 1 − EPS (0 = off).
-    #[arg(long, default_value_t = 0.002)]
-    pub ert: f32,
-    /// The finest level drawn (0 = the data).
-    #[arg(long, default_value_t = 0)]
-    pub level: usize,
+    /// Image size WxH in pixels. Default 512x512.
+    #[arg(long, value_parser = parse_size)]
+    pub size: Option<(u32, u32)>,
+    /// Ray step in level-0 voxels. Default 0.5.
+    #[arg(long)]
+    pub step: Option<f32>,
+    /// Early ray termination at opacity 1 − EPS (0 = off). Default 0.002.
+    #[arg(long)]
+    pub ert: Option<f32>,
+    /// The finest level drawn (0 = the data). Default 0.
+    #[arg(long)]
+    pub level: Option<usize>,
     /// Level of detail: pixels a voxel may project to before its brick is refined (0 = every
-    /// brick at --level).
-    #[arg(long, default_value_t = 1.0)]
-    pub tolerance: f32,
+    /// brick at --level). Default 1.
+    #[arg(long)]
+    pub tolerance: Option<f32>,
     /// Brick cache budget in MiB; the frame's bricks are kept within 3/4 of it (coarser if
     /// needed, reported as budget_limited).
     #[arg(long, default_value_t = 1024)]
@@ -166,18 +171,18 @@ pub struct RenderArgs {
     /// Threads decoding bricks (default: one per core).
     #[arg(long)]
     pub decode_threads: Option<usize>,
-    /// Degrees about the volume's z axis (0 = from −y, the front in LPS).
-    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
-    pub azimuth: f32,
-    /// Degrees above the xy plane, within ±89.9.
-    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
-    pub elevation: f32,
-    /// 1 frames the whole volume; 2 shows half as much.
-    #[arg(long, default_value_t = 1.0)]
-    pub zoom: f32,
-    /// Vertical field of view in degrees.
-    #[arg(long, default_value_t = 30.0)]
-    pub fov: f32,
+    /// Degrees about the volume's z axis (0 = from −y, the front in LPS). Default 0.
+    #[arg(long, allow_negative_numbers = true)]
+    pub azimuth: Option<f32>,
+    /// Degrees above the xy plane, within ±89.9. Default 0.
+    #[arg(long, allow_negative_numbers = true)]
+    pub elevation: Option<f32>,
+    /// 1 frames the whole volume; 2 shows half as much. Default 1.
+    #[arg(long)]
+    pub zoom: Option<f32>,
+    /// Vertical field of view in degrees. Default 30.
+    #[arg(long)]
+    pub fov: Option<f32>,
     /// Orthographic projection instead of perspective.
     #[arg(long)]
     pub ortho: bool,
@@ -190,6 +195,9 @@ pub struct RenderArgs {
     /// Also write the image as 32-bit float RGB (PFM), for error measurements.
     #[arg(long, value_name = "OUT.pfm")]
     pub float: Option<PathBuf>,
+    /// Write the scene this frame was rendered with (JSON), to render it again with --scene.
+    #[arg(long, value_name = "OUT.json")]
+    pub save_scene: Option<PathBuf>,
     #[arg(long)]
     pub json: bool,
 }
@@ -209,7 +217,7 @@ pub struct HistogramArgs {
     pub json: bool,
 }
 
-#[derive(Clone, Copy, ValueEnum)]
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum RenderMode {
     Dvr,
     Mip,
@@ -375,6 +383,43 @@ pub enum BenchCommand {
         cold: bool,
         #[arg(long)]
         threads: Option<usize>,
+    },
+    /// Frame time against image error: baseline, + empty-space skipping, + early ray
+    /// termination, + level of detail, against a reference frame; table, CSV and SVG.
+    Render {
+        /// Synthetic dataset to build the store from (when --store is not given).
+        #[arg(long, default_value = "ct-phantom")]
+        dataset: String,
+        #[arg(long, value_parser = parse_dims)]
+        dims: Option<[usize; 3]>,
+        /// An existing store instead of the synthetic one.
+        #[arg(long)]
+        store: Option<PathBuf>,
+        /// Output folder (store, report).
+        #[arg(long, default_value = "out/bench")]
+        out: PathBuf,
+        #[arg(long, value_parser = parse_size, default_value = "512x512")]
+        size: (u32, u32),
+        #[arg(long, default_value_t = 3)]
+        runs: usize,
+        #[arg(long, default_value = "ct-bone")]
+        preset: String,
+        /// LOD tolerances in pixels, comma-separated.
+        #[arg(long, value_delimiter = ',', default_value = "1,2,4")]
+        tolerances: Vec<f32>,
+        #[arg(long, default_value_t = 30.0, allow_negative_numbers = true)]
+        azimuth: f32,
+        #[arg(long, default_value_t = 10.0, allow_negative_numbers = true)]
+        elevation: f32,
+        /// Cache budget in MiB.
+        #[arg(long, default_value_t = 2048)]
+        cache: u64,
+        /// Maximum intensity projection instead of DVR.
+        #[arg(long)]
+        mip: bool,
+        /// Only the configurations whose name contains this (e.g. "ERT").
+        #[arg(long)]
+        only: Option<String>,
     },
 }
 

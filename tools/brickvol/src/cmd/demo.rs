@@ -52,27 +52,13 @@ pub fn run(out: &Path, dims: [usize; 3]) -> Result<ExitCode> {
     super::render::run(&crate::cli::RenderArgs {
         store: store.clone(),
         output: out.join("render-bone.png"),
-        mode: crate::cli::RenderMode::Dvr,
-        iso: None,
-        tolerance: 1.0,
+        preset: Some("ct-bone".into()),
+        size: Some((256, 256)),
+        azimuth: Some(30.0),
+        elevation: Some(10.0),
         cache: 1024,
         until_complete: true,
-        decode_threads: None,
-        preset: "ct-bone".into(),
-        tf: None,
-        size: (256, 256),
-        step: 0.5,
-        ert: 0.002,
-        level: 0,
-        azimuth: 30.0,
-        elevation: 10.0,
-        zoom: 1.0,
-        fov: 30.0,
-        ortho: false,
-        no_ess: false,
-        no_shade: false,
-        float: None,
-        json: false,
+        ..Default::default()
     })?;
     let report = verify(&store, 1, &|_, _| {});
     outln!(

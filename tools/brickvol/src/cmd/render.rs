@@ -12,6 +12,8 @@ use brickvol_render::{
     Aabb, Camera, Mode, Projection, RenderOptions, Renderer, TransferFunction, Wait,
 };
 
+use brickvol_render::{Scene, SceneCamera};
+
 use crate::cli::{RenderArgs, RenderMode};
 use crate::output::Output;
 
@@ -32,60 +34,110 @@ pub fn run(args: &RenderArgs) -> Result<ExitCode> {
         .checked_mul(1 << 20)
         .filter(|&b| b > 0)
         .with_context(|| format!("--cache {}: give a positive number of MiB", args.cache))?;
-    let iso = match (args.mode, args.iso) {
-        (RenderMode::Iso, None) => {
+    let scene = match &args.scene {
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("cannot read the scene {}", p.display()))?;
+            Scene::from_json(&text, &p.display().to_string())?
+        }
+        None => Scene::default(),
+    };
+    let scene = resolve(args, scene)?;
+    let mode = match scene.mode.as_deref().unwrap_or("dvr") {
+        "dvr" => Mode::Dvr,
+        "mip" => Mode::Mip,
+        "minip" => Mode::MinIp,
+        "avg" => Mode::Average,
+        "iso" => Mode::Iso,
+        other => anyhow::bail!("mode '{other}': pick one of dvr, mip, minip, avg, iso"),
+    };
+    let iso = match (mode, scene.iso) {
+        (Mode::Iso, None) => {
             anyhow::bail!("--mode iso needs the isovalue: add --iso V (in data units)")
         }
-        (RenderMode::Iso, Some(v)) => v,
+        (Mode::Iso, Some(v)) => v,
         (_, Some(_)) => anyhow::bail!("--iso is the isovalue of --mode iso; add --mode iso"),
         (_, None) => 0.0,
     };
     let store = super::open_store(&args.store, cache_bytes)?;
-    super::check_level(&store, &args.store, args.level)?;
+    let level = scene.level.unwrap_or(0);
+    super::check_level(&store, &args.store, level)?;
     let range = store.manifest().value_range.unwrap_or([0.0, 1.0]);
     let range = [range[0] as f32, range[1] as f32];
-    let tf = match &args.tf {
-        Some(path) => {
+    let tf = match (&args.tf, &scene.tf) {
+        (Some(path), _) => {
             let text = std::fs::read_to_string(path)
                 .with_context(|| format!("cannot read the transfer function {}", path.display()))?;
             TransferFunction::from_json(&text, &path.display().to_string())?
         }
-        None => TransferFunction::preset(&args.preset, range)
-            .with_context(|| "--preset: pick one of ct-bone, ct-soft, mri, grey, or give --tf")?,
+        (None, Some(inline)) => TransferFunction::from_json(&inline.to_string(), "the scene's tf")?,
+        (None, None) => {
+            let name = scene.preset.as_deref().unwrap_or("grey");
+            TransferFunction::preset(name, range).with_context(
+                || "--preset: pick one of ct-bone, ct-soft, mri, grey, or give --tf",
+            )?
+        }
     };
-    let projection = if args.ortho {
+    let cam_s = scene.camera.clone().unwrap_or_default();
+    let projection = if cam_s.ortho.unwrap_or(false) {
         Projection::Orthographic { height: 1.0 }
     } else {
         Projection::Perspective {
-            fov_y_deg: args.fov,
+            fov_y_deg: cam_s.fov.unwrap_or(30.0),
         }
     };
     let bounds = Aabb::of_grid(store.layout().grid());
-    let cam = Camera::orbit(
-        &bounds,
-        args.azimuth,
-        args.elevation,
-        args.zoom,
-        projection,
-        [args.size.0, args.size.1],
-    )?;
-    let opts = RenderOptions {
-        mode: match args.mode {
-            RenderMode::Dvr => Mode::Dvr,
-            RenderMode::Mip => Mode::Mip,
-            RenderMode::Minip => Mode::MinIp,
-            RenderMode::Avg => Mode::Average,
-            RenderMode::Iso => Mode::Iso,
-        },
-        iso,
-        tolerance: args.tolerance,
-        level: args.level,
-        step: args.step,
-        ert: args.ert,
-        ess: !args.no_ess,
-        shading: (!args.no_shade).then(brickvol_render::Shading::default),
-        ..Default::default()
+    let [w, h] = scene.size.unwrap_or([512, 512]);
+    let cam = match (cam_s.eye, cam_s.target) {
+        (Some(eye), target) => {
+            let projection = match projection {
+                // An explicit orthographic camera shows the volume's bounding sphere.
+                Projection::Orthographic { .. } => Projection::Orthographic {
+                    height: (bounds.max - bounds.min).length() / cam_s.zoom.unwrap_or(1.0),
+                },
+                p => p,
+            };
+            Camera::look_at(
+                eye.into(),
+                target.map_or(bounds.center(), Into::into),
+                cam_s.up.map_or(glam::Vec3::Z, Into::into),
+                projection,
+                [w, h],
+            )?
+        }
+        (None, Some(_)) => anyhow::bail!("the scene's camera has a target but no eye"),
+        (None, None) => Camera::orbit(
+            &bounds,
+            cam_s.azimuth.unwrap_or(0.0),
+            cam_s.elevation.unwrap_or(0.0),
+            cam_s.zoom.unwrap_or(1.0),
+            projection,
+            [w, h],
+        )?,
     };
+    let step = scene.step.unwrap_or(0.5);
+    let ert = scene.ert.unwrap_or(0.002);
+    let tolerance = scene.tolerance.unwrap_or(1.0);
+    let ess = scene.ess.unwrap_or(true);
+    let opts = RenderOptions {
+        mode,
+        iso,
+        tolerance,
+        level,
+        step,
+        ert,
+        ess,
+        background: scene.background.unwrap_or([0.0; 3]),
+        shading: scene
+            .shading
+            .unwrap_or(true)
+            .then(brickvol_render::Shading::default),
+    };
+    if let Some(path) = &args.save_scene {
+        let out = Output::from_store(path, "--save-scene", &args.store)?;
+        let text = scene.to_json();
+        out.write_with(|w| std::io::Write::write_all(w, text.as_bytes()))?;
+    }
     let threads = args.decode_threads.unwrap_or_else(|| {
         std::thread::available_parallelism().map_or(2, std::num::NonZeroUsize::get)
     });
@@ -109,6 +161,7 @@ pub fn run(args: &RenderArgs) -> Result<ExitCode> {
     if let Some(f) = float {
         f.write_with(|w| std::io::Write::write_all(w, &img.to_pfm()))?;
     }
+    let (level, step, ert, tolerance) = (opts.level, opts.step, opts.ert, opts.tolerance);
     if args.json {
         let j = serde_json::json!({
             "output": args.output,
@@ -137,13 +190,14 @@ pub fn run(args: &RenderArgs) -> Result<ExitCode> {
             "ert_bound": stats.ert_bound,
             "progressive": stats.progressive,
             "budget_limited": stats.budget_limited,
-            "empty_space_skipping": !args.no_ess,
-            "tolerance_px": args.tolerance,
+            "samples_merged": stats.samples_merged,
+            "empty_space_skipping": ess,
+            "tolerance_px": tolerance,
             "width": img.width,
             "height": img.height,
-            "level": args.level,
-            "step": args.step,
-            "ert_epsilon": args.ert,
+            "level": level,
+            "step": step,
+            "ert_epsilon": ert,
         });
         println!("{}", serde_json::to_string_pretty(&j)?);
     } else {
@@ -153,9 +207,9 @@ pub fn run(args: &RenderArgs) -> Result<ExitCode> {
             args.output.display(),
             img.width,
             img.height,
-            args.step,
-            args.ert,
-            args.tolerance,
+            step,
+            ert,
+            tolerance,
             stats.bricks_used,
             stats.bricks_skipped,
             stats.bricks_culled,
@@ -176,8 +230,76 @@ pub fn run(args: &RenderArgs) -> Result<ExitCode> {
         eprintln!(
             "the frame is coarser than --tolerance {} asks: its bricks would not fit in 3/4 of \
              the {} MiB cache (raise --cache)",
-            args.tolerance, args.cache
+            tolerance, args.cache
         );
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The scene with the flags given on the command line written over its keys.
+fn resolve(args: &RenderArgs, mut s: Scene) -> Result<Scene> {
+    if let Some(m) = args.mode {
+        s.mode = Some(
+            match m {
+                RenderMode::Dvr => "dvr",
+                RenderMode::Mip => "mip",
+                RenderMode::Minip => "minip",
+                RenderMode::Avg => "avg",
+                RenderMode::Iso => "iso",
+            }
+            .into(),
+        );
+    }
+    if args.iso.is_some() {
+        s.iso = args.iso;
+    }
+    if let Some(p) = &args.preset {
+        s.preset = Some(p.clone());
+        s.tf = None;
+    }
+    if let Some(p) = &args.tf {
+        let text = std::fs::read_to_string(p)
+            .with_context(|| format!("cannot read the transfer function {}", p.display()))?;
+        s.tf = Some(
+            serde_json::from_str(&text).with_context(|| format!("{} is not JSON", p.display()))?,
+        );
+    }
+    if let Some((w, h)) = args.size {
+        s.size = Some([w, h]);
+    }
+    macro_rules! over {
+        ($($field:ident),*) => { $( if args.$field.is_some() { s.$field = args.$field; } )* };
+    }
+    over!(step, ert, level, tolerance);
+    if args.no_shade {
+        s.shading = Some(false);
+    }
+    if args.no_ess {
+        s.ess = Some(false);
+    }
+    let mut c = s.camera.take().unwrap_or_default();
+    let orbit_flag = args.azimuth.is_some() || args.elevation.is_some();
+    if orbit_flag {
+        // Orbit flags replace an explicit eye.
+        (c.eye, c.target, c.up) = (None, None, None);
+    }
+    if args.azimuth.is_some() {
+        c.azimuth = args.azimuth;
+    }
+    if args.elevation.is_some() {
+        c.elevation = args.elevation;
+    }
+    if args.zoom.is_some() {
+        c.zoom = args.zoom;
+    }
+    if args.fov.is_some() {
+        c.fov = args.fov;
+    }
+    if args.ortho {
+        c.ortho = Some(true);
+    }
+    if c != SceneCamera::default() {
+        s.camera = Some(c);
+    }
+    Ok(s)
 }

@@ -2,6 +2,7 @@
 //! through [`brickvol_benches::report`], headed by the machine and the date.
 
 mod build;
+pub mod render;
 
 use std::process::ExitCode;
 
@@ -20,6 +21,35 @@ pub fn run(cmd: BenchCommand) -> Result<ExitCode> {
             cold,
             threads,
         } => build::run(&dataset, dims, &out, runs.max(1), sweep, cold, threads),
+        BenchCommand::Render {
+            dataset,
+            dims,
+            store,
+            out,
+            size,
+            runs,
+            preset,
+            tolerances,
+            azimuth,
+            elevation,
+            cache,
+            mip,
+            only,
+        } => render::run(&render::RenderBench {
+            dataset,
+            dims,
+            store,
+            out,
+            size,
+            runs: runs.max(1),
+            preset,
+            tolerances,
+            azimuth,
+            elevation,
+            cache_mib: cache,
+            mip,
+            only,
+        }),
     }
 }
 
