@@ -30,7 +30,7 @@ done
 extra=("$@")
 [[ ${#bins[@]} -eq 0 ]] && bins=(target/release/brickvol)
 [[ -f $raw ]] || { echo "$raw missing: brickvol gen ct-phantom -o $raw" >&2; exit 2; }
-[[ -x $py ]] || { echo "$py missing: python3 -m venv /work/peers-venv && /work/peers-venv/bin/pip install tensorstore numpy" >&2; exit 2; }
+[[ -x $py ]] || { echo "$py missing: scripts/install-peers.sh" >&2; exit 2; }
 
 work=out/bench/vs-ts
 mkdir -p "$work"
