@@ -8,6 +8,7 @@
 //! | [`TransferFunction::max_opacity`], [`TransferFunction::lipschitz`] | empty-space skipping over a brick's `[min, max]`, and the opacity bound `L·e_b` of a brick's data error |
 //! | [`correct_opacity`] | opacity correction for a ray step other than the reference step |
 //! | [`TransferFunction2D`], [`Widget`], [`BoxWidget`], [`TriangleWidget`], [`Table2D`], [`PRESETS_2D`], [`gradient_bound`] | 2D transfer functions over value × gradient magnitude (Kindlmann & Durkin; Kniss et al.'s box and triangle widgets): eval, a conservative opacity bound over a box for empty-space skipping, baked 2D tables, presets, JSON |
+//! | [`histogram_2d`], [`histogram_2d_with`], [`Histogram2D`], [`Histogram2DOptions`], [`coarse_level`], [`max_gradient`], [`HistogramError`] | value × gradient-magnitude histograms of one level, read brick by brick, for designing 2D transfer functions |
 //! | [`TfError`] | what is wrong with a transfer function, where, and what to do |
 //! | [`lattice_range`], [`composite`], [`Accumulator`] | front-to-back emission–absorption on one global lattice per ray, with early ray termination bounded by ε |
 //! | [`render`], [`RenderOptions`], [`Mode`], [`Shading`], [`Image`], [`FrameStats`], [`RenderError`] | the DVR ray caster over one store level, with brick-level empty-space skipping that changes no pixel (`ess: false` samples everything: the reference) |
@@ -16,12 +17,17 @@
 
 mod camera;
 mod composite;
+mod histogram;
 mod raycast;
 mod tf;
 mod tf2d;
 
 pub use camera::{Aabb, Camera, CameraError, MAX_PIXELS, Projection, Ray};
 pub use composite::{Accumulator, composite, lattice_range};
+pub use histogram::{
+    Histogram2D, Histogram2DOptions, HistogramError, coarse_level, histogram_2d, histogram_2d_with,
+    max_gradient,
+};
 pub use raycast::{FrameStats, Image, Mode, RenderError, RenderOptions, Shading, render};
 pub use tf::{ControlPoint, PRESETS, TfError, TransferFunction, correct_opacity};
 pub use tf2d::{
