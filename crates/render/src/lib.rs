@@ -8,6 +8,7 @@
 //! | [`TransferFunction::max_opacity`], [`TransferFunction::lipschitz`] | empty-space skipping over a brick's `[min, max]`, and the opacity bound `L·e_b` of a brick's data error |
 //! | [`correct_opacity`] | opacity correction for a ray step other than the reference step |
 //! | [`TransferFunction2D`], [`Widget`], [`BoxWidget`], [`TriangleWidget`], [`Table2D`], [`PRESETS_2D`], [`gradient_bound`] | 2D transfer functions over value × gradient magnitude (Kindlmann & Durkin; Kniss et al.'s box and triangle widgets): eval, a conservative opacity bound over a box for empty-space skipping, baked 2D tables, presets, JSON |
+//! | [`PreIntegrated`] | pre-integrated tables of a 1D transfer function (Engel, Kraus & Ertl 2001): the premultiplied RGBA of a ray segment from its front and back values |
 //! | [`histogram_2d`], [`histogram_2d_with`], [`Histogram2D`], [`Histogram2DOptions`], [`coarse_level`], [`max_gradient`], [`HistogramError`] | value × gradient-magnitude histograms of one level, read brick by brick, for designing 2D transfer functions |
 //! | [`TfError`] | what is wrong with a transfer function, where, and what to do |
 //! | [`lattice_range`], [`composite`], [`Accumulator`] | front-to-back emission–absorption on one global lattice per ray, with early ray termination bounded by ε |
@@ -18,6 +19,7 @@
 mod camera;
 mod composite;
 mod histogram;
+mod preint;
 mod raycast;
 mod tf;
 mod tf2d;
@@ -28,6 +30,7 @@ pub use histogram::{
     Histogram2D, Histogram2DOptions, HistogramError, coarse_level, histogram_2d, histogram_2d_with,
     max_gradient,
 };
+pub use preint::{MAX_PREINT_ENTRIES, PreIntegrated};
 pub use raycast::{FrameStats, Image, Mode, RenderError, RenderOptions, Shading, render};
 pub use tf::{ControlPoint, PRESETS, TfError, TransferFunction, correct_opacity};
 pub use tf2d::{
