@@ -64,8 +64,9 @@ pub enum Command {
     Slice(SliceArgs),
     /// Render a store level as a PNG: direct volume rendering under a transfer function.
     Render(RenderArgs),
-    /// Plot the volume's value histogram as SVG (from the brick histograms, no voxel read), with a
-    /// transfer function's opacity over it.
+    /// Plot the volume's value histogram as SVG or PNG (from the brick histograms, no voxel
+    /// read) with a transfer function over it, or with --2d a level's value × gradient-magnitude
+    /// histogram as a PNG heat map with a 2D transfer function's widgets.
     Histogram(HistogramArgs),
     /// Benchmarks with tables and plots in an output folder.
     Bench {
@@ -178,16 +179,48 @@ pub struct RenderArgs {
 #[derive(Args)]
 pub struct HistogramArgs {
     pub store: PathBuf,
+    /// The plot: .svg (with labels) or .png for the value histogram; .png for --2d.
     #[arg(short, long)]
     pub output: PathBuf,
-    /// Draw this preset's opacity over the histogram.
+    /// Draw this preset's opacity (and colours, in a PNG) over the histogram.
     #[arg(long)]
     pub preset: Option<String>,
-    /// Draw this transfer function's opacity over the histogram.
+    /// Draw this transfer function's opacity (and colours, in a PNG) over the histogram.
     #[arg(long)]
     pub tf: Option<PathBuf>,
+    /// A value × gradient-magnitude histogram (log counts as a heat map PNG) from the voxels of
+    /// one level, read brick by brick, for designing 2D transfer functions.
+    #[arg(long = "2d")]
+    pub two_d: bool,
+    /// With --2d: the level to read (default: the finest with at most 2^24 voxels).
+    #[arg(long)]
+    pub level: Option<usize>,
+    /// With --2d: bins along value and gradient magnitude, VxG.
+    #[arg(long, value_parser = parse_bins)]
+    pub bins: Option<(usize, usize)>,
+    /// With --2d: the top of the gradient axis in data units per world unit (HU/mm for CT in mm;
+    /// default: the level's largest gradient); larger gradients go in the top row.
+    #[arg(long)]
+    pub gmax: Option<f64>,
+    /// With --2d: outline this 2D transfer function's widgets ({"kind": "2d", "widgets": [...]}).
+    #[arg(long, conflicts_with = "preset_2d")]
+    pub tf2d: Option<PathBuf>,
+    /// With --2d: outline this 2D preset's widgets (ct-bone-surface, ct-skin-bone).
+    #[arg(long = "preset-2d")]
+    pub preset_2d: Option<String>,
     #[arg(long)]
     pub json: bool,
+}
+
+fn parse_bins(s: &str) -> Result<(usize, usize), String> {
+    let bad = || format!("'{s}' is not VxG (two positive integers, e.g. 256x128)");
+    let (v, g) = s.split_once(['x', 'X', ',']).ok_or_else(bad)?;
+    let v: usize = v.trim().parse().map_err(|_| bad())?;
+    let g: usize = g.trim().parse().map_err(|_| bad())?;
+    if v == 0 || g == 0 {
+        return Err(bad());
+    }
+    Ok((v, g))
 }
 
 #[derive(Clone, Copy, ValueEnum)]

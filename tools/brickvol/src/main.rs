@@ -1,12 +1,13 @@
 //! `brickvol`: build, inspect, verify, extract and benchmark bricked multiresolution volume stores.
 //!
 //! `cli` holds the clap types; `cmd::NAME` does the work of each command; `output` writes output
-//! files safely (temporary name, rename on success); `progress` draws bars.
+//! files safely (temporary name, rename on success); `plot` draws PNG plots; `progress` draws bars.
 
 mod cli;
 mod cmd;
 mod errors;
 mod output;
+mod plot;
 mod progress;
 
 use std::process::ExitCode;
