@@ -941,18 +941,36 @@ impl<'a> Ctx<'a> {
         lane: &mut Lane<'s, T>,
         p0: [f64; 3],
         brick: &Brick,
+        direct: bool,
     ) -> Result<[f32; 3], RenderError> {
         let l = brick.key().level as usize;
         let s = Layout::scale(l);
         let mut g = [0f32; 3];
+        // With `direct` (a brick drawn alone, without a seam band), points inside its payload
+        // come from it; the others, and every point in a band, from the sampled field.
+        let payload = |p: [f64; 3]| -> bool {
+            let Some(v) = brick.view::<T>() else {
+                return false;
+            };
+            let q = Layout::level0_to_level(l, p);
+            let top = (v.edge() - 1) as f64;
+            (0..3).all(|a| {
+                let c = q[a].max(0.0).min(self.tops[l][a]) - v.origin()[a] as f64;
+                (0.0..=top).contains(&c)
+            })
+        };
         for a in 0..3 {
             let mut v = [0f32; 2];
             for (k, sign) in [(0, -1.0), (1, 1.0)] {
                 let mut p = p0;
                 p[a] += sign * s;
-                v[k] = match self.sample_at(store, lane, p)? {
-                    Some((x, _)) => x,
-                    None => self.sample_brick(store, lane, brick, p)?,
+                v[k] = if direct && !self.apron0 && payload(p) {
+                    self.sample_brick(store, lane, brick, p)?
+                } else {
+                    match self.sample_at(store, lane, p)? {
+                        Some((x, _)) => x,
+                        None => self.sample_brick(store, lane, brick, p)?,
+                    }
                 };
             }
             g[a] = (v[1] - v[0]) * 0.5 / self.level_voxel[l][a] as f32;
@@ -1128,7 +1146,7 @@ impl<'a> Ctx<'a> {
                     };
                     let brick = &node.chain[0];
                     match self.take(st, v, sigma, t, view, || {
-                        self.gradient_at(store, lane, p0, brick)
+                        self.gradient_at(store, lane, p0, brick, false)
                     })? {
                         Step::Go => {}
                         Step::Stop => return Ok(()),
@@ -1175,6 +1193,7 @@ impl<'a> Ctx<'a> {
                 let inv_d: [f64; 3] = std::array::from_fn(|a| 1.0 / d[a]);
                 let inv_dt = 1.0 / dt;
                 let ol: [f64; 3] = std::array::from_fn(|a| o[a] - origin[a] as f64);
+                let mut visible_until = 0u64;
                 'run: while i < end {
                     let mut n = 0;
                     let mut j = i;
@@ -1182,10 +1201,16 @@ impl<'a> Ctx<'a> {
                         let t = j as f64 * dt;
                         let q: [f64; 3] = std::array::from_fn(|a| o[a] + d[a] * t);
                         let p = self.local(l, q, origin);
-                        if let Some((mc, dist)) = skip {
+                        if let Some((mc, dist)) = skip
+                            && j >= visible_until
+                        {
                             let cell = mc.cell_of(p);
                             let r = dist[mc.index(cell)];
-                            if r > 0 {
+                            if r == 0 {
+                                // Samples before this cell's exit need no check.
+                                let exit = macro_exit(cell, 0, ol, inv_d);
+                                visible_until = ((exit * inv_dt).ceil().max(0.0) as u64).max(j + 1);
+                            } else {
                                 if n > 0 {
                                     // Composite what is gathered first (in order).
                                     break;
@@ -1250,7 +1275,8 @@ impl<'a> Ctx<'a> {
                                     } else {
                                         // Next to the payload's edge: across bricks.
                                         let t = lane.idx[k] as f64 * dt;
-                                        let g = self.gradient_at(store, lane, p0_at(t), brick)?;
+                                        let g =
+                                            self.gradient_at(store, lane, p0_at(t), brick, true)?;
                                         let c = [out[0], out[1], out[2]];
                                         let c = sh.shade(c, g, view, self.min_gradient);
                                         out[..3].copy_from_slice(&c);
@@ -1298,7 +1324,7 @@ impl<'a> Ctx<'a> {
                                     g[a] / self.level_voxel[l][a] as f32
                                 }))
                             } else {
-                                self.gradient_at(store, lane, p0_at(t), brick)
+                                self.gradient_at(store, lane, p0_at(t), brick, true)
                             }
                         })?;
                         match step {
@@ -1355,7 +1381,7 @@ impl<'a> Ctx<'a> {
             let qm: [f64; 3] = std::array::from_fn(|k| q[k].max(0.0).min(plan.top[k]));
             let node = &plan.nodes[plan.cells[plan.cell_of(qm)] as usize];
             if let Some(brick) = node.chain.first() {
-                let g = self.gradient_at(store, lane, p0, brick)?;
+                let g = self.gradient_at(store, lane, p0, brick, false)?;
                 rgb = sh.shade(rgb, g, view, self.min_gradient);
             }
         }
