@@ -15,10 +15,12 @@
 
 mod camera;
 mod composite;
+mod isoline;
 mod raycast;
 mod tf;
 
 pub use camera::{Aabb, Camera, CameraError, MAX_PIXELS, Projection, Ray};
 pub use composite::{Accumulator, composite, lattice_range};
+pub use isoline::{IsolineError, Polyline, isolines, saddle_value};
 pub use raycast::{FrameStats, Image, Mode, RenderError, RenderOptions, Shading, render};
 pub use tf::{ControlPoint, PRESETS, TfError, TransferFunction, correct_opacity};
