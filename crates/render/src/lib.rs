@@ -17,10 +17,15 @@ mod camera;
 mod composite;
 mod isoline;
 mod raycast;
+mod slice;
 mod tf;
 
 pub use camera::{Aabb, Camera, CameraError, MAX_PIXELS, Projection, Ray};
 pub use composite::{Accumulator, composite, lattice_range};
 pub use isoline::{IsolineError, Polyline, isolines, saddle_value};
 pub use raycast::{FrameStats, Image, Mode, RenderError, RenderOptions, Shading, render};
+pub use slice::{
+    BACKGROUND, Basis, Colormap, Plane, Slice, SliceError, SliceFrame, SliceOptions, Window,
+    draw_polyline, slice,
+};
 pub use tf::{ControlPoint, PRESETS, TfError, TransferFunction, correct_opacity};
