@@ -84,8 +84,8 @@ pub enum SliceError {
     BadPoint([f64; 3]),
     /// The plane does not meet the level's voxel-centre box.
     #[error(
-        "slice: the plane through ({}) with normal ({}) misses the volume: level {level}'s voxel centres span ({}) to ({}) in world units, and the plane passes {distance:.6} world units from that box; choose a point inside it",
-        show(.point), show(.normal), show(.lo), show(.hi)
+        "slice: the plane through ({}) with normal ({}) misses the volume: level {level}'s voxel centres span ({}) to ({}) in world units, and the plane passes {} world units from that box; choose a point inside it",
+        show(.point), show(.normal), show(.lo), show(.hi), short(*.distance)
     )]
     Misses {
         /// The plane's point.
@@ -149,12 +149,19 @@ pub enum SliceError {
     Store(#[from] StoreError),
 }
 
-/// `x,y,z` with the shortest representation of each (as the CLI takes them).
+/// `x,y,z` as the CLI takes them, each number short: its shortest representation, or at most six
+/// decimals where that is long (a sum like `2.33875 + 399 · 4.6775` prints as `1868.66125`).
 fn show(v: &[f64]) -> String {
-    v.iter()
-        .map(|c| c.to_string())
-        .collect::<Vec<_>>()
-        .join(",")
+    v.iter().map(|&c| short(c)).collect::<Vec<_>>().join(",")
+}
+
+fn short(c: f64) -> String {
+    let exact = c.to_string();
+    if exact.len() <= 12 || !(1e-3..1e12).contains(&c.abs()) {
+        return exact;
+    }
+    let s = format!("{c:.6}");
+    s.trim_end_matches('0').trim_end_matches('.').to_string()
 }
 
 fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
@@ -837,6 +844,8 @@ mod tests {
                 && e.to_string().contains("(0,0,0) to (9,9,9)"),
             "{e}"
         );
+        assert_eq!(short(2.33875 + 399.0 * 4.6775), "1868.66125");
+        assert_eq!(show(&[-0.5, 1e-9, 3.0]), "-0.5,0.000000001,3");
         // The far face itself is inside (closed box).
         assert!(slice(&store, &Plane::new([0.0, 0.0, 9.0], [0.0, 0.0, 1.0]), &o).is_ok());
         let tiny = SliceOptions {
