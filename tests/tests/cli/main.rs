@@ -16,5 +16,6 @@ mod open;
 mod outputs;
 mod render;
 mod roundtrip;
+mod slice;
 mod synthetic;
 mod verify;

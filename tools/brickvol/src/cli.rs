@@ -6,7 +6,7 @@
 use std::path::PathBuf;
 
 use brickvol_store::{BuildOptions, Filter};
-use clap::{Args, Parser, Subcommand, ValueEnum};
+use clap::{ArgGroup, Args, Parser, Subcommand, ValueEnum};
 
 #[derive(Parser)]
 #[command(
@@ -60,7 +60,8 @@ pub enum Command {
     },
     /// Read a level (or a region of it) back into a volume file (.raw, .nrrd or .vtk).
     Extract(ExtractArgs),
-    /// Write an axis-aligned slice of a level as an 8-bit PNG with window/level.
+    /// Write a slice of a level as a PNG: axis-aligned or any plane (MPR), window/level,
+    /// colormaps, isolines drawn over it.
     Slice(SliceArgs),
     /// Render a store level as a PNG: direct volume rendering under a transfer function.
     Render(RenderArgs),
@@ -105,20 +106,61 @@ pub struct ExtractArgs {
 }
 
 #[derive(Args)]
+#[command(group(
+    ArgGroup::new("axis_slice")
+        .args(["axis", "index"])
+        .multiple(true)
+        .conflicts_with("plane")
+))]
 pub struct SliceArgs {
     pub store: PathBuf,
-    #[arg(long, value_enum, default_value_t = Axis::Z)]
-    pub axis: Axis,
-    /// Slice index (default: the middle).
+    /// Axis of an axis-aligned slice, one pixel per voxel (default z).
+    #[arg(long, value_enum)]
+    pub axis: Option<Axis>,
+    /// Slice index along --axis in voxels of --level (default: the middle).
     #[arg(long)]
     pub index: Option<usize>,
+    /// Any plane instead: a point and a normal in world units (the store's spacing and origin),
+    /// sampled with square pixels of the level's smallest spacing; pixels outside the volume are
+    /// black.
+    #[arg(long, value_parser = parse_plane, value_name = "PX,PY,PZ,NX,NY,NZ", allow_hyphen_values = true)]
+    pub plane: Option<[f64; 6]>,
     #[arg(long, default_value_t = 0)]
     pub level: usize,
     /// Window centre,width in data units (default: the value range).
-    #[arg(long, value_parser = parse_window)]
+    #[arg(long, value_parser = parse_window, allow_hyphen_values = true)]
     pub window: Option<(f64, f64)>,
+    /// Colormap applied after the window: grey (8-bit grey PNG unless --iso), bone, hot, viridis.
+    #[arg(long, value_enum, default_value_t = ColormapArg::Grey)]
+    pub colormap: ColormapArg,
+    /// Overlay isolines at these values (data units), 1 pixel wide, one colour each (RGB PNG).
+    #[arg(long, value_name = "V[,V...]", value_delimiter = ',', value_parser = parse_finite, allow_hyphen_values = true)]
+    pub iso: Vec<f64>,
     #[arg(short, long)]
     pub output: PathBuf,
+    /// Print what was done as one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum ColormapArg {
+    Grey,
+    Bone,
+    Hot,
+    Viridis,
+}
+
+impl From<ColormapArg> for brickvol_render::Colormap {
+    fn from(c: ColormapArg) -> Self {
+        use brickvol_render::Colormap;
+        match c {
+            ColormapArg::Grey => Colormap::Grey,
+            ColormapArg::Bone => Colormap::Bone,
+            ColormapArg::Hot => Colormap::Hot,
+            ColormapArg::Viridis => Colormap::Viridis,
+        }
+    }
 }
 
 #[derive(Args)]
@@ -397,6 +439,33 @@ fn parse_f3(s: &str) -> Result<[f64; 3], String> {
         .collect::<Result<_, _>>()?;
     v.try_into()
         .map_err(|_| format!("'{s}' is not three numbers X,Y,Z"))
+}
+
+/// `PX,PY,PZ,NX,NY,NZ`: six finite numbers (the normal is checked when the plane is laid out).
+fn parse_plane(s: &str) -> Result<[f64; 6], String> {
+    let bad = || {
+        format!(
+            "'{s}' is not PX,PY,PZ,NX,NY,NZ (a point and a normal in world units, six numbers, e.g. 0,0,10,0,0,1)"
+        )
+    };
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|t| t.trim().parse::<f64>().map_err(|_| bad()))
+        .collect::<Result<_, _>>()?;
+    let v: [f64; 6] = v.try_into().map_err(|_| bad())?;
+    if v.iter().any(|c| !c.is_finite()) {
+        return Err(bad());
+    }
+    Ok(v)
+}
+
+/// A finite number.
+fn parse_finite(s: &str) -> Result<f64, String> {
+    s.trim()
+        .parse::<f64>()
+        .ok()
+        .filter(|v| v.is_finite())
+        .ok_or_else(|| format!("'{s}' is not a finite number"))
 }
 
 fn parse_window(s: &str) -> Result<(f64, f64), String> {
