@@ -14,6 +14,8 @@
 //! | [`lattice_range`], [`composite`], [`Accumulator`] | front-to-back emission–absorption on one global lattice per ray, with early ray termination bounded by ε |
 //! | [`render`], [`Renderer`], [`Wait`], [`RenderOptions`], [`Mode`], [`Shading`], [`Image`], [`FrameStats`], [`RenderError`] | the ray caster (DVR, MIP, MinIP, average, isosurface) over the frame's cut: level of detail by a pixel tolerance, seam-free mixed levels, empty-space skipping by bricks and macro-cells that changes no pixel, early ray termination, streaming through the prefetcher with progressive frames |
 //! | [`Scene`], [`SceneCamera`], [`SceneError`] | a frame's settings as a JSON scene file |
+//! | [`slice`], [`Plane`], [`Basis`], [`SliceOptions`], [`SliceFrame`], [`Slice`], [`SliceError`], [`Window`], [`Colormap`], [`BACKGROUND`], [`draw_polyline`] | MPR: axis and oblique planes through any level in world units, window/level, colormaps, isolines drawn over |
+//! | [`isolines`], [`Polyline`], [`saddle_value`], [`IsolineError`] | marching squares with the asymptotic decider at saddles |
 //! | [`Camera`], [`Projection`], [`Ray`], [`Aabb`], [`CameraError`], [`MAX_PIXELS`] | perspective and orthographic cameras in world units (look-at, orbit around a volume's box), pixel rays, projection, ray–box clipping |
 #![warn(missing_docs)]
 
@@ -21,10 +23,12 @@ mod camera;
 mod classify;
 mod composite;
 mod histogram;
+mod isoline;
 mod plan;
 mod preint;
 mod raycast;
 mod scene;
+mod slice;
 mod tf;
 mod tf2d;
 
@@ -34,11 +38,16 @@ pub use histogram::{
     Histogram2D, Histogram2DOptions, HistogramError, coarse_level, histogram_2d, histogram_2d_with,
     max_gradient,
 };
+pub use isoline::{IsolineError, Polyline, isolines, saddle_value};
 pub use preint::{MAX_PREINT_ENTRIES, PreIntegrated};
 pub use raycast::{
     FrameStats, Image, Mode, RenderError, RenderOptions, Renderer, Shading, Wait, render,
 };
 pub use scene::{Scene, SceneCamera, SceneError};
+pub use slice::{
+    BACKGROUND, Basis, Colormap, Plane, Slice, SliceError, SliceFrame, SliceOptions, Window,
+    draw_polyline, slice,
+};
 pub use tf::{ControlPoint, PRESETS, TfError, TransferFunction, correct_opacity};
 pub use tf2d::{
     BoxWidget, PRESETS_2D, Table2D, TransferFunction2D, TriangleWidget, Widget, gradient_bound,
