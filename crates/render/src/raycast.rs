@@ -288,8 +288,12 @@ pub struct Renderer {
 impl Renderer {
     /// A renderer over `store` with `threads` decode threads.
     pub fn new(store: Arc<Store>, threads: usize) -> Renderer {
+        // Decode threads also compute the macro-cell ranges the rays skip by.
+        let prepare: brickvol_store::Prepare = Arc::new(|b: &Brick| {
+            b.macro_cells();
+        });
         Renderer {
-            prefetcher: Prefetcher::new(store.clone(), threads),
+            prefetcher: Prefetcher::with_prepare(store.clone(), threads, Some(prepare)),
             store,
         }
     }
@@ -457,7 +461,14 @@ fn frame(
         None => {
             let got: Vec<(BrickKey, Arc<Brick>)> = needed
                 .par_iter()
-                .map(|(k, _)| store.brick(*k).map(|b| (*k, b)))
+                .map(|(k, _)| {
+                    store.brick(*k).map(|b| {
+                        if opts.ess {
+                            b.macro_cells();
+                        }
+                        (*k, b)
+                    })
+                })
                 .collect::<Result<_, _>>()?;
             held.extend(got);
         }
@@ -529,6 +540,13 @@ fn frame(
         }
     }
     let missing = plan.resolve(store, &|k| held.get(&k).cloned());
+    if opts.ess {
+        // The macro-cell ranges of what is drawn, on every core before the rays need them.
+        let drawn: Vec<&Arc<Brick>> = plan.nodes.iter().filter_map(|n| n.chain.first()).collect();
+        drawn.par_iter().for_each(|b| {
+            b.macro_cells();
+        });
+    }
     let cache_after = store.cache().stats();
     let decoded: Vec<BrickKey> = held
         .keys()
@@ -722,6 +740,14 @@ fn cast_all<'a, T: Scalar>(
     voxel: f32,
 ) -> Result<(Image, RayCounts), RenderError> {
     let ctx = Ctx::new(store, plan, relevance, classify, tf, opts, voxel);
+    if plan.ess {
+        // Classify the drawn bricks' macro-cells on every core before the rays start.
+        (0..plan.nodes.len()).into_par_iter().for_each(|n| {
+            if let Some(b) = plan.nodes[n].chain.first() {
+                ctx.macro_skip(n, b);
+            }
+        });
+    }
     let [w, h] = cam.size().map(|v| v as usize);
     let (tx, ty) = (w.div_ceil(TILE), h.div_ceil(TILE));
     let mut tiles: Vec<(u32, u32)> = (0..ty as u32)
@@ -1118,7 +1144,7 @@ impl<'a> Ctx<'a> {
             let c = plan.cell_of(qm);
             let t_exit = self.exit(plan.cell_coords(c), om, dm);
             let end = if t_exit.is_finite() {
-                ((t_exit / dt).ceil().max(0.0) as u64).clamp(i + 1, last + 1)
+                ceil_index(t_exit / dt).clamp(i + 1, last + 1)
             } else {
                 last + 1
             };
@@ -1209,14 +1235,14 @@ impl<'a> Ctx<'a> {
                             if r == 0 {
                                 // Samples before this cell's exit need no check.
                                 let exit = macro_exit(cell, 0, ol, inv_d);
-                                visible_until = ((exit * inv_dt).ceil().max(0.0) as u64).max(j + 1);
+                                visible_until = ceil_index(exit * inv_dt).max(j + 1);
                             } else {
                                 if n > 0 {
                                     // Composite what is gathered first (in order).
                                     break;
                                 }
                                 let exit = macro_exit(cell, r as usize - 1, ol, inv_d);
-                                let mut next = ((exit * inv_dt).ceil().max(0.0) as u64).max(j + 1);
+                                let mut next = ceil_index(exit * inv_dt).max(j + 1);
                                 // Up to a stride multiple (a power of two).
                                 next = ((next + stride - 1) & !(stride - 1)).min(end);
                                 counts.skipped += next - j;
@@ -1448,6 +1474,16 @@ fn chessboard_distance(d: &mut [u8], n: [usize; 3]) {
             d[i] = best;
         }
     }
+}
+
+/// `ceil(x)` as a lattice index (0 for negative or NaN `x`), without a libm call.
+#[inline]
+fn ceil_index(x: f64) -> u64 {
+    if !(x > 0.0) {
+        return 0;
+    }
+    let t = x as u64;
+    if (t as f64) < x { t + 1 } else { t }
 }
 
 /// Interleaves the bits of x and y (x in bit 0): the order tiles are handed out in.

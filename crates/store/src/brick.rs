@@ -142,14 +142,23 @@ impl MacroCells {
                 for c in 0..n {
                     let (a, b) = (c * MACRO_CELL, (c * MACRO_CELL + MACRO_CELL).min(e - 1));
                     let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
-                    for v in &row[a..=b] {
-                        let v = v.to_f32();
-                        // NaN fails both comparisons and is left out.
-                        if v < lo {
-                            lo = v;
+                    if T::TYPE == brickvol_volume::ScalarType::F32 {
+                        for v in &row[a..=b] {
+                            let v = v.to_f32();
+                            // NaN fails both comparisons and is left out.
+                            if v < lo {
+                                lo = v;
+                            }
+                            if v > hi {
+                                hi = v;
+                            }
                         }
-                        if v > hi {
-                            hi = v;
+                    } else {
+                        // Integers have no NaN: branch-free min and max.
+                        for v in &row[a..=b] {
+                            let v = v.to_f32();
+                            lo = lo.min(v);
+                            hi = hi.max(v);
                         }
                     }
                     row_lo[c] = lo;

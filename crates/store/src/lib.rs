@@ -53,7 +53,7 @@
 //! | [`Brick`], [`BrickPlace`], [`BrickView`], [`MacroCells`], [`MACRO_CELL`], [`lerp`] | decoded bricks, the typed views kernels use, the ranges of their macro-cells |
 //! | [`Accessor`] | sampling a level across bricks |
 //! | [`BrickCache`], [`CacheStats`] | the cache behind [`Store::brick`] |
-//! | [`Prefetcher`] | prioritized, frame-stamped decoding on threads |
+//! | [`Prefetcher`], [`Prepare`] | prioritized, frame-stamped decoding on threads, with work on each brick decoded |
 //! | [`Cut`], [`Visit`], [`LevelTable`] | working sets from the index; dense per-level records |
 //! | [`BrickHistograms`] | per-brick value histograms (format 1.1) |
 //! | [`BrickRecord`], [`Manifest`], [`LevelInfo`], [`Histogram`], [`Filter`], [`format`](mod@format) | format v1.1, read in place |
@@ -89,6 +89,6 @@ pub use error::{Result, StoreError};
 pub use format::{BrickRecord, Filter, Histogram, LevelInfo, Manifest};
 pub use kernel::lerp;
 pub use layout::{BrickKey, Layout, LevelShape};
-pub use prefetch::Prefetcher;
+pub use prefetch::{Prefetcher, Prepare};
 pub use store::{BrickHistograms, LevelTable, Store, StoreOptions};
 pub use verify::{Problem, VerifyReport, verify};

@@ -58,8 +58,13 @@ struct State {
     shutdown: bool,
 }
 
+/// Work a prefetcher does on each brick it makes resident, on its thread (e.g. a renderer's
+/// macro-cell ranges).
+pub type Prepare = Arc<dyn Fn(&crate::Brick) + Send + Sync>;
+
 struct Shared {
     store: Arc<Store>,
+    prepare: Option<Prepare>,
     state: Mutex<State>,
     work: Condvar,
     idle: Condvar,
@@ -80,8 +85,15 @@ pub struct Prefetcher {
 impl Prefetcher {
     /// Starts `threads` decode threads (at least one).
     pub fn new(store: Arc<Store>, threads: usize) -> Self {
+        Self::with_prepare(store, threads, None)
+    }
+
+    /// [`Prefetcher::new`] that also runs `prepare` on every brick it makes resident (or finds
+    /// resident), on the decode thread, before reporting it completed.
+    pub fn with_prepare(store: Arc<Store>, threads: usize, prepare: Option<Prepare>) -> Self {
         let shared = Arc::new(Shared {
             store,
+            prepare,
             state: Mutex::new(State::default()),
             work: Condvar::new(),
             idle: Condvar::new(),
@@ -204,7 +216,11 @@ fn serve(shared: &Shared) {
                 }
             }
         };
-        let result = shared.store.brick(key).map(|_| ());
+        let result = shared.store.brick(key).map(|b| {
+            if let Some(f) = &shared.prepare {
+                f(&b);
+            }
+        });
         let mut s = shared.lock();
         s.in_flight -= 1;
         match result {
