@@ -1479,7 +1479,7 @@ fn chessboard_distance(d: &mut [u8], n: [usize; 3]) {
 /// `ceil(x)` as a lattice index (0 for negative or NaN `x`), without a libm call.
 #[inline]
 fn ceil_index(x: f64) -> u64 {
-    if !(x > 0.0) {
+    if x.is_nan() || x <= 0.0 {
         return 0;
     }
     let t = x as u64;
