@@ -26,11 +26,11 @@
 #   shaded  Blinn–Phong headlight shading (ours by default; VTK ShadeOn, same coefficients)
 #   mip     maximum intensity projection (`--mode mip`; VTK SetBlendModeToMaximumIntensity)
 #
-# Timing: ours is the `seconds` of `brickvol render --json`, one frame in a fresh process (store
-# opened, bricks decoded from LZ4 into the cache as the rays reach them, then cast); VTK's is the
-# wall time of each `vtkRenderWindow.Render()` after one warm-up frame in its process (which also
-# builds its min-max volume and, shaded, the gradients of the whole volume; its time is listed
-# apart). Only ratios from one invocation compare: the machine is shared.
+# Timing: both warm. Ours is the median `warm_seconds` of `brickvol render --until-complete
+# --frames N+1 --json`: N frames after a first one that opens the store and decodes the bricks;
+# VTK's is the wall time of each `vtkRenderWindow.Render()` after one warm-up frame in its process
+# (which also builds its min-max volume and, shaded, the gradients of the whole volume; its time
+# is listed apart). Only ratios from one invocation compare: the machine is shared.
 #
 # Quality: PSNR (RGB in [0, 1], peak 1; scripts/psnr.py) of each tool's last image against our
 # reference of the same variant (`--step 0.25 --ert 0 --no-ess`, float output). VTK reads its
@@ -95,8 +95,8 @@ cat > "$tf" << 'EOF'
   [2000, 1.0, 1.0, 1.0, 0.95]
 ]}
 EOF
-"$bin" render "$store" -o "$work/check-preset.png" --size 64x64 --preset ct-bone --float "$work/check-preset.pfm" 2> /dev/null
-"$bin" render "$store" -o "$work/check-tf.png" --size 64x64 --tf "$tf" --float "$work/check-tf.pfm" 2> /dev/null
+"$bin" render "$store" -o "$work/check-preset.png" --size 64x64 --preset ct-bone --until-complete --float "$work/check-preset.pfm" 2> /dev/null
+"$bin" render "$store" -o "$work/check-tf.png" --size 64x64 --tf "$tf" --until-complete --float "$work/check-tf.pfm" 2> /dev/null
 cmp -s "$work/check-preset.pfm" "$work/check-tf.pfm" || {
   echo "$tf no longer renders like --preset ct-bone: update it from crates/render/src/tf.rs" >&2
   exit 2
@@ -124,6 +124,7 @@ echo "references (step 0.25, no ERT, no skipping):"
 for v in "${vlist[@]}"; do
   # shellcheck disable=SC2046
   "$bin" render "$store" -o "$work/ref-$v.png" --size "$size" --step 0.25 --ert 0 --no-ess \
+    --tolerance 0 --until-complete \
     --preset ct-bone $(ours_flags "$v") --float "$work/ref-$v.pfm" 2>&1 | sed 's/^/  /'
 done
 
@@ -135,8 +136,8 @@ for ((r = 1; r <= rounds; r++)); do
   for v in "${vlist[@]}"; do
     # shellcheck disable=SC2046
     json=$("$bin" render "$store" -o "$work/ours-$v.png" --size "$size" --step 0.5 --preset ct-bone \
-      $(ours_flags "$v") --json --float "$work/ours-$v.pfm")
-    secs=$(echo "$json" | "$py" -c 'import json,sys; print(json.load(sys.stdin)["seconds"])')
+      $(ours_flags "$v") --until-complete --frames $((frames + 1)) --json --float "$work/ours-$v.pfm")
+    secs=$(echo "$json" | "$py" -c 'import json,sys; print(json.load(sys.stdin)["warm_seconds"])')
     printf '%s\t%s\tbrickvol\t%s\t\n' "$r" "$v" "$secs" >> "$results"
     printf 'round %d  %-7s brickvol %7.3f s\n' "$r" "$v" "$secs"
 

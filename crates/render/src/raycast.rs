@@ -337,6 +337,20 @@ impl Projected {
         self.n += 1;
     }
 
+    /// Whether samples in `[lo, hi]` cannot change the projection of `mode` (MIP: none above
+    /// the maximum so far; MinIP: none below the minimum; an empty or NaN range never).
+    #[inline]
+    fn cannot_change(&self, mode: Mode, lo: f32, hi: f32) -> bool {
+        if lo.is_nan() || hi.is_nan() || lo > hi {
+            return matches!(mode, Mode::Mip | Mode::MinIp);
+        }
+        match mode {
+            Mode::Mip => self.n > 0 && hi <= self.max,
+            Mode::MinIp => self.n > 0 && lo >= self.min,
+            _ => false,
+        }
+    }
+
     /// The projection of `mode`; `None` for DVR or a ray without a number.
     fn value(&self, mode: Mode) -> Option<f32> {
         if self.n == 0 {
@@ -1149,7 +1163,15 @@ impl<'a> Ctx<'a> {
                 last + 1
             };
             let node = &plan.nodes[plan.cells[c] as usize];
-            if node.chain.is_empty() || (plan.ess && !node.visible) {
+            // A maximum (minimum) projection skips what cannot raise (lower) the ray's value:
+            // the range of the coarsest brick sampled here holds every sample of the others.
+            let projected_out = plan.ess
+                && node
+                    .chain
+                    .last()
+                    .and_then(|b| store.record(b.key()))
+                    .is_some_and(|r| st.proj.cannot_change(self.opts.mode, r.min, r.max));
+            if node.chain.is_empty() || (plan.ess && !node.visible) || projected_out {
                 counts.skipped += end - i;
                 if opts_iso(self.opts) {
                     // As if the skipped samples (all below the isovalue) had been taken.
@@ -1231,7 +1253,16 @@ impl<'a> Ctx<'a> {
                             && j >= visible_until
                         {
                             let cell = mc.cell_of(p);
-                            let r = dist[mc.index(cell)];
+                            let at = mc.index(cell);
+                            let mut r = dist[at];
+                            if r == 0
+                                && st
+                                    .proj
+                                    .cannot_change(self.opts.mode, mc.min[at], mc.max[at])
+                            {
+                                // Leave this cell only: the ray's value may change later.
+                                r = 1;
+                            }
                             if r == 0 {
                                 // Samples before this cell's exit need no check.
                                 let exit = macro_exit(cell, 0, ol, inv_d);
@@ -1267,6 +1298,17 @@ impl<'a> Ctx<'a> {
                     }
                     let (pos, vals) = (&lane.pos, &mut lane.vals);
                     bv.sample_many(&pos[..n], &mut vals[..n]);
+                    if matches!(self.opts.mode, Mode::Mip | Mode::MinIp | Mode::Average) {
+                        // Projections: fold the batch (NaN takes no part).
+                        for &v in &lane.vals[..n] {
+                            if !v.is_nan() {
+                                st.proj.add(v);
+                            }
+                        }
+                        counts.samples += n as u64;
+                        i = j;
+                        continue 'run;
+                    }
                     if self.opts.mode == Mode::Dvr {
                         // Classify the batch, then the gradients of its visible samples in one
                         // batch of six points each, then composite in order.

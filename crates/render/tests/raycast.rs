@@ -400,12 +400,13 @@ fn projections_of_a_ramp_are_its_max_min_and_mean() {
         (brickvol_render::Mode::MinIp, 0.0),
         (brickvol_render::Mode::Average, 0.5),
     ] {
-        let opts = RenderOptions {
+        let opts = |ess| RenderOptions {
             mode,
             step: 0.5,
+            ess,
             ..Default::default()
         };
-        let (img, stats) = render(&store, &cam, &tf, &opts).unwrap();
+        let (img, stats) = render(&store, &cam, &tf, &opts(false)).unwrap();
         assert_eq!(
             stats.samples,
             36 * 39,
@@ -413,6 +414,14 @@ fn projections_of_a_ramp_are_its_max_min_and_mean() {
         );
         for p in &img.pixels {
             assert!((p[0] - want).abs() < 1e-6 && p[3] == 1.0, "{mode:?}: {p:?}");
+        }
+        // Skipping what cannot raise the maximum (lower the minimum) changes nothing; along the
+        // ramp the minimum is the first sample, so MinIP leaves out the bricks behind it.
+        let (fast, st) = render(&store, &cam, &tf, &opts(true)).unwrap();
+        assert_eq!(fast, img, "{mode:?}");
+        assert_eq!(st.samples + st.samples_skipped, 36 * 39, "{mode:?}");
+        if mode == brickvol_render::Mode::MinIp {
+            assert!(st.samples_skipped > 0);
         }
     }
 }

@@ -214,6 +214,11 @@ pub struct RenderArgs {
     /// Threads decoding bricks (default: one per core).
     #[arg(long)]
     pub decode_threads: Option<usize>,
+    /// Render this many frames of the same view in one process (the first loads the bricks, the
+    /// others are warm); the JSON gives the first frame's `seconds` and the warm frames'
+    /// `warm_seconds` (median) and `warm_seconds_all`.
+    #[arg(long, default_value_t = 1)]
+    pub frames: usize,
     /// Degrees about the volume's z axis (0 = from −y, the front in LPS). Default 0.
     #[arg(long, allow_negative_numbers = true)]
     pub azimuth: Option<f32>,

@@ -152,9 +152,23 @@ pub fn run(args: &RenderArgs) -> Result<ExitCode> {
     } else {
         Wait::Coarse
     };
+    if args.frames == 0 {
+        anyhow::bail!("--frames 0: give at least one frame");
+    }
     let t = Instant::now();
-    let (img, stats) = renderer.frame(&cam, &tf, &opts, wait)?;
+    let (mut img, mut stats) = renderer.frame(&cam, &tf, &opts, wait)?;
     let seconds = t.elapsed().as_secs_f64();
+    let mut warm = Vec::new();
+    for _ in 1..args.frames {
+        let t = Instant::now();
+        (img, stats) = renderer.frame(&cam, &tf, &opts, wait)?;
+        warm.push(t.elapsed().as_secs_f64());
+    }
+    let warm_median = {
+        let mut w = warm.clone();
+        w.sort_by(f64::total_cmp);
+        w.get(w.len() / 2).copied()
+    };
     let rgb = image::RgbImage::from_raw(img.width, img.height, img.to_rgb8())
         .context("image buffer of the wrong size (a bug)")?;
     out.write_with(|w| rgb.write_to(w, format).map_err(std::io::Error::other))?;
@@ -166,6 +180,9 @@ pub fn run(args: &RenderArgs) -> Result<ExitCode> {
         let j = serde_json::json!({
             "output": args.output,
             "seconds": seconds,
+            "frames": args.frames,
+            "warm_seconds": warm_median,
+            "warm_seconds_all": warm,
             "seconds_plan": stats.seconds_plan,
             "seconds_load": stats.seconds_load,
             "seconds_render": stats.seconds_render,
