@@ -116,3 +116,80 @@ impl<'a> Classifier<'a> {
         self.slope[(x as usize).min(TABLE - 2)]
     }
 }
+
+/// A 2D transfer function as the ray caster applies it: one baked table (value × gradient
+/// magnitude) per ray step in use.
+pub(crate) struct Classifier2D {
+    /// `tables[j]`: the table for a step of `2^j` lattice steps, if that step is in use.
+    tables: Vec<Option<crate::Table2D>>,
+    /// Value per table column, for the slope.
+    dv: f32,
+}
+
+/// Table columns (values) and rows (gradient magnitudes).
+const TABLE_2D: [usize; 2] = [512, 256];
+
+impl Classifier2D {
+    /// Tables for the steps `2^j · step` with `used[j]`, over the store's value `range` and
+    /// gradients from 0 to the largest a field of that range can have on a grid of `spacing`.
+    pub(crate) fn new(
+        tf: &crate::TransferFunction2D,
+        range: Option<[f64; 2]>,
+        spacing: [f64; 3],
+        step: f32,
+        used: &[bool],
+    ) -> Classifier2D {
+        let (lo, hi) = range.map_or((0.0, 1.0), |[a, b]| (a as f32, b as f32));
+        let (lo, hi) = if lo < hi {
+            (lo, hi)
+        } else {
+            (lo - 0.5, lo + 0.5)
+        };
+        let gmax = crate::gradient_bound([lo, hi], spacing).max(f32::MIN_POSITIVE);
+        let tables = used
+            .iter()
+            .enumerate()
+            .map(|(j, &u)| {
+                u.then(|| {
+                    tf.bake(
+                        [lo, hi],
+                        [0.0, gmax],
+                        TABLE_2D[0],
+                        TABLE_2D[1],
+                        step * (1u64 << j) as f32,
+                    )
+                    .ok()
+                })
+                .flatten()
+            })
+            .collect();
+        Classifier2D {
+            tables,
+            dv: (hi - lo) / (TABLE_2D[0] - 1) as f32,
+        }
+    }
+
+    /// Straight colour and step opacity of value `v` at gradient magnitude `g` for a step of
+    /// `2^j` lattice steps (transparent where no table was made).
+    #[inline]
+    pub(crate) fn classify(&self, j: usize, v: f32, g: f32) -> ([f32; 3], f32) {
+        match self.tables.get(j).and_then(Option::as_ref) {
+            Some(t) => {
+                let c = t.lookup(v, g);
+                ([c[0], c[1], c[2]], c[3])
+            }
+            None => ([0.0; 3], 0.0),
+        }
+    }
+
+    /// The largest change per data unit of a premultiplied channel at `(v, g)` (a one-column
+    /// difference of the table).
+    pub(crate) fn slope(&self, j: usize, v: f32, g: f32) -> f32 {
+        let pre = |(c, a): ([f32; 3], f32)| [c[0] * a, c[1] * a, c[2] * a, a];
+        let (p, q) = (
+            pre(self.classify(j, v, g)),
+            pre(self.classify(j, v + self.dv, g)),
+        );
+        (0..4).map(|k| (q[k] - p[k]).abs()).fold(0.0, f32::max) / self.dv
+    }
+}

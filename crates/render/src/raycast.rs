@@ -131,6 +131,11 @@ pub struct RenderOptions {
     pub ess: bool,
     /// The isovalue of [`Mode::Iso`].
     pub iso: f32,
+    /// A 2D transfer function over value × gradient magnitude for DVR, instead of the 1D one
+    /// (which still colours projections and isosurfaces). Every sample then needs its gradient;
+    /// empty-space skipping uses the function's largest opacity over a range's values at any
+    /// gradient.
+    pub tf2d: Option<crate::TransferFunction2D>,
 }
 
 impl Default for RenderOptions {
@@ -145,6 +150,7 @@ impl Default for RenderOptions {
             background: [0.0; 3],
             ess: true,
             iso: 0.0,
+            tf2d: None,
         }
     }
 }
@@ -373,6 +379,14 @@ impl Relevance for Visible<'_> {
     }
 }
 
+/// 2D transfer-function visibility of a brick's values at any gradient (DVR).
+struct Visible2D<'a>(&'a crate::TransferFunction2D);
+impl Relevance for Visible2D<'_> {
+    fn may_show(&self, lo: f32, hi: f32) -> bool {
+        self.0.max_opacity_box(lo, hi, 0.0, f32::MAX) > 0.0
+    }
+}
+
 /// A brick can hold the isosurface or its inside (values ≥ the isovalue).
 struct Reaches(f32);
 impl Relevance for Reaches {
@@ -440,7 +454,10 @@ fn frame(
     let voxel = grid.spacing.iter().copied().fold(f64::INFINITY, f64::min) as f32;
     let classify = Classifier::new(tf, store.manifest().value_range, opts.step);
     let relevance: Box<dyn Relevance + '_> = match opts.mode {
-        Mode::Dvr => Box::new(Visible(&classify)),
+        Mode::Dvr => match &opts.tf2d {
+            Some(t) => Box::new(Visible2D(t)),
+            None => Box::new(Visible(&classify)),
+        },
         Mode::Iso => Box::new(Reaches(opts.iso)),
         _ => Box::new(HasNumbers),
     };
@@ -703,6 +720,8 @@ struct Ctx<'a> {
     /// `tables[j]`: the classification for a step of `2^j` lattice steps (`tables[0]` is
     /// `classify`'s, rebuilt).
     tables: Vec<Classifier<'a>>,
+    /// The 2D transfer function's tables, for DVR with one.
+    tables2d: Option<crate::classify::Classifier2D>,
     tf: &'a TransferFunction,
     opts: &'a RenderOptions,
     layout: &'a Layout,
@@ -849,6 +868,21 @@ impl<'a> Ctx<'a> {
             tables: (0..levels)
                 .map(|j| Classifier::new(tf, range, opts.step * (1u64 << j) as f32))
                 .collect(),
+            tables2d: opts
+                .tf2d
+                .as_ref()
+                .filter(|_| opts.mode == Mode::Dvr)
+                .map(|t| {
+                    // Strides in use: every drawn level above the finest.
+                    let mut used = vec![false; levels];
+                    used[0] = true;
+                    for n in &plan.nodes {
+                        if let Some(l) = n.draw_level() {
+                            used[l.saturating_sub(plan.min_level).min(levels - 1)] = true;
+                        }
+                    }
+                    crate::classify::Classifier2D::new(t, range, grid.spacing, opts.step, &used)
+                }),
             tf,
             opts,
             layout,
@@ -1049,6 +1083,22 @@ impl<'a> Ctx<'a> {
         grad: impl FnOnce() -> Result<[f32; 3], RenderError>,
     ) -> Result<Step, RenderError> {
         match self.opts.mode {
+            Mode::Dvr if let Some(c2) = &self.tables2d => {
+                let g = grad()?;
+                let gm = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
+                let (mut rgb, alpha) = c2.classify(0, v, gm);
+                if alpha > 0.0 {
+                    if let Some(sh) = &self.opts.shading {
+                        rgb = sh.shade(rgb, g, view, self.min_gradient);
+                    }
+                    st.err += (1.0 - st.acc.alpha) * c2.slope(0, v, gm) * sigma;
+                    st.acc.add(rgb, alpha);
+                    if self.opts.ert > 0.0 && st.acc.saturated(self.opts.ert) {
+                        return Ok(Step::Stop);
+                    }
+                }
+                Ok(Step::Go)
+            }
             Mode::Dvr => {
                 let (mut rgb, alpha) = self.classify.classify(v);
                 if alpha > 0.0 {
@@ -1306,6 +1356,64 @@ impl<'a> Ctx<'a> {
                             }
                         }
                         counts.samples += n as u64;
+                        i = j;
+                        continue 'run;
+                    }
+                    if self.opts.mode == Mode::Dvr
+                        && let Some(c2) = &self.tables2d
+                    {
+                        // 2D: every sample's gradient first (one batch of six points each, or
+                        // across bricks next to the payload's edge), then classify and composite.
+                        let mut grads = [[0f32; 3]; BATCH];
+                        let mut inner_k = [0u8; BATCH];
+                        let mut m2 = 0usize;
+                        for (k, g) in grads.iter_mut().enumerate().take(n) {
+                            let p = lane.pos[k];
+                            if p.iter().all(|&c| (1.0..=inner).contains(&c)) {
+                                for a in 0..3 {
+                                    let (mut lo, mut hi) = (p, p);
+                                    lo[a] -= 1.0;
+                                    hi[a] += 1.0;
+                                    lane.gpos[6 * m2 + 2 * a] = lo;
+                                    lane.gpos[6 * m2 + 2 * a + 1] = hi;
+                                }
+                                inner_k[m2] = k as u8;
+                                m2 += 1;
+                            } else {
+                                let t = lane.idx[k] as f64 * dt;
+                                *g = self.gradient_at(store, lane, p0_at(t), brick, true)?;
+                            }
+                        }
+                        let (gpos, gvals) = (&lane.gpos, &mut lane.gvals);
+                        bv.sample_many(&gpos[..6 * m2], &mut gvals[..6 * m2]);
+                        for (jj, &k) in inner_k[..m2].iter().enumerate() {
+                            grads[k as usize] = std::array::from_fn(|a| {
+                                (lane.gvals[6 * jj + 2 * a + 1] - lane.gvals[6 * jj + 2 * a]) * 0.5
+                                    / self.level_voxel[l][a] as f32
+                            });
+                        }
+                        for (k, &g) in grads.iter().enumerate().take(n) {
+                            counts.samples += 1;
+                            let (v, w) = (lane.vals[k], lane.wt[k]);
+                            let gm = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
+                            let (mut rgb, a) = if w as u64 == stride {
+                                c2.classify(stride_log, v, gm)
+                            } else {
+                                let (c, a) = c2.classify(0, v, gm);
+                                (c, 1.0 - (1.0 - a).powi(w as i32))
+                            };
+                            if a > 0.0 {
+                                if let Some(sh) = &self.opts.shading {
+                                    rgb = sh.shade(rgb, g, view, self.min_gradient);
+                                }
+                                st.err +=
+                                    (1.0 - st.acc.alpha) * c2.slope(0, v, gm) * w as f32 * sigma;
+                                st.acc.add(rgb, a);
+                                if self.opts.ert > 0.0 && st.acc.saturated(self.opts.ert) {
+                                    return Ok(());
+                                }
+                            }
+                        }
                         i = j;
                         continue 'run;
                     }

@@ -57,6 +57,10 @@ pub struct Scene {
     pub preset: Option<String>,
     /// An inline transfer function (`{"points": [...]}`), instead of `preset`.
     pub tf: Option<serde_json::Value>,
+    /// An inline 2D transfer function (`{"kind": "2d", "widgets": [...]}`) for DVR.
+    pub tf2d: Option<serde_json::Value>,
+    /// A 2D transfer function preset.
+    pub preset_2d: Option<String>,
     /// Ray step in level-0 voxels.
     pub step: Option<f32>,
     /// Early ray termination ε.
@@ -87,8 +91,8 @@ impl Scene {
         serde_json::from_str(text).map_err(|e| SceneError {
             source_name: source_name.into(),
             reason: format!(
-                "{e} (a JSON object with the keys size, camera, mode, iso, preset, tf, step, ert, \
-                 tolerance, level, background, shading, ess; see `brickvol render --help`)"
+                "{e} (a JSON object with the keys size, camera, mode, iso, preset, tf, tf2d, preset_2d, \
+                 step, ert, tolerance, level, background, shading, ess; see `brickvol render --help`)"
             ),
         })
     }

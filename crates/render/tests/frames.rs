@@ -411,3 +411,98 @@ fn hard_cases_render_their_closed_forms() {
         }
     }
 }
+
+/// A 2D transfer function: one box over every gradient is the 1D function that is constant over
+/// its values; a gradient floor hides homogeneous regions and shows boundaries; empty-space
+/// skipping changes no pixel.
+#[test]
+fn two_dimensional_transfer_functions_select_by_gradient() {
+    use brickvol_render::{BoxWidget, TransferFunction2D, Widget};
+    let dir = tempfile::tempdir().unwrap();
+    let n = [24usize, 24, 24];
+    // A cube of 1000 in a field of 0, with a 100 plateau around it.
+    let values: Vec<u16> = (0..n[0] * n[1] * n[2])
+        .map(|i| {
+            let (x, y, z) = (i % 24, i / 24 % 24, i / 576);
+            let inside =
+                |lo, hi| (lo..hi).contains(&x) && (lo..hi).contains(&y) && (lo..hi).contains(&z);
+            if inside(8, 16) {
+                1000
+            } else if inside(4, 20) {
+                100
+            } else {
+                0
+            }
+        })
+        .collect();
+    let store = store_of(dir.path(), Grid::new(n), &values, 8, 64 << 20);
+    let cam = Camera::orbit(
+        &Aabb::of_grid(&Grid::new(n)),
+        25.0,
+        20.0,
+        1.2,
+        Projection::Perspective { fov_y_deg: 35.0 },
+        [32, 32],
+    )
+    .unwrap();
+    let rgba = [0.8, 0.5, 0.3, 0.05];
+    let two_d = |glo: f32| {
+        TransferFunction2D::new(
+            vec![Widget::Box(BoxWidget {
+                value: [50.0, 1100.0],
+                gradient: [glo, f32::MAX],
+                falloff: [0.0, 0.0],
+                rgba,
+            })],
+            "test",
+        )
+        .unwrap()
+    };
+    let one_d = tf(&[
+        [49.999, 0.8, 0.5, 0.3, 0.0],
+        [50.0, 0.8, 0.5, 0.3, 0.05],
+        [1100.0, 0.8, 0.5, 0.3, 0.05],
+        [1100.001, 0.8, 0.5, 0.3, 0.0],
+    ]);
+    let opts = |tf2d: Option<TransferFunction2D>, ess| RenderOptions {
+        tf2d,
+        ess,
+        shading: None,
+        ert: 0.0,
+        ..Default::default()
+    };
+    let (a, _) = render(&store, &cam, &one_d, &opts(None, true)).unwrap();
+    let (b, _) = render(&store, &cam, &one_d, &opts(Some(two_d(0.0)), true)).unwrap();
+    let worst = a
+        .pixels
+        .iter()
+        .zip(&b.pixels)
+        .flat_map(|(p, q)| (0..4).map(move |k| (p[k] - q[k]).abs()))
+        .fold(0.0, f32::max);
+    // The tables differ only in the cells at the box's value edges (512 columns in 2D against
+    // 4096 in 1D), which samples on the trilinear ramps from 0 to 100 meet.
+    let mean = a
+        .pixels
+        .iter()
+        .zip(&b.pixels)
+        .map(|(p, q)| (0..4).map(|k| (p[k] - q[k]).abs()).sum::<f32>() / 4.0)
+        .sum::<f32>()
+        / a.pixels.len() as f32;
+    assert!(
+        worst < 0.05 && mean < 0.003,
+        "1D and all-gradient 2D differ by {worst} (mean {mean})"
+    );
+    assert!(a.pixels.iter().any(|p| p[3] > 0.2));
+    // A gradient floor far above the plateaus' (0) but below the faces' (≥ 45 a voxel): only
+    // boundaries show, so the image is fainter, yet not empty.
+    let (c, _) = render(&store, &cam, &one_d, &opts(Some(two_d(20.0)), true)).unwrap();
+    let (c_all, _) = render(&store, &cam, &one_d, &opts(Some(two_d(20.0)), false)).unwrap();
+    assert_eq!(c, c_all, "empty-space skipping under a 2D function");
+    let sum = |i: &brickvol_render::Image| i.pixels.iter().map(|p| p[3]).sum::<f32>();
+    assert!(
+        sum(&c) > 0.0 && sum(&c) < 0.8 * sum(&b),
+        "{} vs {}",
+        sum(&c),
+        sum(&b)
+    );
+}

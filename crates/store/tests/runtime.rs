@@ -10,10 +10,10 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use brickvol_store::{
-    Accessor, BrickKey, BuildOptions, Prefetcher, Progress, Store, StoreError, StoreOptions, Visit,
-    build, verify,
+    Accessor, Brick, BrickKey, BuildOptions, Prefetcher, Progress, Store, StoreError, StoreOptions,
+    Visit, build, verify,
 };
-use brickvol_volume::{Grid, MemoryReader, Region, Scalar};
+use brickvol_volume::{Grid, MemoryReader, Region, Scalar, ScalarType};
 use common::{build_store, field, same_f32, trilinear_f32};
 use proptest::prelude::*;
 
@@ -179,7 +179,7 @@ fn cache_budget_holds_and_counts() {
             ..Default::default()
         },
     );
-    let payload = 10usize.pow(3) * 2 + 64;
+    let payload = Brick::payload_resident_bytes(10, ScalarType::I16);
     // Budgets from one brick (one shard) to many (16 shards), each strict.
     for bricks in [1usize, 3, 40, 200] {
         let budget = (payload * bricks) as u64;
@@ -236,7 +236,7 @@ fn clock_keeps_recently_used_bricks() {
             ..Default::default()
         },
     );
-    let payload = (10usize.pow(3) * 2 + 64) as u64;
+    let payload = Brick::payload_resident_bytes(10, ScalarType::I16) as u64;
     // Room for exactly 4 bricks in one shard (4 bricks / (4 per shard) = 1 shard).
     let store = Store::open_with(
         &dir.path().join("v.bvol"),
@@ -291,7 +291,7 @@ fn concurrent_misses_decode_once() {
         assert_eq!(misses - shared, 1, "round {round}: {after:?}");
         assert_eq!(
             after.inserted_bytes - before.inserted_bytes,
-            store.manifest().payload_bytes() as u64 + 64
+            Brick::payload_resident_bytes(store.layout().payload_edge(), ScalarType::I16) as u64
         );
     }
 }
@@ -314,7 +314,7 @@ fn eight_threads_hammer_a_small_cache() {
             ..Default::default()
         },
     );
-    let payload = (10usize.pow(3) * 2 + 64) as u64;
+    let payload = Brick::payload_resident_bytes(10, ScalarType::I16) as u64;
     let budget = 12 * payload;
     let store = Arc::new(
         Store::open_with(

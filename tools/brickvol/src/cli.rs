@@ -187,6 +187,13 @@ pub struct RenderArgs {
     /// Transfer function file ({"points": [[value, r, g, b, a], ...]}); overrides --preset.
     #[arg(long)]
     pub tf: Option<PathBuf>,
+    /// A 2D transfer function over value × gradient magnitude for DVR ({"kind": "2d",
+    /// "widgets": [...]}, see `brickvol histogram --2d`); the 1D one still colours projections.
+    #[arg(long, conflicts_with = "preset_2d")]
+    pub tf2d: Option<PathBuf>,
+    /// A 2D preset: ct-bone-surface, ct-skin-bone.
+    #[arg(long)]
+    pub preset_2d: Option<String>,
     /// Image size WxH in pixels. Default 512x512.
     #[arg(long, value_parser = parse_size)]
     pub size: Option<(u32, u32)>,

@@ -78,6 +78,20 @@ pub fn run(args: &RenderArgs) -> Result<ExitCode> {
             )?
         }
     };
+    let tf2d = match (&scene.tf2d, &scene.preset_2d) {
+        (Some(inline), _) => Some(brickvol_render::TransferFunction2D::from_json(
+            &inline.to_string(),
+            args.tf2d
+                .as_ref()
+                .map_or("the scene's tf2d".into(), |p| p.display().to_string())
+                .as_str(),
+        )?),
+        (None, Some(name)) => Some(
+            brickvol_render::TransferFunction2D::preset(name)
+                .with_context(|| "--preset-2d: pick one of ct-bone-surface, ct-skin-bone")?,
+        ),
+        (None, None) => None,
+    };
     let cam_s = scene.camera.clone().unwrap_or_default();
     let projection = if cam_s.ortho.unwrap_or(false) {
         Projection::Orthographic { height: 1.0 }
@@ -128,6 +142,7 @@ pub fn run(args: &RenderArgs) -> Result<ExitCode> {
         ert,
         ess,
         background: scene.background.unwrap_or([0.0; 3]),
+        tf2d,
         shading: scene
             .shading
             .unwrap_or(true)
@@ -280,6 +295,18 @@ fn resolve(args: &RenderArgs, mut s: Scene) -> Result<Scene> {
         s.tf = Some(
             serde_json::from_str(&text).with_context(|| format!("{} is not JSON", p.display()))?,
         );
+    }
+    if let Some(p) = &args.tf2d {
+        let text = std::fs::read_to_string(p)
+            .with_context(|| format!("cannot read the 2D transfer function {}", p.display()))?;
+        s.tf2d = Some(
+            serde_json::from_str(&text).with_context(|| format!("{} is not JSON", p.display()))?,
+        );
+        s.preset_2d = None;
+    }
+    if let Some(p) = &args.preset_2d {
+        s.preset_2d = Some(p.clone());
+        s.tf2d = None;
     }
     if let Some((w, h)) = args.size {
         s.size = Some([w, h]);
