@@ -136,6 +136,12 @@ pub struct RenderOptions {
     /// empty-space skipping uses the function's largest opacity over a range's values at any
     /// gradient.
     pub tf2d: Option<crate::TransferFunction2D>,
+    /// Pre-integrated classification (Engel, Kraus & Ertl 2001) for DVR with a 1D function: each
+    /// segment between consecutive samples takes the integral of the function over the values
+    /// between its ends, for quality at large steps. Segments that begin or end in a brick or
+    /// macro-cell the function makes invisible are classified as the point sample they start
+    /// from (the same with skipping on or off).
+    pub preintegrated: bool,
 }
 
 impl Default for RenderOptions {
@@ -151,6 +157,7 @@ impl Default for RenderOptions {
             ess: true,
             iso: 0.0,
             tf2d: None,
+            preintegrated: false,
         }
     }
 }
@@ -722,6 +729,9 @@ struct Ctx<'a> {
     tables: Vec<Classifier<'a>>,
     /// The 2D transfer function's tables, for DVR with one.
     tables2d: Option<crate::classify::Classifier2D>,
+    /// Pre-integrated tables per step in use (`preint[j]` for `2^j` lattice steps), for DVR with
+    /// `preintegrated`.
+    preint: Option<Vec<Option<crate::PreIntegrated>>>,
     tf: &'a TransferFunction,
     opts: &'a RenderOptions,
     layout: &'a Layout,
@@ -742,6 +752,8 @@ struct Lane<'s, T> {
     /// Lattice index of each point of a batch, and the lattice steps it stands for.
     idx: [u64; BATCH],
     wt: [u32; BATCH],
+    /// Points in a brick or macro-cell that cannot show anything (sampled with skipping off).
+    empty: [bool; BATCH],
     /// Six gradient points per sample of a batch, and their values.
     gpos: [[f32; 3]; 6 * BATCH],
     gvals: [f32; 6 * BATCH],
@@ -755,6 +767,7 @@ impl<T> Lane<'_, T> {
             vals: [0.0; BATCH],
             idx: [0; BATCH],
             wt: [1; BATCH],
+            empty: [false; BATCH],
             gpos: [[0.0; 3]; 6 * BATCH],
             gvals: [0.0; 6 * BATCH],
         }
@@ -842,6 +855,20 @@ struct RayState {
     err: f32,
     /// Isosurface: the previous sample (its t, and whether it was at or above the isovalue).
     prev: Option<(f64, bool)>,
+    /// Pre-integration: the sample that opens the next segment.
+    pending: Option<Pending>,
+    /// Towards the eye (for shading).
+    view: [f32; 3],
+}
+
+/// A pre-integrated segment's front sample: its value, the lattice steps to the next sample,
+/// its stride (`2^j`) and its gradient (with shading).
+#[derive(Clone, Copy)]
+struct Pending {
+    v: f32,
+    w: u32,
+    j: usize,
+    g: Option<[f32; 3]>,
 }
 
 impl<'a> Ctx<'a> {
@@ -868,19 +895,34 @@ impl<'a> Ctx<'a> {
             tables: (0..levels)
                 .map(|j| Classifier::new(tf, range, opts.step * (1u64 << j) as f32))
                 .collect(),
+            preint: (opts.preintegrated && opts.mode == Mode::Dvr && opts.tf2d.is_none()).then(
+                || {
+                    let used = strides_used(plan, levels);
+                    let r = range.map_or([0.0, 1.0], |[a, b]| [a as f32, b as f32]);
+                    used.iter()
+                        .enumerate()
+                        .map(|(j, &u)| {
+                            (u && r[0] < r[1])
+                                .then(|| {
+                                    crate::PreIntegrated::new(
+                                        tf,
+                                        r,
+                                        PREINT_ENTRIES,
+                                        opts.step * (1u64 << j) as f32,
+                                    )
+                                    .ok()
+                                })
+                                .flatten()
+                        })
+                        .collect()
+                },
+            ),
             tables2d: opts
                 .tf2d
                 .as_ref()
                 .filter(|_| opts.mode == Mode::Dvr)
                 .map(|t| {
-                    // Strides in use: every drawn level above the finest.
-                    let mut used = vec![false; levels];
-                    used[0] = true;
-                    for n in &plan.nodes {
-                        if let Some(l) = n.draw_level() {
-                            used[l.saturating_sub(plan.min_level).min(levels - 1)] = true;
-                        }
-                    }
+                    let used = strides_used(plan, levels);
                     crate::classify::Classifier2D::new(t, range, grid.spacing, opts.step, &used)
                 }),
             tf,
@@ -1070,6 +1112,31 @@ impl<'a> Ctx<'a> {
         t
     }
 
+    /// Pre-integration: composites the pending segment up to a sample of value `back` (`None`:
+    /// it ends in empty space or with the ray, and its front sample stands alone); whether early
+    /// ray termination stops the ray.
+    #[inline]
+    fn close_segment(&self, st: &mut RayState, back: Option<f32>) -> bool {
+        let (Some(p), Some(tables)) = (st.pending.take(), &self.preint) else {
+            return false;
+        };
+        let (mut rgb, a) = match (back, tables.get(p.j).and_then(Option::as_ref)) {
+            (Some(b), Some(t)) if p.w as u64 == 1u64 << p.j => t.lookup_straight(p.v, b),
+            _ => {
+                let (c, a) = self.classify.classify(p.v);
+                (c, 1.0 - (1.0 - a).powi(p.w as i32))
+            }
+        };
+        if a <= 0.0 {
+            return false;
+        }
+        if let (Some(sh), Some(g)) = (&self.opts.shading, p.g) {
+            rgb = sh.shade(rgb, g, st.view, self.min_gradient);
+        }
+        st.acc.add(rgb, a);
+        self.opts.ert > 0.0 && st.acc.saturated(self.opts.ert)
+    }
+
     /// Takes one sample into the ray; `grad` computes the gradient (world units) when shading
     /// needs it.
     #[inline]
@@ -1083,6 +1150,21 @@ impl<'a> Ctx<'a> {
         grad: impl FnOnce() -> Result<[f32; 3], RenderError>,
     ) -> Result<Step, RenderError> {
         match self.opts.mode {
+            Mode::Dvr if self.preint.is_some() => {
+                if v.is_nan() {
+                    self.close_segment(st, None);
+                    return Ok(Step::Go);
+                }
+                if self.close_segment(st, Some(v)) {
+                    return Ok(Step::Stop);
+                }
+                let g = match &self.opts.shading {
+                    Some(_) => Some(grad()?),
+                    None => None,
+                };
+                st.pending = Some(Pending { v, w: 1, j: 0, g });
+                Ok(Step::Go)
+            }
             Mode::Dvr if let Some(c2) = &self.tables2d => {
                 let g = grad()?;
                 let gm = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
@@ -1152,6 +1234,8 @@ impl<'a> Ctx<'a> {
             proj: Projected::default(),
             err: 0.0,
             prev: None,
+            pending: None,
+            view: (-ray.dir).to_array(),
         };
         let span = self
             .bounds
@@ -1160,6 +1244,8 @@ impl<'a> Ctx<'a> {
         if let Some((first, last)) = span {
             counts.rays += 1;
             self.march(store, lane, ray, first, last, &mut st, counts)?;
+            // The last segment ends with the ray.
+            self.close_segment(&mut st, None);
         }
         if let Some(v) = st.proj.value(opts.mode) {
             // The projected value's colour, with its opacity, over the background.
@@ -1223,6 +1309,9 @@ impl<'a> Ctx<'a> {
                     .is_some_and(|r| st.proj.cannot_change(self.opts.mode, r.min, r.max));
             if node.chain.is_empty() || (plan.ess && !node.visible) || projected_out {
                 counts.skipped += end - i;
+                if self.close_segment(st, None) {
+                    return Ok(());
+                }
                 if opts_iso(self.opts) {
                     // As if the skipped samples (all below the isovalue) had been taken.
                     st.prev = Some(((end - 1) as f64 * dt, false));
@@ -1280,7 +1369,8 @@ impl<'a> Ctx<'a> {
                 let stride = 1u64 << stride_log;
                 // Macro-cells of the brick that cannot show anything are crossed unsampled,
                 // resuming at the first lattice sample (a stride multiple) past the cell.
-                let skip = if plan.ess {
+                // Pre-integration also needs to know where empty cells are without skipping.
+                let skip = if plan.ess || self.preint.is_some() {
                     Some((
                         brick.macro_cells(),
                         self.macro_skip(plan.cells[c] as usize, brick),
@@ -1295,6 +1385,7 @@ impl<'a> Ctx<'a> {
                 'run: while i < end {
                     let mut n = 0;
                     let mut j = i;
+                    lane.empty = [false; BATCH];
                     while n < BATCH && j < end {
                         let t = j as f64 * dt;
                         let q: [f64; 3] = std::array::from_fn(|a| o[a] + d[a] * t);
@@ -1317,6 +1408,9 @@ impl<'a> Ctx<'a> {
                                 // Samples before this cell's exit need no check.
                                 let exit = macro_exit(cell, 0, ol, inv_d);
                                 visible_until = ceil_index(exit * inv_dt).max(j + 1);
+                            } else if !plan.ess {
+                                // Sampled all the same, marked empty (pre-integration).
+                                lane.empty[n] = true;
                             } else {
                                 if n > 0 {
                                     // Composite what is gathered first (in order).
@@ -1327,6 +1421,9 @@ impl<'a> Ctx<'a> {
                                 // Up to a stride multiple (a power of two).
                                 next = ((next + stride - 1) & !(stride - 1)).min(end);
                                 counts.skipped += next - j;
+                                if self.close_segment(st, None) {
+                                    return Ok(());
+                                }
                                 if self.opts.mode == Mode::Iso {
                                     st.prev = Some(((next - 1) as f64 * dt, false));
                                 }
@@ -1336,6 +1433,9 @@ impl<'a> Ctx<'a> {
                             }
                         }
                         let next = ((j / stride + 1) * stride).min(end);
+                        if !lane.empty[n] {
+                            lane.empty[n] = !node.visible;
+                        }
                         lane.pos[n] = p;
                         lane.idx[n] = j;
                         lane.wt[n] = (next - j) as u32;
@@ -1360,14 +1460,15 @@ impl<'a> Ctx<'a> {
                         continue 'run;
                     }
                     if self.opts.mode == Mode::Dvr
-                        && let Some(c2) = &self.tables2d
+                        && (self.tables2d.is_some() || self.preint.is_some())
                     {
                         // 2D: every sample's gradient first (one batch of six points each, or
                         // across bricks next to the payload's edge), then classify and composite.
                         let mut grads = [[0f32; 3]; BATCH];
                         let mut inner_k = [0u8; BATCH];
                         let mut m2 = 0usize;
-                        for (k, g) in grads.iter_mut().enumerate().take(n) {
+                        let need = self.tables2d.is_some() || self.opts.shading.is_some();
+                        for (k, g) in grads.iter_mut().enumerate().take(if need { n } else { 0 }) {
                             let p = lane.pos[k];
                             if p.iter().all(|&c| (1.0..=inner).contains(&c)) {
                                 for a in 0..3 {
@@ -1392,6 +1493,30 @@ impl<'a> Ctx<'a> {
                                     / self.level_voxel[l][a] as f32
                             });
                         }
+                        if self.preint.is_some() {
+                            for (k, &g) in grads.iter().enumerate().take(n) {
+                                counts.samples += 1;
+                                let v = lane.vals[k];
+                                let stop = if lane.empty[k] || v.is_nan() {
+                                    self.close_segment(st, None)
+                                } else {
+                                    let stop = self.close_segment(st, Some(v));
+                                    st.pending = Some(Pending {
+                                        v,
+                                        w: lane.wt[k],
+                                        j: stride_log,
+                                        g: self.opts.shading.map(|_| g),
+                                    });
+                                    stop
+                                };
+                                if stop {
+                                    return Ok(());
+                                }
+                            }
+                            i = j;
+                            continue 'run;
+                        }
+                        let c2 = self.tables2d.as_ref().expect("2D or pre-integrated");
                         for (k, &g) in grads.iter().enumerate().take(n) {
                             counts.samples += 1;
                             let (v, w) = (lane.vals[k], lane.wt[k]);
@@ -1624,6 +1749,21 @@ fn chessboard_distance(d: &mut [u8], n: [usize; 3]) {
             d[i] = best;
         }
     }
+}
+
+/// Entries per axis of a pre-integrated table.
+const PREINT_ENTRIES: usize = 128;
+
+/// Which strides (`2^j` lattice steps) a frame's drawn bricks use: the finest always.
+fn strides_used(plan: &Plan, levels: usize) -> Vec<bool> {
+    let mut used = vec![false; levels];
+    used[0] = true;
+    for n in &plan.nodes {
+        if let Some(l) = n.draw_level() {
+            used[l.saturating_sub(plan.min_level).min(levels - 1)] = true;
+        }
+    }
+    used
 }
 
 /// `ceil(x)` as a lattice index (0 for negative or NaN `x`), without a libm call.

@@ -75,6 +75,8 @@ pub struct Scene {
     pub shading: Option<bool>,
     /// Empty-space skipping on or off.
     pub ess: Option<bool>,
+    /// Pre-integrated classification on or off.
+    pub preintegrated: Option<bool>,
 }
 
 /// What is wrong with a scene file.
@@ -92,7 +94,7 @@ impl Scene {
             source_name: source_name.into(),
             reason: format!(
                 "{e} (a JSON object with the keys size, camera, mode, iso, preset, tf, tf2d, preset_2d, \
-                 step, ert, tolerance, level, background, shading, ess; see `brickvol render --help`)"
+                 step, ert, tolerance, level, background, shading, ess, preintegrated; see `brickvol render --help`)"
             ),
         })
     }

@@ -506,3 +506,65 @@ fn two_dimensional_transfer_functions_select_by_gradient() {
         sum(&b)
     );
 }
+
+/// Pre-integration keeps a large step close to a fine one where a thin opacity peak lies between
+/// samples, agrees with point sampling at a small step, and empty-space skipping changes no
+/// pixel under it.
+#[test]
+fn pre_integration_holds_up_at_large_steps() {
+    let dir = tempfile::tempdir().unwrap();
+    let n = [32usize, 32, 32];
+    // A smooth radial ramp 0..1000 with empty corners.
+    let values: Vec<u16> = (0..n[0] * n[1] * n[2])
+        .map(|i| {
+            let (x, y, z) = ((i % 32) as f32, (i / 32 % 32) as f32, (i / 1024) as f32);
+            let r = ((x - 15.5).powi(2) + (y - 15.5).powi(2) + (z - 15.5).powi(2)).sqrt();
+            (1000.0 * (1.0 - r / 16.0)).max(0.0) as u16
+        })
+        .collect();
+    let store = store_of(dir.path(), Grid::new(n), &values, 8, 64 << 20);
+    // A narrow opacity peak at 500: a shell that steps of 4 voxels jump over.
+    let f = tf(&[
+        [470.0, 1.0, 0.6, 0.2, 0.0],
+        [500.0, 1.0, 0.6, 0.2, 0.6],
+        [530.0, 1.0, 0.6, 0.2, 0.0],
+    ]);
+    let cam = Camera::orbit(
+        &Aabb::of_grid(&Grid::new(n)),
+        20.0,
+        15.0,
+        1.3,
+        Projection::Perspective { fov_y_deg: 35.0 },
+        [40, 40],
+    )
+    .unwrap();
+    let at = |step: f32, preintegrated: bool, ess: bool| {
+        let opts = RenderOptions {
+            step,
+            preintegrated,
+            ess,
+            ert: 0.0,
+            shading: None,
+            ..Default::default()
+        };
+        render(&store, &cam, &f, &opts).unwrap().0
+    };
+    let rmse = |a: &brickvol_render::Image, b: &brickvol_render::Image| {
+        let s: f64 = a
+            .pixels
+            .iter()
+            .zip(&b.pixels)
+            .map(|(p, q)| (0..3).map(|k| f64::from(p[k] - q[k]).powi(2)).sum::<f64>())
+            .sum();
+        (s / (3 * a.pixels.len()) as f64).sqrt()
+    };
+    let reference = at(0.05, false, true);
+    let (plain, pre) = (at(4.0, false, true), at(4.0, true, true));
+    let (e_plain, e_pre) = (rmse(&plain, &reference), rmse(&pre, &reference));
+    assert!(
+        e_pre < 0.5 * e_plain,
+        "pre-integrated {e_pre} vs point sampling {e_plain}"
+    );
+    assert!(rmse(&at(0.1, true, true), &at(0.1, false, true)) < 0.01);
+    assert_eq!(pre, at(4.0, true, false), "skipping under pre-integration");
+}

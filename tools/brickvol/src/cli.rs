@@ -247,6 +247,10 @@ pub struct RenderArgs {
     /// Unshaded colours (DVR shades with Blinn–Phong from gradients and a headlight by default).
     #[arg(long)]
     pub no_shade: bool,
+    /// Pre-integrated classification of each segment between samples (Engel et al. 2001): for
+    /// quality at large --step (DVR with a 1D transfer function).
+    #[arg(long)]
+    pub preintegrate: bool,
     /// Also write the image as 32-bit float RGB (PFM), for error measurements.
     #[arg(long, value_name = "OUT.pfm")]
     pub float: Option<PathBuf>,

@@ -143,6 +143,7 @@ pub fn run(args: &RenderArgs) -> Result<ExitCode> {
         ess,
         background: scene.background.unwrap_or([0.0; 3]),
         tf2d,
+        preintegrated: scene.preintegrated.unwrap_or(false),
         shading: scene
             .shading
             .unwrap_or(true)
@@ -320,6 +321,9 @@ fn resolve(args: &RenderArgs, mut s: Scene) -> Result<Scene> {
     }
     if args.no_ess {
         s.ess = Some(false);
+    }
+    if args.preintegrate {
+        s.preintegrated = Some(true);
     }
     let mut c = s.camera.take().unwrap_or_default();
     let orbit_flag = args.azimuth.is_some() || args.elevation.is_some();
