@@ -453,6 +453,43 @@ fn bench_view(c: &mut Criterion, fx: &mut Fixture) {
         },
     );
     g.finish();
+    // The kernel on two cores: two threads, each 16 passes over the batch, counted together.
+    let mut g2 = c.benchmark_group("sample");
+    g2.sample_size(10)
+        .warm_up_time(Duration::from_millis(500))
+        .measurement_time(Duration::from_secs(2))
+        .throughput(Throughput::Elements(2 * 16 * n as u64));
+    g2.bench_function(
+        BenchmarkId::new("view/rays-in-brick-batch-2-threads/i16", SIZE),
+        |b| {
+            b.iter(|| {
+                std::thread::scope(|s| {
+                    let h: Vec<_> = (0..2)
+                        .map(|_| {
+                            s.spawn(|| {
+                                let mut o = vec![0f32; rays.len()];
+                                // Several passes a spawn, so the threads' start is not measured.
+                                for _ in 0..16 {
+                                    v16.sample_many(black_box(&rays[..]), &mut o);
+                                }
+                                o.iter().sum::<f32>()
+                            })
+                        })
+                        .collect();
+                    h.into_iter().map(|t| t.join().unwrap_or(0.0)).sum::<f32>()
+                })
+            })
+        },
+    );
+    g2.finish();
+    fx.note(
+        format!("sample/view/rays-in-brick-batch-2-threads/i16/{SIZE}"),
+        "samples",
+        "exact (equals BrickView::sample bit for bit)",
+        "BrickView::sample_many on two threads at once, 16 passes each over the same 16 rays \
+         (thread start-up included)"
+            .into(),
+    );
     for t in ["i16", "u16"] {
         fx.note(
             format!("sample/view/rays-in-brick-batch/{t}/{SIZE}"),

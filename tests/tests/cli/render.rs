@@ -144,3 +144,168 @@ fn render_writes_a_png_of_the_volume() {
         &["store"],
     );
 }
+
+/// Streaming, level of detail, scenes and the other modes through the CLI: the JSON keys the
+/// issue names, a scene file that flags override, clear errors.
+#[test]
+fn render_streams_levels_of_detail_and_scene_files() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("ct.bvol");
+    ok(&[
+        "build",
+        "synthetic:ct-phantom",
+        "--dims",
+        "64,64,96",
+        "--brick",
+        "16",
+        "-o",
+        s(&store),
+    ]);
+    let png = dir.path().join("r.png");
+    let json = |extra: &[&str]| -> serde_json::Value {
+        let mut args = vec!["render", s(&store), "-o", s(&png), "--size", "48x64"];
+        args.extend(["--preset", "ct-bone", "--json"]);
+        args.extend(extra);
+        let o = ok(&args);
+        serde_json::from_str(&o.stdout).unwrap_or_else(|e| panic!("{e}: {o}"))
+    };
+    let full = json(&["--until-complete", "--tolerance", "0"]);
+    for key in [
+        "seconds",
+        "samples",
+        "bricks_used",
+        "bricks_skipped",
+        "bytes_read",
+        "error_estimate",
+        "bricks_decoded",
+        "cache_hit_rate",
+        "seconds_load",
+    ] {
+        assert!(full.get(key).is_some(), "{key} missing: {full}");
+    }
+    assert_eq!(full["progressive"], false);
+    assert_eq!(full["bricks_missing"], 0);
+    assert!(full["bytes_read"].as_u64().unwrap() > 0);
+    assert!(
+        full["bricks_skipped"].as_u64().unwrap() > 0,
+        "air is skipped: {full}"
+    );
+    // A coarse tolerance draws coarser levels; the estimate is then above 0.
+    let coarse = json(&["--until-complete", "--tolerance", "6"]);
+    let levels = coarse["bricks_per_level"].as_array().unwrap();
+    assert!(
+        levels.iter().skip(1).any(|c| c.as_u64().unwrap() > 0),
+        "{coarse}"
+    );
+    assert!(coarse["error_estimate"].as_f64().unwrap() > 0.0);
+    // Warm frames in one process decode nothing more.
+    let warm = json(&["--until-complete", "--frames", "3"]);
+    assert_eq!(warm["warm_seconds_all"].as_array().unwrap().len(), 2);
+    // A scene file, saved and rendered again, gives the same image; a flag overrides it.
+    let scene = dir.path().join("view.json");
+    let a = dir.path().join("a.png");
+    let b = dir.path().join("b.png");
+    ok(&[
+        "render",
+        s(&store),
+        "-o",
+        s(&a),
+        "--size",
+        "40x30",
+        "--azimuth",
+        "40",
+        "--elevation",
+        "20",
+        "--preset",
+        "ct-bone",
+        "--until-complete",
+        "--save-scene",
+        s(&scene),
+    ]);
+    ok(&[
+        "render",
+        s(&store),
+        "-o",
+        s(&b),
+        "--scene",
+        s(&scene),
+        "--until-complete",
+    ]);
+    assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+    let wide = dir.path().join("w.png");
+    ok(&[
+        "render",
+        s(&store),
+        "-o",
+        s(&wide),
+        "--scene",
+        s(&scene),
+        "--size",
+        "20x10",
+        "--until-complete",
+    ]);
+    assert_eq!(image::image_dimensions(&wide).unwrap(), (20, 10));
+    std::fs::write(&scene, r#"{"sise": [1, 2]}"#).unwrap();
+    fails(
+        &["render", s(&store), "-o", s(&png), "--scene", s(&scene)],
+        &["view.json", "sise"],
+    );
+    // Isosurfaces, pre-integration and 2D functions run; their mistakes are clear.
+    ok(&[
+        "render",
+        s(&store),
+        "-o",
+        s(&png),
+        "--size",
+        "16x16",
+        "--mode",
+        "iso",
+        "--iso",
+        "300",
+    ]);
+    ok(&[
+        "render",
+        s(&store),
+        "-o",
+        s(&png),
+        "--size",
+        "16x16",
+        "--preintegrate",
+        "--step",
+        "2",
+    ]);
+    ok(&[
+        "render",
+        s(&store),
+        "-o",
+        s(&png),
+        "--size",
+        "16x16",
+        "--preset-2d",
+        "ct-bone-surface",
+    ]);
+    fails(
+        &["render", s(&store), "-o", s(&png), "--mode", "iso"],
+        &["--iso"],
+    );
+    fails(
+        &["render", s(&store), "-o", s(&png), "--iso", "3"],
+        &["--mode iso"],
+    );
+    fails(
+        &["render", s(&store), "-o", s(&png), "--tolerance", "-1"],
+        &["tolerance"],
+    );
+    fails(
+        &["render", s(&store), "-o", s(&png), "--cache", "0"],
+        &["--cache"],
+    );
+    fails(
+        &["render", s(&store), "-o", s(&png), "--frames", "0"],
+        &["--frames"],
+    );
+    fails(
+        &["render", s(&store), "-o", s(&png), "--preset-2d", "bones"],
+        &["ct-bone-surface"],
+    );
+}

@@ -198,17 +198,17 @@ pub struct RenderArgs {
     #[arg(long, value_parser = parse_size)]
     pub size: Option<(u32, u32)>,
     /// Ray step in level-0 voxels. Default 0.5.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub step: Option<f32>,
     /// Early ray termination at opacity 1 − EPS (0 = off). Default 0.002.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub ert: Option<f32>,
     /// The finest level drawn (0 = the data). Default 0.
     #[arg(long)]
     pub level: Option<usize>,
     /// Level of detail: pixels a voxel may project to before its brick is refined (0 = every
     /// brick at --level). Default 1.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub tolerance: Option<f32>,
     /// Brick cache budget in MiB; the frame's bricks are kept within 3/4 of it (coarser if
     /// needed, reported as budget_limited).

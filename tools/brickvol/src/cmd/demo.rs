@@ -58,6 +58,7 @@ pub fn run(out: &Path, dims: [usize; 3]) -> Result<ExitCode> {
         elevation: Some(10.0),
         cache: 1024,
         until_complete: true,
+        frames: 1,
         ..Default::default()
     })?;
     let report = verify(&store, 1, &|_, _| {});
