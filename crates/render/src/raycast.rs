@@ -402,6 +402,20 @@ impl Relevance for Reaches {
     }
 }
 
+/// A maximum (minimum) projection can be changed visibly by a brick: it holds a number above
+/// the transfer function's opacity floor (below its ceiling). With no floor, any number.
+struct Projects {
+    floor: Option<f32>,
+    ceiling: Option<f32>,
+}
+impl Relevance for Projects {
+    fn may_show(&self, lo: f32, hi: f32) -> bool {
+        !(lo.is_nan() || hi.is_nan() || lo > hi)
+            && self.floor.is_none_or(|f| hi > f)
+            && self.ceiling.is_none_or(|c| lo < c)
+    }
+}
+
 /// A brick holds a number (projections ignore NaN).
 struct HasNumbers;
 impl Relevance for HasNumbers {
@@ -466,6 +480,16 @@ fn frame(
             None => Box::new(Visible(&classify)),
         },
         Mode::Iso => Box::new(Reaches(opts.iso)),
+        // Exact: where the ray's maximum is at most the floor it is transparent however large,
+        // and where it is above, a region at most the floor does not hold it.
+        Mode::Mip => Box::new(Projects {
+            floor: tf.opacity_floor(),
+            ceiling: None,
+        }),
+        Mode::MinIp => Box::new(Projects {
+            floor: None,
+            ceiling: tf.opacity_ceiling(),
+        }),
         _ => Box::new(HasNumbers),
     };
     let slopes = bin_slopes(store, tf);

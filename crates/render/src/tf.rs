@@ -280,6 +280,28 @@ impl TransferFunction {
         std::array::from_fn(|c| a.rgba[c] + (b.rgba[c] - a.rgba[c]) * t)
     }
 
+    /// The largest value at or below which the opacity is 0 everywhere (`None` where the first
+    /// point is already opaque, as every value below it is too). A maximum projection may leave
+    /// out what lies at or below it: a ray whose maximum does is transparent however large that
+    /// maximum is.
+    pub fn opacity_floor(&self) -> Option<f32> {
+        let k = self.points.iter().position(|p| p.rgba[3] > 0.0)?;
+        if k == 0 {
+            return None;
+        }
+        let (zero, first) = (self.points[k - 1].value, self.points[k].value);
+        // At a step the value itself takes the opaque side (right-continuous).
+        Some(if zero < first { zero } else { zero.next_down() })
+    }
+
+    /// The smallest value at or above which the opacity is 0 everywhere (`None` where the last
+    /// point is opaque): what a minimum projection may leave out.
+    pub fn opacity_ceiling(&self) -> Option<f32> {
+        let k = self.points.iter().rposition(|p| p.rgba[3] > 0.0)?;
+        // Right-continuous: a step down to 0 at x is 0 at x itself.
+        self.points.get(k + 1).map(|p| p.value)
+    }
+
     /// The largest opacity over the values `[lo, hi]` (0 when the interval is empty, `lo > hi`, as
     /// the range of an all-NaN brick is). A brick whose footprint range gets 0 contributes nothing
     /// under this function at any level: empty-space skipping.

@@ -568,3 +568,59 @@ fn pre_integration_holds_up_at_large_steps() {
     assert!(rmse(&at(0.1, true, true), &at(0.1, false, true)) < 0.01);
     assert_eq!(pre, at(4.0, true, false), "skipping under pre-integration");
 }
+
+/// Maximum and minimum projections leave out what lies beyond the transfer function's opacity
+/// floor (ceiling) and what cannot change the ray's value, without changing a pixel.
+#[test]
+fn projections_skip_exactly() {
+    let dir = tempfile::tempdir().unwrap();
+    let n = [40usize, 40, 40];
+    let mut seed = 9u64;
+    let values: Vec<u16> = (0..n[0] * n[1] * n[2])
+        .map(|i| {
+            let (x, y, z) = ((i % 40) as f32, (i / 40 % 40) as f32, (i / 1600) as f32);
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
+            let r = ((x - 20.0).powi(2) + (y - 18.0).powi(2) + (z - 22.0).powi(2)).sqrt();
+            (if r < 9.0 { 800.0 } else { 100.0 } + (seed >> 61) as f32 * 20.0) as u16
+        })
+        .collect();
+    let store = store_of(dir.path(), Grid::new(n), &values, 8, 64 << 20);
+    // Opacity 0 up to 400 and from 1000 on: a floor and a ceiling.
+    let f = tf(&[
+        [400.0, 0.2, 0.2, 0.2, 0.0],
+        [700.0, 1.0, 0.9, 0.8, 1.0],
+        [900.0, 1.0, 1.0, 1.0, 1.0],
+        [1000.0, 1.0, 1.0, 1.0, 0.0],
+    ]);
+    assert_eq!(
+        (f.opacity_floor(), f.opacity_ceiling()),
+        (Some(400.0), Some(1000.0))
+    );
+    let cam = Camera::orbit(
+        &Aabb::of_grid(&Grid::new(n)),
+        -20.0,
+        30.0,
+        1.2,
+        Projection::Perspective { fov_y_deg: 35.0 },
+        [40, 40],
+    )
+    .unwrap();
+    for mode in [Mode::Mip, Mode::MinIp] {
+        let at = |ess| {
+            let opts = RenderOptions {
+                mode,
+                ess,
+                ..Default::default()
+            };
+            render(&store, &cam, &f, &opts).unwrap()
+        };
+        let ((fast, st), (all, _)) = (at(true), at(false));
+        assert_eq!(fast, all, "{mode:?}");
+        assert!(st.samples_skipped > 0, "{mode:?}: {st:?}");
+        if mode == Mode::Mip {
+            // The background (100–240) lies under the floor: its bricks are never loaded.
+            assert!(st.bricks_skipped > 0, "{st:?}");
+            assert!(fast.pixels.iter().any(|p| p[3] > 0.5), "the sphere shows");
+        }
+    }
+}
