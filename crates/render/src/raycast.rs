@@ -1118,6 +1118,53 @@ impl<'a> Ctx<'a> {
         Ok(g)
     }
 
+    /// Central-difference gradients (world units) of the batch's samples `k < n` with `want[k]`,
+    /// into `grads`: six points each through `bv` in one batch, or across bricks (the sampled
+    /// field) next to the payload's edge.
+    #[allow(clippy::too_many_arguments)]
+    fn batch_gradients<'s, T: Scalar>(
+        &self,
+        store: &'s Store,
+        lane: &mut Lane<'s, T>,
+        bv: &brickvol_store::BrickView<'_, T>,
+        brick: &Brick,
+        n: usize,
+        want: &[bool; BATCH],
+        dt: f64,
+        p0_at: &dyn Fn(f64) -> [f64; 3],
+        grads: &mut [[f32; 3]; BATCH],
+    ) -> Result<(), RenderError> {
+        let l = brick.key().level as usize;
+        let inner = (bv.edge() as f32 - 2.0).max(1.0);
+        let (mut inside, mut m) = ([0u8; BATCH], 0usize);
+        for k in (0..n).filter(|&k| want[k]) {
+            let p = lane.pos[k];
+            if p.iter().all(|&c| (1.0..=inner).contains(&c)) {
+                for a in 0..3 {
+                    let (mut lo, mut hi) = (p, p);
+                    lo[a] -= 1.0;
+                    hi[a] += 1.0;
+                    lane.gpos[6 * m + 2 * a] = lo;
+                    lane.gpos[6 * m + 2 * a + 1] = hi;
+                }
+                inside[m] = k as u8;
+                m += 1;
+            } else {
+                let t = lane.idx[k] as f64 * dt;
+                grads[k] = self.gradient_at(store, lane, p0_at(t), brick, true)?;
+            }
+        }
+        let (gpos, gvals) = (&lane.gpos, &mut lane.gvals);
+        bv.sample_many(&gpos[..6 * m], &mut gvals[..6 * m]);
+        for (j, &k) in inside[..m].iter().enumerate() {
+            grads[k as usize] = std::array::from_fn(|a| {
+                (lane.gvals[6 * j + 2 * a + 1] - lane.gvals[6 * j + 2 * a]) * 0.5
+                    / self.level_voxel[l][a] as f32
+            });
+        }
+        Ok(())
+    }
+
     /// The level-`min_level` ray parameter where `q = o + d·t` leaves cell `c` (open to infinity
     /// on the sides where the cell is at the level's border, since clamped positions belong to it).
     fn exit(&self, c: [usize; 3], o: [f64; 3], d: [f64; 3]) -> f64 {
@@ -1489,34 +1536,18 @@ impl<'a> Ctx<'a> {
                         // 2D: every sample's gradient first (one batch of six points each, or
                         // across bricks next to the payload's edge), then classify and composite.
                         let mut grads = [[0f32; 3]; BATCH];
-                        let mut inner_k = [0u8; BATCH];
-                        let mut m2 = 0usize;
                         let need = self.tables2d.is_some() || self.opts.shading.is_some();
-                        for (k, g) in grads.iter_mut().enumerate().take(if need { n } else { 0 }) {
-                            let p = lane.pos[k];
-                            if p.iter().all(|&c| (1.0..=inner).contains(&c)) {
-                                for a in 0..3 {
-                                    let (mut lo, mut hi) = (p, p);
-                                    lo[a] -= 1.0;
-                                    hi[a] += 1.0;
-                                    lane.gpos[6 * m2 + 2 * a] = lo;
-                                    lane.gpos[6 * m2 + 2 * a + 1] = hi;
-                                }
-                                inner_k[m2] = k as u8;
-                                m2 += 1;
-                            } else {
-                                let t = lane.idx[k] as f64 * dt;
-                                *g = self.gradient_at(store, lane, p0_at(t), brick, true)?;
-                            }
-                        }
-                        let (gpos, gvals) = (&lane.gpos, &mut lane.gvals);
-                        bv.sample_many(&gpos[..6 * m2], &mut gvals[..6 * m2]);
-                        for (jj, &k) in inner_k[..m2].iter().enumerate() {
-                            grads[k as usize] = std::array::from_fn(|a| {
-                                (lane.gvals[6 * jj + 2 * a + 1] - lane.gvals[6 * jj + 2 * a]) * 0.5
-                                    / self.level_voxel[l][a] as f32
-                            });
-                        }
+                        self.batch_gradients(
+                            store,
+                            lane,
+                            &bv,
+                            brick,
+                            n,
+                            &[need; BATCH],
+                            dt,
+                            &p0_at,
+                            &mut grads,
+                        )?;
                         if self.preint.is_some() {
                             for (k, &g) in grads.iter().enumerate().take(n) {
                                 counts.samples += 1;
@@ -1569,7 +1600,7 @@ impl<'a> Ctx<'a> {
                     if self.opts.mode == Mode::Dvr {
                         // Classify the batch, then the gradients of its visible samples in one
                         // batch of six points each, then composite in order.
-                        let (mut rgba, mut shaded) = ([[0f32; 4]; BATCH], 0usize);
+                        let mut rgba = [[0f32; 4]; BATCH];
                         let table = &self.tables[stride_log];
                         for (k, out) in rgba.iter_mut().enumerate().take(n) {
                             let w = lane.wt[k];
@@ -1583,43 +1614,17 @@ impl<'a> Ctx<'a> {
                             *out = [c[0], c[1], c[2], a];
                         }
                         if let Some(sh) = &self.opts.shading {
-                            let mut idx = [0u8; BATCH];
+                            let want: [bool; BATCH] = std::array::from_fn(|k| rgba[k][3] > 0.0);
+                            let mut grads = [[0f32; 3]; BATCH];
+                            self.batch_gradients(
+                                store, lane, &bv, brick, n, &want, dt, &p0_at, &mut grads,
+                            )?;
                             for (k, out) in rgba.iter_mut().enumerate().take(n) {
-                                let p = lane.pos[k];
-                                if out[3] > 0.0 {
-                                    if p.iter().all(|&c| (1.0..=inner).contains(&c)) {
-                                        for a in 0..3 {
-                                            let (mut lo, mut hi) = (p, p);
-                                            lo[a] -= 1.0;
-                                            hi[a] += 1.0;
-                                            lane.gpos[6 * shaded + 2 * a] = lo;
-                                            lane.gpos[6 * shaded + 2 * a + 1] = hi;
-                                        }
-                                        idx[shaded] = k as u8;
-                                        shaded += 1;
-                                    } else {
-                                        // Next to the payload's edge: across bricks.
-                                        let t = lane.idx[k] as f64 * dt;
-                                        let g =
-                                            self.gradient_at(store, lane, p0_at(t), brick, true)?;
-                                        let c = [out[0], out[1], out[2]];
-                                        let c = sh.shade(c, g, view, self.min_gradient);
-                                        out[..3].copy_from_slice(&c);
-                                    }
+                                if want[k] {
+                                    let c = [out[0], out[1], out[2]];
+                                    let c = sh.shade(c, grads[k], view, self.min_gradient);
+                                    out[..3].copy_from_slice(&c);
                                 }
-                            }
-                            let (gpos, gvals) = (&lane.gpos, &mut lane.gvals);
-                            bv.sample_many(&gpos[..6 * shaded], &mut gvals[..6 * shaded]);
-                            for (j, &k) in idx[..shaded].iter().enumerate() {
-                                let k = k as usize;
-                                let g: [f32; 3] = std::array::from_fn(|a| {
-                                    (lane.gvals[6 * j + 2 * a + 1] - lane.gvals[6 * j + 2 * a])
-                                        * 0.5
-                                        / self.level_voxel[l][a] as f32
-                                });
-                                let c = [rgba[k][0], rgba[k][1], rgba[k][2]];
-                                let c = sh.shade(c, g, view, self.min_gradient);
-                                rgba[k][..3].copy_from_slice(&c);
                             }
                         }
                         for (k, c) in rgba[..n].iter().enumerate() {
