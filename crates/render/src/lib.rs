@@ -14,7 +14,7 @@
 //! | [`lattice_range`], [`composite`], [`Accumulator`] | front-to-back emission–absorption on one global lattice per ray, with early ray termination bounded by ε |
 //! | [`render`], [`Renderer`], [`Wait`], [`RenderOptions`], [`Mode`], [`Shading`], [`Image`], [`FrameStats`], [`RenderError`] | the ray caster (DVR, MIP, MinIP, average, isosurface) over the frame's cut: level of detail by a pixel tolerance, seam-free mixed levels, empty-space skipping by bricks and macro-cells that changes no pixel, early ray termination, streaming through the prefetcher with progressive frames |
 //! | [`Scene`], [`SceneCamera`], [`SceneError`] | a frame's settings as a JSON scene file |
-//! | [`slice`], [`Plane`], [`Basis`], [`SliceOptions`], [`SliceFrame`], [`Slice`], [`SliceError`], [`Window`], [`Colormap`], [`BACKGROUND`], [`draw_polyline`] | MPR: axis and oblique planes through any level in world units, window/level, colormaps, isolines drawn over |
+//! | [`slice()`], [`Plane`], [`Basis`], [`SliceOptions`], [`SliceFrame`], [`Slice`], [`SliceError`], [`Window`], [`Colormap`], [`BACKGROUND`], [`draw_polyline`] | MPR: axis and oblique planes through any level in world units, window/level, colormaps, isolines drawn over |
 //! | [`isolines`], [`Polyline`], [`saddle_value`], [`IsolineError`] | marching squares with the asymptotic decider at saddles |
 //! | [`Camera`], [`Projection`], [`Ray`], [`Aabb`], [`CameraError`], [`MAX_PIXELS`] | perspective and orthographic cameras in world units (look-at, orbit around a volume's box), pixel rays, projection, ray–box clipping |
 #![warn(missing_docs)]
