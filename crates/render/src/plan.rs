@@ -103,8 +103,9 @@ pub(crate) struct Band {
 /// The working set of one frame.
 pub(crate) struct Plan {
     pub min_level: usize,
-    /// Brick edge B.
+    /// Brick edge B, and 1/B.
     pub brick: f64,
+    pub inv_brick: f64,
     /// Cells (bricks of `min_level`) per axis.
     pub grid: [usize; 3],
     /// `dims − 1` of `min_level`: where sample positions clamp.
@@ -317,6 +318,7 @@ impl Plan {
         Plan {
             min_level: m,
             brick: layout.brick() as f64,
+            inv_brick: 1.0 / layout.brick() as f64,
             grid: cellgrid,
             top: shape.dims.map(|d| d.saturating_sub(1) as f64),
             cells,
@@ -497,8 +499,9 @@ impl Plan {
     /// The cell of a clamped level-`min_level` position.
     #[inline]
     pub(crate) fn cell_of(&self, q: [f64; 3]) -> usize {
+        // B is a power of two: multiplying by its reciprocal is exact.
         let c: [usize; 3] =
-            std::array::from_fn(|a| ((q[a] / self.brick) as usize).min(self.grid[a] - 1));
+            std::array::from_fn(|a| ((q[a] * self.inv_brick) as usize).min(self.grid[a] - 1));
         (c[2] * self.grid[1] + c[1]) * self.grid[0] + c[0]
     }
 

@@ -1167,14 +1167,15 @@ impl<'a> Ctx<'a> {
 
     /// The level-`min_level` ray parameter where `q = o + d·t` leaves cell `c` (open to infinity
     /// on the sides where the cell is at the level's border, since clamped positions belong to it).
-    fn exit(&self, c: [usize; 3], o: [f64; 3], d: [f64; 3]) -> f64 {
+    /// `inv_d` is `1/d` per axis (infinite along an axis the ray runs parallel to).
+    fn exit(&self, c: [usize; 3], o: [f64; 3], inv_d: [f64; 3]) -> f64 {
         let (b, g) = (self.plan.brick, self.plan.grid);
         let mut t = f64::INFINITY;
         for a in 0..3 {
-            let ta = if d[a] > 0.0 && c[a] + 1 < g[a] {
-                ((c[a] + 1) as f64 * b - o[a]) / d[a]
-            } else if d[a] < 0.0 && c[a] > 0 {
-                (c[a] as f64 * b - o[a]) / d[a]
+            let ta = if inv_d[a] > 0.0 && inv_d[a].is_finite() && c[a] + 1 < g[a] {
+                ((c[a] + 1) as f64 * b - o[a]) * inv_d[a]
+            } else if inv_d[a] < 0.0 && inv_d[a].is_finite() && c[a] > 0 {
+                (c[a] as f64 * b - o[a]) * inv_d[a]
             } else {
                 f64::INFINITY
             };
@@ -1350,11 +1351,19 @@ impl<'a> Ctx<'a> {
         let spacing = self.layout.grid().spacing;
         let d0: [f64; 3] = std::array::from_fn(|a| f64::from(ray.dir[a]) / spacing[a]);
         // The ray in level-l voxel coordinates: q_l(t) = o + d·t.
-        let level_ray = |l: usize| -> ([f64; 3], [f64; 3]) {
+        // 1/d once a ray; a level's d is d0 / 2^l, so its reciprocal is 2^l / d0 (exact scaling).
+        let inv_d0: [f64; 3] = d0.map(|v| 1.0 / v);
+        let level_ray = |l: usize| -> ([f64; 3], [f64; 3], [f64; 3]) {
             let s = Layout::scale(l);
-            (Layout::level0_to_level(l, o0), d0.map(|v| v / s))
+            let r = 1.0 / s;
+            (
+                Layout::level0_to_level(l, o0),
+                d0.map(|v| v * r),
+                inv_d0.map(|v| v * s),
+            )
         };
-        let (om, dm) = level_ray(m);
+        let (om, dm, inv_dm) = level_ray(m);
+        let inv_dt = 1.0 / dt;
         let view = (-ray.dir).to_array();
         let p0_at = |t: f64| -> [f64; 3] { std::array::from_fn(|a| o0[a] + d0[a] * t) };
         let mut i = first;
@@ -1363,9 +1372,9 @@ impl<'a> Ctx<'a> {
             let qm: [f64; 3] =
                 std::array::from_fn(|a| (om[a] + dm[a] * t).max(0.0).min(plan.top[a]));
             let c = plan.cell_of(qm);
-            let t_exit = self.exit(plan.cell_coords(c), om, dm);
+            let t_exit = self.exit(plan.cell_coords(c), om, inv_dm);
             let end = if t_exit.is_finite() {
-                ceil_index(t_exit / dt).clamp(i + 1, last + 1)
+                ceil_index(t_exit * inv_dt).clamp(i + 1, last + 1)
             } else {
                 last + 1
             };
@@ -1373,6 +1382,7 @@ impl<'a> Ctx<'a> {
             // A maximum (minimum) projection skips what cannot raise (lower) the ray's value:
             // the range of the coarsest brick sampled here holds every sample of the others.
             let projected_out = plan.ess
+                && matches!(self.opts.mode, Mode::Mip | Mode::MinIp)
                 && node
                     .chain
                     .last()
@@ -1425,7 +1435,7 @@ impl<'a> Ctx<'a> {
                     ));
                 };
                 let origin = bv.origin();
-                let (o, d) = level_ray(l);
+                let (o, d, inv_d) = level_ray(l);
                 let inner = (bv.edge() as f32 - 2.0).max(1.0);
                 // DVR in a coarser brick takes every 2^(l − m)-th lattice sample (the step per
                 // voxel of its level stays the same), each standing for the lattice steps up to
@@ -1449,8 +1459,7 @@ impl<'a> Ctx<'a> {
                 } else {
                     None
                 };
-                let inv_d: [f64; 3] = std::array::from_fn(|a| 1.0 / d[a]);
-                let inv_dt = 1.0 / dt;
+
                 let ol: [f64; 3] = std::array::from_fn(|a| o[a] - origin[a] as f64);
                 let mut visible_until = 0u64;
                 'run: while i < end {
