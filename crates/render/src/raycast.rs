@@ -27,7 +27,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use brickvol_store::{Accessor, Brick, BrickKey, Layout, Prefetcher, Store, StoreError};
-use brickvol_volume::{Scalar, ScalarType};
+use brickvol_volume::Scalar;
 use rayon::prelude::*;
 
 use crate::classify::Classifier;
@@ -402,8 +402,9 @@ impl Relevance for Reaches {
     }
 }
 
-/// A maximum (minimum) projection can be changed visibly by a brick: it holds a number above
-/// the transfer function's opacity floor (below its ceiling). With no floor, any number.
+/// A projection can be changed visibly by a brick: it holds a number (NaN takes no part) above
+/// the transfer function's opacity floor for MIP (below its ceiling for MinIP); without either,
+/// any number.
 struct Projects {
     floor: Option<f32>,
     ceiling: Option<f32>,
@@ -413,14 +414,6 @@ impl Relevance for Projects {
         !(lo.is_nan() || hi.is_nan() || lo > hi)
             && self.floor.is_none_or(|f| hi > f)
             && self.ceiling.is_none_or(|c| lo < c)
-    }
-}
-
-/// A brick holds a number (projections ignore NaN).
-struct HasNumbers;
-impl Relevance for HasNumbers {
-    fn may_show(&self, lo: f32, hi: f32) -> bool {
-        !(lo.is_nan() || hi.is_nan() || lo > hi)
     }
 }
 
@@ -490,7 +483,11 @@ fn frame(
             floor: None,
             ceiling: tf.opacity_ceiling(),
         }),
-        _ => Box::new(HasNumbers),
+        // The average takes every number.
+        _ => Box::new(Projects {
+            floor: None,
+            ceiling: None,
+        }),
     };
     let slopes = bin_slopes(store, tf);
     let budget = store.cache().budget() / 4 * 3;
@@ -523,14 +520,7 @@ fn frame(
         None => {
             let got: Vec<(BrickKey, Arc<Brick>)> = needed
                 .par_iter()
-                .map(|(k, _)| {
-                    store.brick(*k).map(|b| {
-                        if opts.ess {
-                            b.macro_cells();
-                        }
-                        (*k, b)
-                    })
-                })
+                .map(|(k, _)| store.brick(*k).map(|b| (*k, b)))
                 .collect::<Result<_, _>>()?;
             held.extend(got);
         }
@@ -602,8 +592,9 @@ fn frame(
         }
     }
     let missing = plan.resolve(store, &|k| held.get(&k).cloned());
-    if opts.ess {
-        // The macro-cell ranges of what is drawn, on every core before the rays need them.
+    if opts.ess || opts.preintegrated {
+        // The macro-cell ranges of what is drawn (decoded bricks already have theirs), on every
+        // core before the rays need them.
         let drawn: Vec<&Arc<Brick>> = plan.nodes.iter().filter_map(|n| n.chain.first()).collect();
         drawn.par_iter().for_each(|b| {
             b.macro_cells();
@@ -623,48 +614,16 @@ fn frame(
     let seconds_load = loading.elapsed().as_secs_f64();
 
     let rendering = Instant::now();
-    let (image, rays) = match store.scalar() {
-        ScalarType::U8 => cast_all::<u8>(
-            store,
-            &plan,
-            relevance.as_ref(),
-            &classify,
-            tf,
-            cam,
-            opts,
-            voxel,
-        ),
-        ScalarType::U16 => cast_all::<u16>(
-            store,
-            &plan,
-            relevance.as_ref(),
-            &classify,
-            tf,
-            cam,
-            opts,
-            voxel,
-        ),
-        ScalarType::I16 => cast_all::<i16>(
-            store,
-            &plan,
-            relevance.as_ref(),
-            &classify,
-            tf,
-            cam,
-            opts,
-            voxel,
-        ),
-        ScalarType::F32 => cast_all::<f32>(
-            store,
-            &plan,
-            relevance.as_ref(),
-            &classify,
-            tf,
-            cam,
-            opts,
-            voxel,
-        ),
-    }?;
+    let (image, rays) = brickvol_volume::with_scalar!(store.scalar(), T => cast_all::<T>(
+        store,
+        &plan,
+        relevance.as_ref(),
+        &classify,
+        tf,
+        cam,
+        opts,
+        voxel,
+    ))?;
     let seconds_render = rendering.elapsed().as_secs_f64();
 
     let mut per_level = vec![0u64; layout.level_count()];
@@ -1393,7 +1352,7 @@ impl<'a> Ctx<'a> {
                 if self.close_segment(st, None) {
                     return Ok(());
                 }
-                if opts_iso(self.opts) {
+                if self.opts.mode == Mode::Iso {
                     // As if the skipped samples (all below the isovalue) had been taken.
                     st.prev = Some(((end - 1) as f64 * dt, false));
                 }
@@ -1828,10 +1787,6 @@ fn morton2(x: u32, y: u32) -> u64 {
     spread(x) | spread(y) << 1
 }
 
-fn opts_iso(o: &RenderOptions) -> bool {
-    o.mode == Mode::Iso
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1921,7 +1876,10 @@ mod tests {
         let mut plan = Plan::new(
             &store,
             &cam,
-            &HasNumbers,
+            &Projects {
+                floor: None,
+                ceiling: None,
+            },
             None,
             &tf,
             &PlanOptions {
@@ -1937,7 +1895,18 @@ mod tests {
         assert!(levels.len() >= 3, "levels {levels:?}");
         assert!(!plan.bands.is_empty());
         let ropts = RenderOptions::default();
-        let ctx = Ctx::new(&store, &plan, &HasNumbers, &classify, &tf, &ropts, 1.0);
+        let ctx = Ctx::new(
+            &store,
+            &plan,
+            &Projects {
+                floor: None,
+                ceiling: None,
+            },
+            &classify,
+            &tf,
+            &ropts,
+            1.0,
+        );
         let mut lane = Lane::<f32>::new(store.level_count());
         let mut fine = Accessor::<f32>::new(&store, 0).unwrap();
         // |∇f| ≤ 0.5·sqrt(28² + 24² + (0.5·30)²) < 20 per voxel at every level.

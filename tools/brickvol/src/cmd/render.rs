@@ -64,14 +64,14 @@ pub fn run(args: &RenderArgs) -> Result<ExitCode> {
     super::check_level(&store, &args.store, level)?;
     let range = store.manifest().value_range.unwrap_or([0.0, 1.0]);
     let range = [range[0] as f32, range[1] as f32];
-    let tf = match (&args.tf, &scene.tf) {
-        (Some(path), _) => {
-            let text = std::fs::read_to_string(path)
-                .with_context(|| format!("cannot read the transfer function {}", path.display()))?;
-            TransferFunction::from_json(&text, &path.display().to_string())?
-        }
-        (None, Some(inline)) => TransferFunction::from_json(&inline.to_string(), "the scene's tf")?,
-        (None, None) => {
+    // A --tf or --tf2d file was read and checked into the scene by `resolve`.
+    let named = |flag: &Option<std::path::PathBuf>, what: &str| {
+        flag.as_ref()
+            .map_or(format!("the scene's {what}"), |p| p.display().to_string())
+    };
+    let tf = match &scene.tf {
+        Some(v) => TransferFunction::from_json(&v.to_string(), &named(&args.tf, "tf"))?,
+        None => {
             let name = scene.preset.as_deref().unwrap_or("grey");
             TransferFunction::preset(name, range).with_context(
                 || "--preset: pick one of ct-bone, ct-soft, mri, grey, or give --tf",
@@ -79,12 +79,9 @@ pub fn run(args: &RenderArgs) -> Result<ExitCode> {
         }
     };
     let tf2d = match (&scene.tf2d, &scene.preset_2d) {
-        (Some(inline), _) => Some(brickvol_render::TransferFunction2D::from_json(
-            &inline.to_string(),
-            args.tf2d
-                .as_ref()
-                .map_or("the scene's tf2d".into(), |p| p.display().to_string())
-                .as_str(),
+        (Some(v), _) => Some(brickvol_render::TransferFunction2D::from_json(
+            &v.to_string(),
+            &named(&args.tf2d, "tf2d"),
         )?),
         (None, Some(name)) => Some(
             brickvol_render::TransferFunction2D::preset(name)
@@ -293,16 +290,15 @@ fn resolve(args: &RenderArgs, mut s: Scene) -> Result<Scene> {
     if let Some(p) = &args.tf {
         let text = std::fs::read_to_string(p)
             .with_context(|| format!("cannot read the transfer function {}", p.display()))?;
-        s.tf = Some(
-            serde_json::from_str(&text).with_context(|| format!("{} is not JSON", p.display()))?,
-        );
+        // Checked here, with the file's name in any error, and kept in the scene's form.
+        let tf = TransferFunction::from_json(&text, &p.display().to_string())?;
+        s.tf = Some(serde_json::from_str(&tf.to_json())?);
     }
     if let Some(p) = &args.tf2d {
         let text = std::fs::read_to_string(p)
             .with_context(|| format!("cannot read the 2D transfer function {}", p.display()))?;
-        s.tf2d = Some(
-            serde_json::from_str(&text).with_context(|| format!("{} is not JSON", p.display()))?,
-        );
+        let tf2d = brickvol_render::TransferFunction2D::from_json(&text, &p.display().to_string())?;
+        s.tf2d = Some(serde_json::from_str(&tf2d.to_json())?);
         s.preset_2d = None;
     }
     if let Some(p) = &args.preset_2d {
