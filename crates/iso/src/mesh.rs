@@ -1,0 +1,230 @@
+//! [`Mesh`]: an indexed triangle mesh in world units, and what can be measured on it: area,
+//! enclosed volume, and its topology ([`Topology`]: Euler characteristic, boundary and
+//! non-manifold edges, consistent orientation).
+
+use std::collections::HashMap;
+
+/// An indexed triangle mesh: positions in world units, one unit normal per vertex (pointing out of
+/// the region `value ≥ iso`, down the gradient), and triangles wound counter-clockwise seen from
+/// outside, so the right-hand normal of every triangle points out as well.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Mesh {
+    /// Vertex positions.
+    pub positions: Vec<[f32; 3]>,
+    /// Unit vertex normals (zero where the gradient vanishes).
+    pub normals: Vec<[f32; 3]>,
+    /// Vertex indices, three per triangle.
+    pub triangles: Vec<[u32; 3]>,
+}
+
+/// What [`Mesh::topology`] finds.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct Topology {
+    /// Vertices used by some triangle.
+    pub vertices: usize,
+    /// Distinct undirected edges.
+    pub edges: usize,
+    /// Triangles.
+    pub faces: usize,
+    /// V − E + F over the used vertices.
+    pub euler: i64,
+    /// Edges of exactly one triangle (0 on a closed surface).
+    pub boundary_edges: usize,
+    /// Edges of three or more triangles (0 on a manifold).
+    pub non_manifold_edges: usize,
+    /// Directed edges that occur twice: two triangles on one edge wound the same way
+    /// (0 when the orientation is consistent).
+    pub misoriented_edges: usize,
+    /// Triangles with two equal indices.
+    pub degenerate: usize,
+}
+
+impl Topology {
+    /// Every edge is shared by exactly two triangles, wound oppositely: a closed, oriented
+    /// 2-manifold (possibly with pinched vertices, which edges do not see).
+    pub fn is_closed_manifold(&self) -> bool {
+        self.boundary_edges == 0
+            && self.non_manifold_edges == 0
+            && self.misoriented_edges == 0
+            && self.degenerate == 0
+    }
+}
+
+impl Mesh {
+    /// Number of triangles.
+    pub fn triangle_count(&self) -> usize {
+        self.triangles.len()
+    }
+
+    /// Number of vertices.
+    pub fn vertex_count(&self) -> usize {
+        self.positions.len()
+    }
+
+    fn corners(&self, t: &[u32; 3]) -> [[f64; 3]; 3] {
+        t.map(|i| self.positions[i as usize].map(f64::from))
+    }
+
+    /// Total area (world units²), summed in f64.
+    pub fn area(&self) -> f64 {
+        self.triangles
+            .iter()
+            .map(|t| {
+                let [a, b, c] = self.corners(t);
+                norm(cross(sub(b, a), sub(c, a))) * 0.5
+            })
+            .sum()
+    }
+
+    /// Twice the area of each triangle (the length of its unnormalised normal), in world units².
+    pub fn triangle_area(&self, t: usize) -> f64 {
+        let [a, b, c] = self.corners(&self.triangles[t]);
+        norm(cross(sub(b, a), sub(c, a))) * 0.5
+    }
+
+    /// Signed enclosed volume by the divergence theorem (positive for a closed surface wound
+    /// outward), exact for closed meshes; summed relative to the first vertex to keep precision
+    /// at large coordinates.
+    pub fn volume(&self) -> f64 {
+        let Some(o) = self.positions.first().map(|p| p.map(f64::from)) else {
+            return 0.0;
+        };
+        self.triangles
+            .iter()
+            .map(|t| {
+                let [a, b, c] = self.corners(t).map(|p| sub(p, o));
+                dot(a, cross(b, c)) / 6.0
+            })
+            .sum()
+    }
+
+    /// Counts edges by how many triangles use them and in which direction.
+    pub fn topology(&self) -> Topology {
+        // Per undirected edge: uses in the (lo → hi) direction and in the other.
+        let mut uses: HashMap<(u32, u32), (u32, u32)> = HashMap::with_capacity(self.triangles.len() * 2);
+        let mut degenerate = 0;
+        let mut used = vec![false; self.positions.len()];
+        for t in &self.triangles {
+            if t[0] == t[1] || t[1] == t[2] || t[0] == t[2] {
+                degenerate += 1;
+                continue;
+            }
+            for k in 0..3 {
+                let (a, b) = (t[k], t[(k + 1) % 3]);
+                used[a as usize] = true;
+                let e = uses.entry((a.min(b), a.max(b))).or_default();
+                if a < b {
+                    e.0 += 1;
+                } else {
+                    e.1 += 1;
+                }
+            }
+        }
+        let mut topo = Topology {
+            vertices: used.iter().filter(|&&u| u).count(),
+            edges: uses.len(),
+            faces: self.triangles.len() - degenerate,
+            degenerate,
+            ..Default::default()
+        };
+        for &(f, b) in uses.values() {
+            match f + b {
+                1 => topo.boundary_edges += 1,
+                2 => {}
+                _ => topo.non_manifold_edges += 1,
+            }
+            if f > 1 || b > 1 {
+                topo.misoriented_edges += 1;
+            }
+        }
+        topo.euler = topo.vertices as i64 - topo.edges as i64 + topo.faces as i64;
+        topo
+    }
+
+    /// Appends `other`, offsetting its indices.
+    pub fn append(&mut self, other: &Mesh) {
+        let base = self.positions.len() as u32;
+        self.positions.extend_from_slice(&other.positions);
+        self.normals.extend_from_slice(&other.normals);
+        self.triangles
+            .extend(other.triangles.iter().map(|t| t.map(|i| i + base)));
+    }
+}
+
+pub(crate) fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+pub(crate) fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+
+pub(crate) fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+pub(crate) fn norm(a: [f64; 3]) -> f64 {
+    dot(a, a).sqrt()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A unit cube's 12 triangles: area 6, volume 1, Euler 2, closed and oriented.
+    fn cube() -> Mesh {
+        let positions: Vec<[f32; 3]> = (0..8)
+            .map(|n| [(n & 1) as f32, (n >> 1 & 1) as f32, (n >> 2 & 1) as f32])
+            .collect();
+        // Faces as quads wound counter-clockwise seen from outside.
+        let quads = [
+            [0, 2, 3, 1], // z = 0, normal −z
+            [4, 5, 7, 6], // z = 1
+            [0, 1, 5, 4], // y = 0
+            [2, 6, 7, 3], // y = 1
+            [0, 4, 6, 2], // x = 0
+            [1, 3, 7, 5], // x = 1
+        ];
+        let triangles = quads
+            .iter()
+            .flat_map(|q| [[q[0], q[1], q[2]], [q[0], q[2], q[3]]])
+            .collect();
+        Mesh {
+            normals: vec![[0.0; 3]; 8],
+            positions,
+            triangles,
+        }
+    }
+
+    #[test]
+    fn a_cube_is_measured_exactly() {
+        let m = cube();
+        assert!((m.area() - 6.0).abs() < 1e-12);
+        assert!((m.volume() - 1.0).abs() < 1e-12);
+        let t = m.topology();
+        assert_eq!((t.vertices, t.edges, t.faces, t.euler), (8, 18, 12, 2));
+        assert!(t.is_closed_manifold());
+    }
+
+    #[test]
+    fn topology_sees_holes_flips_and_fins() {
+        let mut m = cube();
+        m.triangles.pop();
+        let t = m.topology();
+        assert_eq!(t.boundary_edges, 3);
+        assert!(!t.is_closed_manifold());
+
+        let mut m = cube();
+        m.triangles[2].swap(1, 2); // on z = 1, which the volume sees (z = 0 holds the origin)
+        assert_eq!(m.topology().misoriented_edges, 3);
+        assert!((m.volume() - 1.0).abs() > 0.1);
+
+        let mut m = cube();
+        m.triangles.push([0, 1, 7]);
+        assert!(m.topology().non_manifold_edges > 0 || m.topology().boundary_edges > 0);
+    }
+}
