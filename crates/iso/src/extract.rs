@@ -1,0 +1,668 @@
+//! Isosurface extraction over blocks of voxels: one brick's payload, or a whole unbricked
+//! volume. A block's cells are visited in z layers, rows and runs; runs in macro-cells whose
+//! range cannot cross the isovalue are never classified (Flying Edges' trimming at the scale of
+//! 8³ cells, from the ranges the brick keeps). Each vertex lies on a lattice edge of its level and
+//! is made once per block through two plane tables and one slab table (the edges of the current
+//! layer); vertices on the block's border carry a global edge key, which the merge
+//! ([`merge`]) uses to share them between blocks.
+
+use brickvol_volume::{Grid, Scalar, ScalarType};
+
+use crate::cell::{self, EDGE_LO, Method, TETS, Tables, edge_axis};
+use crate::mesh::Mesh;
+
+/// Lattice edge kinds: 0–2 the axes, 3–5 the face diagonals of the faces normal to x, y, z (from
+/// the face's lowest corner), 6 the body diagonal.
+const KIND_STEP: [[i64; 3]; 7] = [
+    [1, 0, 0],
+    [0, 1, 0],
+    [0, 0, 1],
+    [0, 1, 1],
+    [1, 0, 1],
+    [1, 1, 0],
+    [1, 1, 1],
+];
+/// Where each kind's slot lives: in the plane of its lower point (x, y, the z-normal diagonal) or
+/// in the slab above it; and its index there.
+const KIND_SLOT: [(bool, usize); 7] = [
+    (true, 0),
+    (true, 1),
+    (false, 0),
+    (false, 1),
+    (false, 2),
+    (true, 2),
+    (false, 3),
+];
+const PLANE_KINDS: usize = 3;
+const SLAB_KINDS: usize = 4;
+
+/// The kind of the lattice edge from corner `u` to corner `w ⊇ u` of a cell.
+const fn kind_of(u: u8, w: u8) -> u8 {
+    match w ^ u {
+        1 => 0,
+        2 => 1,
+        4 => 2,
+        6 => 3,
+        5 => 4,
+        3 => 5,
+        _ => 6,
+    }
+}
+
+/// A vertex reference inside a cell: the lattice point offset of the edge's lower end (bits of a
+/// corner) and the edge's kind.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct EdgeRef {
+    lo: u8,
+    kind: u8,
+}
+
+/// Marching tetrahedra tables: per tetrahedron of [`TETS`] and per case of its four corners, the
+/// triangles as (lower corner, upper corner) pairs, oriented out of the inside by the geometry of
+/// edge midpoints (generic positions, so the orientation is exact combinatorially).
+struct TetTables {
+    tris: Vec<Vec<[EdgeRef; 3]>>, // index tet * 16 + case
+}
+
+impl TetTables {
+    fn get() -> &'static TetTables {
+        static T: std::sync::OnceLock<TetTables> = std::sync::OnceLock::new();
+        T.get_or_init(|| {
+            let corner = |c: u8| -> [f64; 3] { std::array::from_fn(|a| f64::from(c >> a & 1)) };
+            let mut tris = Vec::with_capacity(96);
+            for tet in TETS {
+                for case in 0..16u8 {
+                    let ins: Vec<u8> = (0..4)
+                        .filter(|&i| case >> i & 1 == 1)
+                        .map(|i| tet[i])
+                        .collect();
+                    let outs: Vec<u8> = (0..4)
+                        .filter(|&i| case >> i & 1 == 0)
+                        .map(|i| tet[i])
+                        .collect();
+                    let edge = |a: u8, b: u8| {
+                        let (u, w) = if a & b == a { (a, b) } else { (b, a) };
+                        EdgeRef {
+                            lo: u,
+                            kind: kind_of(u, w),
+                        }
+                    };
+                    let mid = |a: u8, b: u8| -> [f64; 3] {
+                        let (p, q) = (corner(a), corner(b));
+                        std::array::from_fn(|i| (p[i] + q[i]) * 0.5)
+                    };
+                    let mut list = Vec::new();
+                    let mut polys: Vec<Vec<(u8, u8)>> = Vec::new();
+                    match (ins.len(), outs.len()) {
+                        (1, 3) => polys.push(outs.iter().map(|&o| (ins[0], o)).collect()),
+                        (3, 1) => polys.push(ins.iter().map(|&i| (i, outs[0])).collect()),
+                        (2, 2) => polys.push(vec![
+                            (ins[0], outs[0]),
+                            (ins[0], outs[1]),
+                            (ins[1], outs[1]),
+                            (ins[1], outs[0]),
+                        ]),
+                        _ => {}
+                    }
+                    let centroid = |cs: &[u8]| -> [f64; 3] {
+                        let n = cs.len() as f64;
+                        std::array::from_fn(|i| cs.iter().map(|&c| corner(c)[i]).sum::<f64>() / n)
+                    };
+                    for poly in polys {
+                        let out_dir = crate::mesh::sub(centroid(&outs), centroid(&ins));
+                        for k in 1..poly.len() - 1 {
+                            let mut t = [poly[0], poly[k], poly[k + 1]];
+                            let [a, b, c] = t.map(|(x, y)| mid(x, y));
+                            let n =
+                                crate::mesh::cross(crate::mesh::sub(b, a), crate::mesh::sub(c, a));
+                            if crate::mesh::dot(n, out_dir) < 0.0 {
+                                t.swap(1, 2);
+                            }
+                            list.push(t.map(|(x, y)| edge(x, y)));
+                        }
+                    }
+                    tris.push(list);
+                }
+            }
+            TetTables { tris }
+        })
+    }
+}
+
+/// What extraction counts.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct CellCounts {
+    /// Cells whose case was computed.
+    pub cells_classified: u64,
+    /// Cells that produced triangles.
+    pub cells_active: u64,
+    /// Cells skipped without classification, in macro-cells that cannot cross.
+    pub cells_trimmed: u64,
+    /// Cells left out for a NaN or infinite corner.
+    pub cells_non_finite: u64,
+    /// Cells whose interior test joined two loops by a tube.
+    pub tunnels: u64,
+}
+
+impl CellCounts {
+    pub(crate) fn add(&mut self, o: &CellCounts) {
+        self.cells_classified += o.cells_classified;
+        self.cells_active += o.cells_active;
+        self.cells_trimmed += o.cells_trimmed;
+        self.cells_non_finite += o.cells_non_finite;
+        self.tunnels += o.tunnels;
+    }
+}
+
+/// One block's triangles, before vertices are shared with other blocks.
+#[derive(Debug, Default)]
+pub struct BlockMesh {
+    /// The vertices and triangles (indices local to the block).
+    pub mesh: Mesh,
+    /// Vertices on the block's border: (local index, global edge key).
+    pub shared: Vec<(u32, u64)>,
+    /// What was counted.
+    pub counts: CellCounts,
+}
+
+impl BlockMesh {
+    fn clear(&mut self) {
+        self.mesh.positions.clear();
+        self.mesh.normals.clear();
+        self.mesh.triangles.clear();
+        self.shared.clear();
+        self.counts = CellCounts::default();
+    }
+}
+
+/// A block: `dims` voxels (x fastest) whose voxel (0, 0, 0) is level voxel `origin`; the cells it
+/// owns have lower corners in `[lo, hi)` (block-local). Cells whose upper corner leaves the block
+/// (a brick without apron) take their values from `outside`.
+pub struct Block<'a, T> {
+    /// The voxels, or `None` for a uniform block.
+    pub voxels: Option<&'a [T]>,
+    /// The value of a uniform block.
+    pub uniform: f32,
+    /// Voxels per axis.
+    pub dims: [usize; 3],
+    /// Level coordinates of voxel (0, 0, 0).
+    pub origin: [i64; 3],
+    /// Owned cells, block-local lower corners.
+    pub lo: [usize; 3],
+    /// See `lo`.
+    pub hi: [usize; 3],
+    /// Macro-cell ranges over the block (8 voxels a side from 0), to trim runs.
+    pub macro_cells: Option<&'a brickvol_store::MacroCells>,
+}
+
+/// What extraction needs besides the block: the isovalue, the method, the level's voxel counts
+/// (for global edge keys and clamping) and its world grid (for positions and normals).
+#[derive(Clone, Copy, Debug)]
+pub struct Frame<'g> {
+    /// The isovalue.
+    pub iso: f32,
+    /// The method.
+    pub method: Method,
+    /// Voxels of the level.
+    pub level_dims: [usize; 3],
+    /// The level's grid in world units.
+    pub grid: &'g Grid,
+    /// Whether to compute normals.
+    pub normals: bool,
+}
+
+/// Per-thread buffers reused from block to block.
+#[derive(Default)]
+pub struct Scratch {
+    planes: [Vec<u32>; 2],
+    slab: Vec<u32>,
+    tube: Vec<[u8; 3]>,
+    /// The last block's output.
+    pub out: BlockMesh,
+}
+
+struct Ctx<'a, 'f, T> {
+    b: &'a Block<'a, T>,
+    f: &'f Frame<'f>,
+    outside: &'a mut dyn FnMut([i64; 3]) -> f32,
+    // Border of the owned lattice points, level coordinates.
+    dlo: [i64; 3],
+    dhi: [i64; 3],
+    /// Points per row of the plane tables.
+    nx: usize,
+    ny: usize,
+    lo: [usize; 3],
+}
+
+impl<T: Scalar> Ctx<'_, '_, T> {
+    /// The value at block-local lattice point `p` (may be outside the block).
+    #[inline]
+    fn value(&mut self, p: [i64; 3]) -> f32 {
+        let d = self.b.dims;
+        if (0..3).all(|a| p[a] >= 0 && (p[a] as usize) < d[a]) {
+            match self.b.voxels {
+                Some(v) => {
+                    v[(p[2] as usize * d[1] + p[1] as usize) * d[0] + p[0] as usize].to_f32()
+                }
+                None => self.b.uniform,
+            }
+        } else {
+            let o = self.b.origin;
+            let dims = self.f.level_dims;
+            let q: [i64; 3] = std::array::from_fn(|a| (p[a] + o[a]).clamp(0, dims[a] as i64 - 1));
+            // Inside the block after clamping (the level's border): read it here.
+            let local: [i64; 3] = std::array::from_fn(|a| q[a] - o[a]);
+            if (0..3).all(|a| local[a] >= 0 && (local[a] as usize) < d[a]) {
+                return self.value(local);
+            }
+            (self.outside)(q)
+        }
+    }
+
+    /// Central-difference gradient per level voxel at block-local lattice point `p`, with the
+    /// level's edges clamped.
+    fn gradient(&mut self, p: [i64; 3]) -> [f64; 3] {
+        let o = self.b.origin;
+        let dims = self.f.level_dims;
+        std::array::from_fn(|a| {
+            let (mut lo, mut hi) = (p, p);
+            // Clamp in level coordinates, as the unbricked level does.
+            lo[a] = (p[a] + o[a] - 1).max(0) - o[a];
+            hi[a] = (p[a] + o[a] + 1).min(dims[a] as i64 - 1) - o[a];
+            (f64::from(self.value(hi)) - f64::from(self.value(lo))) * 0.5
+        })
+    }
+
+    /// The vertex on the lattice edge of `kind` from block-local point `p`, made once.
+    fn vertex(
+        &mut self,
+        p: [i64; 3],
+        kind: u8,
+        planes: &mut [Vec<u32>; 2],
+        slab: &mut [u32],
+        out: &mut BlockMesh,
+    ) -> u32 {
+        let (in_plane, slot) = KIND_SLOT[kind as usize];
+        let (x, y) = (
+            (p[0] - self.lo[0] as i64) as usize,
+            (p[1] - self.lo[1] as i64) as usize,
+        );
+        let cell = y * self.nx + x;
+        let table = if in_plane {
+            &mut planes[(p[2] as usize) & 1][cell * PLANE_KINDS + slot]
+        } else {
+            &mut slab[cell * SLAB_KINDS + slot]
+        };
+        if *table != u32::MAX {
+            return *table;
+        }
+        let step = KIND_STEP[kind as usize];
+        let q: [i64; 3] = std::array::from_fn(|a| p[a] + step[a]);
+        let (va, vb) = (self.value(p), self.value(q));
+        let t = cell::crossing(va, vb, self.f.iso);
+        let o = self.b.origin;
+        let level: [f64; 3] = std::array::from_fn(|a| (p[a] + o[a]) as f64 + t * step[a] as f64);
+        let w = self.f.grid.world(level);
+        let id = out.mesh.positions.len() as u32;
+        out.mesh.positions.push(w.map(|v| v as f32));
+        if self.f.normals {
+            let (ga, gb) = (self.gradient(p), self.gradient(q));
+            let g: [f64; 3] =
+                std::array::from_fn(|a| (ga[a] + t * (gb[a] - ga[a])) / self.f.grid.spacing[a]);
+            let n = crate::mesh::norm(g);
+            out.mesh.normals.push(if n > 0.0 && n.is_finite() {
+                g.map(|v| (-v / n) as f32)
+            } else {
+                [0.0; 3]
+            });
+        }
+        let gp: [i64; 3] = std::array::from_fn(|a| p[a] + o[a]);
+        let border = |a: usize| gp[a] == self.dlo[a] || gp[a] == self.dhi[a];
+        let shared = match kind {
+            0..=2 => (0..3).any(|b| b != kind as usize && border(b)),
+            3..=5 => border(kind as usize - 3),
+            _ => false,
+        };
+        if shared {
+            let d = self.f.level_dims;
+            let lin = (gp[2] as u64 * d[1] as u64 + gp[1] as u64) * d[0] as u64 + gp[0] as u64;
+            out.shared.push((id, lin << 3 | u64::from(kind)));
+        }
+        *table = id;
+        id
+    }
+}
+
+/// Whether a value can take part in a surface (finite).
+#[inline]
+fn finite8(v: &[f32; 8]) -> bool {
+    v.iter().all(|x| x.is_finite())
+}
+
+/// Extracts the isosurface of the cells `block` owns into `scratch.out`.
+pub fn extract_block<T: Scalar>(
+    block: &Block<'_, T>,
+    frame: &Frame<'_>,
+    outside: &mut dyn FnMut([i64; 3]) -> f32,
+    scratch: &mut Scratch,
+) {
+    scratch.out.clear();
+    let (lo, hi) = (block.lo, block.hi);
+    if (0..3).any(|a| lo[a] >= hi[a]) {
+        return;
+    }
+    let o = block.origin;
+    let mut ctx = Ctx {
+        b: block,
+        f: frame,
+        outside,
+        dlo: std::array::from_fn(|a| lo[a] as i64 + o[a]),
+        dhi: std::array::from_fn(|a| hi[a] as i64 + o[a]),
+        nx: hi[0] - lo[0] + 1,
+        ny: hi[1] - lo[1] + 1,
+        lo,
+    };
+    let points = ctx.nx * ctx.ny;
+    let Scratch {
+        planes,
+        slab,
+        tube,
+        out,
+    } = scratch;
+    for p in planes.iter_mut() {
+        p.clear();
+        p.resize(points * PLANE_KINDS, u32::MAX);
+    }
+    slab.clear();
+    slab.resize(points * SLAB_KINDS, u32::MAX);
+
+    let tables = Tables::get();
+    let iso = frame.iso;
+    let is_float = T::TYPE == ScalarType::F32;
+    // Cells whose 8 corners are in the block.
+    let fast_hi: [usize; 3] = std::array::from_fn(|a| hi[a].min(block.dims[a] - 1));
+    let d = block.dims;
+
+    // Emits the triangles of one cell with lower corner `c` (block-local), case `case`, values `v`.
+    let emit = |ctx: &mut Ctx<'_, '_, T>,
+                planes: &mut [Vec<u32>; 2],
+                slab: &mut Vec<u32>,
+                out: &mut BlockMesh,
+                tube: &mut Vec<[u8; 3]>,
+                c: [i64; 3],
+                case: u8,
+                v: &[f32; 8]| {
+        out.counts.cells_active += 1;
+        let mut put = |ctx: &mut Ctx<'_, '_, T>, out: &mut BlockMesh, r: EdgeRef| {
+            let p = [
+                c[0] + i64::from(r.lo & 1),
+                c[1] + i64::from(r.lo >> 1 & 1),
+                c[2] + i64::from(r.lo >> 2 & 1),
+            ];
+            ctx.vertex(p, r.kind, planes, slab, out)
+        };
+        let cube_edge = |e: u8| EdgeRef {
+            lo: EDGE_LO[e as usize],
+            kind: edge_axis(e as usize) as u8,
+        };
+        match frame.method {
+            Method::Tetra => {
+                let tt = TetTables::get();
+                for (t, tet) in TETS.iter().enumerate() {
+                    let mut tc = 0u8;
+                    for (i, &k) in tet.iter().enumerate() {
+                        tc |= ((v[k as usize] >= iso) as u8) << i;
+                    }
+                    for tri in &tt.tris[t * 16 + tc as usize] {
+                        let ids = tri.map(|r| put(ctx, out, r));
+                        out.mesh.triangles.push(ids);
+                    }
+                }
+            }
+            method => {
+                let joined = tables.joined(case, v, iso, method);
+                let entry = tables.entry(case, joined);
+                let mut tris: &[[u8; 3]] = &entry.tris;
+                if method == Method::Mc33 && entry.loops.len() >= 2 {
+                    let a: [f64; 8] = v.map(|x| f64::from(x) - f64::from(iso));
+                    if let Some((i, j)) = cell::interior_join(&a, joined, &entry.loops) {
+                        tube.clear();
+                        cell::tube(&entry.loops, i, j, v, iso, tube);
+                        tris = tube;
+                        out.counts.tunnels += 1;
+                    }
+                }
+                for tri in tris {
+                    let ids = tri.map(|e| put(ctx, out, cube_edge(e)));
+                    out.mesh.triangles.push(ids);
+                }
+            }
+        }
+    };
+
+    for k in lo[2]..hi[2] {
+        // Plane k + 1 and the slab between are new.
+        if k > lo[2] {
+            planes[(k + 1) & 1].fill(u32::MAX);
+            slab.fill(u32::MAX);
+        }
+        for j in lo[1]..hi[1] {
+            let fast_row = k < fast_hi[2] && j < fast_hi[1];
+            let mut x = lo[0];
+            if fast_row {
+                if let Some(vox) = block.voxels {
+                    let row = |jj: usize, kk: usize| {
+                        &vox[(kk * d[1] + jj) * d[0]..(kk * d[1] + jj + 1) * d[0]]
+                    };
+                    let (r00, r10, r01, r11) =
+                        (row(j, k), row(j + 1, k), row(j, k + 1), row(j + 1, k + 1));
+                    let end = fast_hi[0];
+                    while x < end {
+                        // The run to the end of this macro-cell.
+                        let run_end = ((x / 8 + 1) * 8).min(end);
+                        if let Some(m) = block.macro_cells {
+                            let at = m.index([x / 8, j / 8, k / 8].map(|c| c.min(m.cells[0] - 1)));
+                            if !(m.min[at] < iso && iso <= m.max[at]) {
+                                out.counts.cells_trimmed += (run_end - x) as u64;
+                                x = run_end;
+                                continue;
+                            }
+                        }
+                        out.counts.cells_classified += (run_end - x) as u64;
+                        for i in x..run_end {
+                            let g = |r: &[T], i: usize| (r[i].to_f32() >= iso) as u8;
+                            let case = g(r00, i)
+                                | g(r00, i + 1) << 1
+                                | g(r10, i) << 2
+                                | g(r10, i + 1) << 3
+                                | g(r01, i) << 4
+                                | g(r01, i + 1) << 5
+                                | g(r11, i) << 6
+                                | g(r11, i + 1) << 7;
+                            if case == 0 || case == 255 {
+                                continue;
+                            }
+                            let v = [
+                                r00[i].to_f32(),
+                                r00[i + 1].to_f32(),
+                                r10[i].to_f32(),
+                                r10[i + 1].to_f32(),
+                                r01[i].to_f32(),
+                                r01[i + 1].to_f32(),
+                                r11[i].to_f32(),
+                                r11[i + 1].to_f32(),
+                            ];
+                            if is_float && !finite8(&v) {
+                                out.counts.cells_non_finite += 1;
+                                continue;
+                            }
+                            emit(
+                                &mut ctx,
+                                planes,
+                                slab,
+                                out,
+                                tube,
+                                [i as i64, j as i64, k as i64],
+                                case,
+                                &v,
+                            );
+                        }
+                        x = run_end;
+                    }
+                } else {
+                    // A uniform block: nothing crosses inside it.
+                    out.counts.cells_trimmed += fast_hi[0].saturating_sub(x) as u64;
+                    x = fast_hi[0].max(x);
+                }
+            }
+            // The rest of the row: cells with corners outside the block.
+            for i in x..hi[0] {
+                out.counts.cells_classified += 1;
+                let c = [i as i64, j as i64, k as i64];
+                let v: [f32; 8] = std::array::from_fn(|n| {
+                    ctx.value([
+                        c[0] + (n & 1) as i64,
+                        c[1] + (n >> 1 & 1) as i64,
+                        c[2] + (n >> 2 & 1) as i64,
+                    ])
+                });
+                let mut case = 0u8;
+                for (n, &x) in v.iter().enumerate() {
+                    case |= ((x >= iso) as u8) << n;
+                }
+                if case == 0 || case == 255 {
+                    continue;
+                }
+                if !finite8(&v) {
+                    out.counts.cells_non_finite += 1;
+                    continue;
+                }
+                emit(&mut ctx, planes, slab, out, tube, c, case, &v);
+            }
+        }
+    }
+}
+
+/// Joins block meshes (in a fixed order) into one mesh: border vertices with equal edge keys
+/// become one vertex (the first block's), every other vertex is kept, triangles are renumbered.
+/// Blocks are copied in parallel.
+pub fn merge(blocks: Vec<BlockMesh>) -> (Mesh, CellCounts) {
+    use rayon::prelude::*;
+    use std::collections::HashMap;
+    let mut counts = CellCounts::default();
+    for b in &blocks {
+        counts.add(&b.counts);
+    }
+    // Owner of every shared key: the first block that has it.
+    let shared_total: usize = blocks.iter().map(|b| b.shared.len()).sum();
+    let mut owner: HashMap<u64, (u32, u32)> = HashMap::with_capacity(shared_total);
+    let mut dups: Vec<Vec<(u32, (u32, u32))>> = vec![Vec::new(); blocks.len()];
+    for (bi, b) in blocks.iter().enumerate() {
+        for &(local, key) in &b.shared {
+            match owner.entry(key) {
+                std::collections::hash_map::Entry::Vacant(e) => {
+                    e.insert((bi as u32, local));
+                }
+                std::collections::hash_map::Entry::Occupied(e) => dups[bi].push((local, *e.get())),
+            }
+        }
+    }
+    // Vertex offsets (kept vertices) and triangle offsets per block.
+    let kept: Vec<usize> = blocks
+        .iter()
+        .zip(&dups)
+        .map(|(b, d)| b.mesh.positions.len() - d.len())
+        .collect();
+    let mut voff = Vec::with_capacity(blocks.len() + 1);
+    let mut toff = Vec::with_capacity(blocks.len() + 1);
+    let (mut v, mut t) = (0usize, 0usize);
+    for (b, k) in blocks.iter().zip(&kept) {
+        voff.push(v);
+        toff.push(t);
+        v += k;
+        t += b.mesh.triangles.len();
+    }
+    // Local → global for kept vertices (u32::MAX for duplicates, resolved next).
+    let mut remap: Vec<Vec<u32>> = blocks
+        .par_iter()
+        .zip(&dups)
+        .zip(&voff)
+        .map(|((b, d), &off)| {
+            let n = b.mesh.positions.len();
+            let mut dup = vec![false; n];
+            for &(local, _) in d {
+                dup[local as usize] = true;
+            }
+            let mut next = off as u32;
+            let mut r = vec![u32::MAX; n];
+            for (x, &is_dup) in r.iter_mut().zip(&dup) {
+                if !is_dup {
+                    *x = next;
+                    next += 1;
+                }
+            }
+            r
+        })
+        .collect();
+    for (bi, d) in dups.iter().enumerate() {
+        for &(local, (ob, ol)) in d {
+            let g = remap[ob as usize][ol as usize];
+            remap[bi][local as usize] = g;
+        }
+    }
+    let mut mesh = Mesh {
+        positions: vec![[0.0; 3]; v],
+        normals: Vec::new(),
+        triangles: vec![[0; 3]; t],
+    };
+    let with_normals = blocks
+        .iter()
+        .all(|b| b.mesh.normals.len() == b.mesh.positions.len());
+    if with_normals {
+        mesh.normals = vec![[0.0; 3]; v];
+    }
+    // Split the outputs at the offsets and fill each block's part in parallel.
+    let mut pos_parts = Vec::with_capacity(blocks.len());
+    let mut nrm_parts = Vec::with_capacity(blocks.len());
+    let mut tri_parts = Vec::with_capacity(blocks.len());
+    let mut pr: &mut [[f32; 3]] = &mut mesh.positions;
+    let mut nr: &mut [[f32; 3]] = &mut mesh.normals;
+    let mut tr: &mut [[u32; 3]] = &mut mesh.triangles;
+    for (b, k) in blocks.iter().zip(&kept) {
+        let (a, rest) = pr.split_at_mut(*k);
+        pos_parts.push(a);
+        pr = rest;
+        let (a, rest) = if with_normals {
+            nr.split_at_mut(*k)
+        } else {
+            nr.split_at_mut(0)
+        };
+        nrm_parts.push(a);
+        nr = rest;
+        let (a, rest) = tr.split_at_mut(b.mesh.triangles.len());
+        tri_parts.push(a);
+        tr = rest;
+    }
+    blocks
+        .par_iter()
+        .zip(remap.par_iter())
+        .zip(voff.par_iter())
+        .zip(pos_parts.into_par_iter().zip(nrm_parts).zip(tri_parts))
+        .for_each(|(((b, r), &off), ((pos, nrm), tris))| {
+            for (i, &g) in r.iter().enumerate() {
+                // Kept vertices are numbered from the block's offset; duplicates point below it
+                // (their owners come first).
+                let g = g as usize;
+                if g >= off {
+                    pos[g - off] = b.mesh.positions[i];
+                    if !nrm.is_empty() {
+                        nrm[g - off] = b.mesh.normals[i];
+                    }
+                }
+            }
+            for (dst, src) in tris.iter_mut().zip(&b.mesh.triangles) {
+                *dst = src.map(|i| r[i as usize]);
+            }
+        });
+    (mesh, counts)
+}

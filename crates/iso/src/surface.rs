@@ -1,0 +1,344 @@
+//! Isosurfaces of a store level: the active bricks from the index alone, each brick's cells in
+//! parallel through the cache, one mesh with shared vertices.
+
+use std::time::Instant;
+
+use brickvol_store::{Accessor, BrickKey, BrickRecord, Store, StoreError, Visit};
+use brickvol_volume::{Grid, Scalar, with_scalar};
+use rayon::prelude::*;
+
+use crate::cell::Method;
+use crate::extract::{Block, BlockMesh, CellCounts, Frame, Scratch, extract_block, merge};
+use crate::mesh::Mesh;
+
+/// Errors of isosurface extraction.
+#[derive(Debug, thiserror::Error)]
+pub enum IsoError {
+    /// Reading the store failed.
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    /// The isovalue is NaN or infinite.
+    #[error("the isovalue {0} is not a finite number")]
+    BadIso(f32),
+    /// The level has more lattice points than global edge keys can number.
+    #[error(
+        "level {level} has {dims:?} voxels: more than 2^60 lattice points, which edge keys cannot number"
+    )]
+    TooLarge {
+        /// The level.
+        level: usize,
+        /// Its voxels.
+        dims: [usize; 3],
+    },
+    /// The mesh has more vertices than u32 indices reach.
+    #[error(
+        "the surface has {0} vertices, more than 32-bit indices reach; raise the level or the tolerance"
+    )]
+    TooManyVertices(usize),
+    /// The values do not fill the grid.
+    #[error("{values} values for a grid of {dims:?} voxels")]
+    WrongLength {
+        /// Values given.
+        values: usize,
+        /// The grid's voxels.
+        dims: [usize; 3],
+    },
+}
+
+/// What to extract.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct IsoOptions {
+    /// The isovalue; inside is `value ≥ iso`.
+    pub iso: f32,
+    /// How cells are polygonised.
+    pub method: Method,
+    /// The level (0 = finest).
+    pub level: usize,
+    /// Whether to compute vertex normals (central differences interpolated along the edge).
+    pub normals: bool,
+}
+
+impl Default for IsoOptions {
+    fn default() -> Self {
+        IsoOptions {
+            iso: 0.0,
+            method: Method::Mc33,
+            level: 0,
+            normals: true,
+        }
+    }
+}
+
+/// Time per phase, seconds.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct IsoPhases {
+    /// Finding the active bricks in the index.
+    pub cut: f64,
+    /// Decoding and polygonising the active bricks (wall time, all threads).
+    pub extract: f64,
+    /// Sharing border vertices and joining the bricks' meshes.
+    pub merge: f64,
+}
+
+/// What an extraction did.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct IsoStats {
+    /// The isovalue.
+    pub iso: f32,
+    /// The method's name.
+    pub method: &'static str,
+    /// The level.
+    pub level: usize,
+    /// Triangles of the mesh.
+    pub triangles: usize,
+    /// Vertices of the mesh.
+    pub vertices: usize,
+    /// Wall time, seconds.
+    pub seconds: f64,
+    /// Per phase.
+    pub phases: IsoPhases,
+    /// Bricks of the level.
+    pub bricks_total: u64,
+    /// Bricks decoded and polygonised: those whose footprint range may cross the isovalue.
+    pub bricks_visited: u64,
+    /// Bricks of the level never decoded or read: the index showed they cannot cross.
+    pub bricks_skipped: u64,
+    /// Visited bricks that produced no triangle.
+    pub bricks_empty: u64,
+    /// Index records the cut looked at (coarser levels included).
+    pub records_read: u64,
+    /// Cell counters.
+    #[serde(flatten)]
+    pub cells: CellCounts,
+    /// Voxels of the level (what a full scan classifies).
+    pub level_voxels: u64,
+    /// Bytes of stored payload under the visited bricks (what a cold run reads).
+    pub bytes_stored: u64,
+}
+
+fn check_iso(iso: f32) -> Result<(), IsoError> {
+    if iso.is_finite() {
+        Ok(())
+    } else {
+        Err(IsoError::BadIso(iso))
+    }
+}
+
+fn check_keys(level: usize, dims: [usize; 3]) -> Result<(), IsoError> {
+    let points = dims
+        .iter()
+        .try_fold(1u64, |a, &d| a.checked_mul(d as u64 + 1));
+    match points {
+        Some(p) if p <= 1 << 60 => Ok(()),
+        _ => Err(IsoError::TooLarge { level, dims }),
+    }
+}
+
+/// The bricks of `level` whose cells can cross `iso`, from the index alone: a brick whose
+/// footprint range cannot cross is left out with its subtree. Without an apron a brick's cells
+/// also reach the first voxels of its upper neighbours, so their ranges count too.
+pub fn active_bricks(store: &Store, level: usize, iso: f32) -> (Vec<BrickKey>, u64) {
+    let layout = store.layout();
+    let apron0 = layout.apron() == 0;
+    let crosses = |key: BrickKey, rec: &BrickRecord| -> bool {
+        if !apron0 {
+            return rec.may_cross(iso);
+        }
+        let (mut lo, mut hi, mut any) = (f32::INFINITY, f32::NEG_INFINITY, false);
+        for n in 0..8u32 {
+            let c = [
+                key.coord[0] + (n & 1),
+                key.coord[1] + (n >> 1 & 1),
+                key.coord[2] + (n >> 2 & 1),
+            ];
+            if let Some(r) = store.record(BrickKey::new(key.level, c))
+                && !r.is_all_nan()
+            {
+                lo = lo.min(r.min);
+                hi = hi.max(r.max);
+                any = true;
+            }
+        }
+        any && lo < iso && iso <= hi
+    };
+    let cut = store.cut(|key, rec| {
+        if (key.level as usize) < level || !crosses(key, rec) {
+            Visit::Skip
+        } else if key.level as usize > level {
+            Visit::Descend
+        } else {
+            Visit::Accept
+        }
+    });
+    (cut.bricks, cut.visited)
+}
+
+/// The isosurface of store level `options.level` at `options.iso`.
+///
+/// Only the bricks [`active_bricks`] finds are decoded, through the store's cache (its byte
+/// budget bounds what is resident), in parallel on rayon's threads; the mesh is the same, vertex
+/// for vertex and triangle for triangle, as [`isosurface_grid`] on the unbricked level (up to the
+/// order of vertices and triangles, which is fixed: bricks in cut order).
+pub fn isosurface(store: &Store, options: &IsoOptions) -> Result<(Mesh, IsoStats), IsoError> {
+    check_iso(options.iso)?;
+    let t0 = Instant::now();
+    let level = options.level;
+    let info = store.level(level)?;
+    let dims = info.dims;
+    check_keys(level, dims)?;
+    let layout = store.layout();
+    let grid = layout.level_grid(level).expect("the level exists");
+    let (bricks, records_read) = active_bricks(store, level, options.iso);
+    let t_cut = t0.elapsed().as_secs_f64();
+
+    let frame = Frame {
+        iso: options.iso,
+        method: options.method,
+        level_dims: dims,
+        grid: &grid,
+        normals: options.normals,
+    };
+    let blocks: Vec<Result<BlockMesh, StoreError>> = with_scalar!(store.scalar(), T => {
+        bricks
+            .par_iter()
+            .map_init(Scratch::default, |scratch, &key| brick_mesh::<T>(store, key, &frame, scratch))
+            .collect()
+    });
+    let blocks: Vec<BlockMesh> = blocks.into_iter().collect::<Result<_, _>>()?;
+    let t_extract = t0.elapsed().as_secs_f64();
+    let bricks_empty = blocks
+        .iter()
+        .filter(|b| b.mesh.triangles.is_empty())
+        .count() as u64;
+    let total_vertices: usize = blocks.iter().map(|b| b.mesh.positions.len()).sum();
+    if total_vertices > u32::MAX as usize {
+        return Err(IsoError::TooManyVertices(total_vertices));
+    }
+    let (mesh, cells) = merge(blocks);
+    let seconds = t0.elapsed().as_secs_f64();
+    let shape = layout.level(level).expect("the level exists");
+    let bytes_stored = bricks
+        .iter()
+        .filter_map(|&k| store.record(k))
+        .map(|r| u64::from(r.length))
+        .sum();
+    let stats = IsoStats {
+        iso: options.iso,
+        method: options.method.name(),
+        level,
+        triangles: mesh.triangles.len(),
+        vertices: mesh.positions.len(),
+        seconds,
+        phases: IsoPhases {
+            cut: t_cut,
+            extract: t_extract - t_cut,
+            merge: seconds - t_extract,
+        },
+        bricks_total: shape.brick_count() as u64,
+        bricks_visited: bricks.len() as u64,
+        bricks_skipped: shape.brick_count() as u64 - bricks.len() as u64,
+        bricks_empty,
+        records_read,
+        cells,
+        level_voxels: dims.iter().map(|&d| d as u64).product(),
+        bytes_stored,
+    };
+    Ok((mesh, stats))
+}
+
+/// One brick's part of the surface.
+fn brick_mesh<T: Scalar>(
+    store: &Store,
+    key: BrickKey,
+    frame: &Frame<'_>,
+    scratch: &mut Scratch,
+) -> Result<BlockMesh, StoreError> {
+    let brick = store.brick(key)?;
+    let view = brick.view::<T>().ok_or(StoreError::WrongType {
+        store: store.scalar(),
+        requested: T::TYPE,
+    })?;
+    let place = *view.place();
+    let dims = frame.level_dims;
+    let hi: [usize; 3] = std::array::from_fn(|a| {
+        // Lower corners up to dims − 2 in the level.
+        let last = dims[a] as i64 - 1 - place.origin[a];
+        (place.core_hi[a] as i64)
+            .min(last)
+            .max(place.core_lo[a] as i64) as usize
+    });
+    let block = Block {
+        voxels: view.voxels(),
+        uniform: view.uniform_value().map_or(0.0, |v| v.to_f32()),
+        dims: [place.edge; 3],
+        origin: place.origin,
+        lo: place.core_lo,
+        hi,
+        macro_cells: Some(brick.macro_cells()),
+    };
+    let mut acc: Option<Accessor<'_, T>> = None;
+    let mut failed: Option<StoreError> = None;
+    let mut outside = |q: [i64; 3]| -> f32 {
+        if acc.is_none() {
+            match Accessor::<T>::new(store, key.level as usize) {
+                Ok(a) => acc = Some(a),
+                Err(e) => {
+                    failed.get_or_insert(e);
+                    return f32::NAN;
+                }
+            }
+        }
+        match acc.as_mut().expect("made above").voxel(q) {
+            Ok(v) => v.to_f32(),
+            Err(e) => {
+                failed.get_or_insert(e);
+                f32::NAN
+            }
+        }
+    };
+    extract_block(&block, frame, &mut outside, scratch);
+    if let Some(e) = failed {
+        return Err(e);
+    }
+    Ok(std::mem::take(&mut scratch.out))
+}
+
+/// The isosurface of an unbricked volume `values` (x fastest) on `grid` at `options.iso`
+/// (`options.level` is ignored: the grid is the level). The reference the store's surface is
+/// tested against, and the brute-force full scan of the benchmarks.
+pub fn isosurface_grid<T: Scalar>(
+    values: &[T],
+    grid: &Grid,
+    options: &IsoOptions,
+) -> Result<(Mesh, CellCounts), IsoError> {
+    check_iso(options.iso)?;
+    let dims = grid.dims;
+    if Some(values.len()) != dims.iter().try_fold(1usize, |a, &d| a.checked_mul(d)) {
+        return Err(IsoError::WrongLength {
+            values: values.len(),
+            dims,
+        });
+    }
+    check_keys(0, dims)?;
+    let frame = Frame {
+        iso: options.iso,
+        method: options.method,
+        level_dims: dims,
+        grid,
+        normals: options.normals,
+    };
+    let block = Block {
+        voxels: Some(values),
+        uniform: 0.0,
+        dims,
+        origin: [0; 3],
+        lo: [0; 3],
+        hi: dims.map(|d| d.saturating_sub(1)),
+        macro_cells: None,
+    };
+    let mut scratch = Scratch::default();
+    extract_block(&block, &frame, &mut |_| f32::NAN, &mut scratch);
+    let out = std::mem::take(&mut scratch.out);
+    let (mesh, counts) = merge(vec![out]);
+    Ok((mesh, counts))
+}
