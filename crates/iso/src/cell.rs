@@ -204,7 +204,7 @@ fn trace_loops(case: u8, joined: u8) -> Vec<Vec<u8>> {
 
 /// One entry of the tables: a case with its ambiguous faces decided.
 pub(crate) struct Entry {
-    /// Triangles (edge triples) of the loops as fans.
+    /// Triangles (edge triples, or loop centres from [`CENTRE_BASE`]) of every loop.
     pub tris: Box<[[u8; 3]]>,
     /// The loops themselves (for the interior test and tubes).
     pub loops: Box<[Box<[u8]>]>,
@@ -218,8 +218,44 @@ pub(crate) struct Tables {
     pub entries: Vec<Entry>,
 }
 
-fn fan(l: &[u8]) -> impl Iterator<Item = [u8; 3]> + '_ {
-    (1..l.len().saturating_sub(1)).map(move |k| [l[0], l[k], l[k + 1]])
+/// The two faces cube edge `e` lies on, as a bit set.
+fn edge_faces(e: u8) -> u8 {
+    let (e, mut set) = (e as usize, 0u8);
+    for b in 0..3 {
+        if b != edge_axis(e) {
+            set |= 1 << (b * 2 + (EDGE_LO[e] as usize >> b & 1));
+        }
+    }
+    set
+}
+
+/// The first vertex index of the loop centres, after the edges and a tube's ring: vertex
+/// `CENTRE_BASE + k` is the centroid of loop `k`'s points.
+pub(crate) const CENTRE_BASE: u8 = 20;
+
+/// The triangles of loop `k` (`l`): a fan from a vertex that shares no face with any vertex but
+/// its neighbours, so that no triangle lies in a face of the cell (where the neighbour's surface
+/// is); a loop that crosses one face twice may have no such vertex, and is fanned from its
+/// centre instead.
+fn triangulate(k: usize, l: &[u8]) -> Vec<[u8; 3]> {
+    let n = l.len();
+    let apex = (0..n).find(|&a| {
+        (0..n).all(|j| {
+            j == a
+                || j == (a + 1) % n
+                || (j + 1) % n == a
+                || edge_faces(l[a]) & edge_faces(l[j]) == 0
+        })
+    });
+    match apex {
+        Some(a) => (1..n - 1)
+            .map(|i| [l[a], l[(a + i) % n], l[(a + i + 1) % n]])
+            .collect(),
+        None => {
+            let c = CENTRE_BASE + k as u8;
+            (0..n).map(|i| [c, l[i], l[(i + 1) % n]]).collect()
+        }
+    }
 }
 
 impl Tables {
@@ -238,7 +274,12 @@ impl Tables {
             for joined in 0..64u8 {
                 let joined = joined & ambiguous[case];
                 let loops = trace_loops(case as u8, joined);
-                let tris = loops.iter().flat_map(|l| fan(l)).collect();
+                let loop_tris: Vec<Box<[[u8; 3]]>> = loops
+                    .iter()
+                    .enumerate()
+                    .map(|(k, l)| triangulate(k, l).into_boxed_slice())
+                    .collect();
+                let tris = loop_tris.iter().flat_map(|t| t.iter().copied()).collect();
                 entries.push(Entry {
                     tris,
                     loops: loops.into_iter().map(Vec::into_boxed_slice).collect(),
@@ -296,7 +337,7 @@ pub fn crossing(a: f32, b: f32, iso: f32) -> f64 {
 pub const EDGE_MARGIN: f64 = 1.0 / 256.0;
 
 /// The cell-local position of edge `e`'s crossing.
-fn edge_point(e: usize, v: &[f32; 8], iso: f32) -> [f64; 3] {
+pub(crate) fn edge_point(e: usize, v: &[f32; 8], iso: f32) -> [f64; 3] {
     let lo = EDGE_LO[e];
     let t = crossing(v[lo as usize], v[edge_hi(e) as usize], iso);
     let mut p = [0.0; 3];
@@ -466,6 +507,15 @@ fn root(parent: &mut [u8; 8], mut c: u8) -> u8 {
     c
 }
 
+/// A tunnel through a cell: the two loops it joins, and the body saddle it passes with the
+/// direction of its axis there.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Tunnel {
+    pub loops: (usize, usize),
+    pub saddle: [f64; 3],
+    pub axis: [f64; 3],
+}
+
 /// Which two loops of a cell the trilinear interpolant joins by a tunnel, if any.
 ///
 /// The interpolant is harmonic, so each component of `{f ≥ iso}` in the cell meets the cell's
@@ -478,11 +528,7 @@ fn root(parent: &mut [u8; 8], mut c: u8) -> u8 {
 ///
 /// `a` are the corner values minus the isovalue; `joined` the face decisions. Returns the loop
 /// indices.
-pub(crate) fn interior_join(
-    a: &[f64; 8],
-    joined: u8,
-    loops: &[Box<[u8]>],
-) -> Option<(usize, usize)> {
+pub(crate) fn interior_join(a: &[f64; 8], joined: u8, loops: &[Box<[u8]>]) -> Option<Tunnel> {
     if loops.len() < 2 {
         return None;
     }
@@ -504,41 +550,44 @@ pub(crate) fn interior_join(
         let Some(dir) = eigenvector(h, inside) else {
             continue;
         };
-        // Patches of the corners of this kind.
-        let kind = |c: u8| (a[c as usize] >= 0.0) == inside;
-        let mut parent: [u8; 8] = std::array::from_fn(|c| c as u8);
-        for e in 0..12 {
-            let (lo, hi) = (EDGE_LO[e], edge_hi(e));
-            if kind(lo) && kind(hi) {
-                let (x, y) = (root(&mut parent, lo), root(&mut parent, hi));
-                parent[x as usize] = y;
-            }
-        }
-        for (fc, q) in FACE_UV.iter().enumerate() {
-            // A diagonal pair of this kind on an ambiguous face is joined when the face joins
-            // inside corners and this is the inside, or separates them and this is the outside.
-            let diag = [(q[0], q[2]), (q[1], q[3])];
-            for (c0, c1) in diag {
-                let (k0, k1) = (kind(c0), kind(c1));
-                let other = if c0 == q[0] {
-                    (q[1], q[3])
-                } else {
-                    (q[0], q[2])
-                };
-                if k0 && k1 && !kind(other.0) && !kind(other.1) && (joined >> fc & 1 == 1) == inside
-                {
-                    let (x, y) = (root(&mut parent, c0), root(&mut parent, c1));
+        // Patches of both kinds: union-find over the corners (joined along edges whose ends are
+        // of one kind, and across an ambiguous face along the diagonal the face joins).
+        let patches = |of_inside: bool| -> [u8; 8] {
+            let kind = |c: u8| (a[c as usize] >= 0.0) == of_inside;
+            let mut parent: [u8; 8] = std::array::from_fn(|c| c as u8);
+            for e in 0..12 {
+                let (lo, hi) = (EDGE_LO[e], edge_hi(e));
+                if kind(lo) && kind(hi) {
+                    let (x, y) = (root(&mut parent, lo), root(&mut parent, hi));
                     parent[x as usize] = y;
                 }
             }
-        }
+            for (fc, q) in FACE_UV.iter().enumerate() {
+                for (c0, c1, o0, o1) in [(q[0], q[2], q[1], q[3]), (q[1], q[3], q[0], q[2])] {
+                    // Joined for inside corners when the face joins them; for outside corners
+                    // when it separates the inside ones.
+                    if kind(c0)
+                        && kind(c1)
+                        && !kind(o0)
+                        && !kind(o1)
+                        && (joined >> fc & 1 == 1) == of_inside
+                    {
+                        let (x, y) = (root(&mut parent, c0), root(&mut parent, c1));
+                        parent[x as usize] = y;
+                    }
+                }
+            }
+            std::array::from_fn(|c| root(&mut parent, c as u8))
+        };
+        let (pin, pout) = (patches(true), patches(false));
+        let kind = |c: u8| (a[c as usize] >= 0.0) == inside;
         let mut reached = [None; 2];
         for (n, sign) in [1.0, -1.0].into_iter().enumerate() {
             let Some((face, uv)) = follow(&f, s, dir.map(|d| d * sign), inside) else {
                 break;
             };
-            reached[n] =
-                patch_at(&f, face, uv, inside, joined, &kind).map(|c| root(&mut parent, c));
+            let own = if inside { &pin } else { &pout };
+            reached[n] = patch_at(&f, face, uv, inside, joined, &kind).map(|c| own[c as usize]);
         }
         let [Some(p), Some(q)] = reached else {
             continue;
@@ -546,26 +595,39 @@ pub(crate) fn interior_join(
         if p == q {
             continue;
         }
-        let loop_of = |patch: u8, parent: &mut [u8; 8]| -> Option<usize> {
-            let mut found = None;
-            for (i, l) in loops.iter().enumerate() {
+        // Each loop borders one inside and one outside patch (those of its first edge's ends).
+        let sides: Vec<(u8, u8)> = loops
+            .iter()
+            .map(|l| {
                 let e = l[0] as usize;
-                let c = if kind(EDGE_LO[e]) {
-                    EDGE_LO[e]
+                let (lo, hi) = (EDGE_LO[e], edge_hi(e));
+                let (i, o) = if a[lo as usize] >= 0.0 {
+                    (lo, hi)
                 } else {
-                    edge_hi(e)
+                    (hi, lo)
                 };
-                if root(parent, c) == patch {
-                    if found.is_some() {
-                        return None;
-                    }
-                    found = Some(i);
+                (pin[i as usize], pout[o as usize])
+            })
+            .collect();
+        // The tube joins a loop of each patch that border one patch of the other kind: the one
+        // the tube's wall faces.
+        let key = |x: (u8, u8)| if inside { x } else { (x.1, x.0) };
+        let (mut pair, mut several) = (None, false);
+        for i in 0..loops.len() {
+            for j in 0..loops.len() {
+                let (ki, kj) = (key(sides[i]), key(sides[j]));
+                if ki.0 == p && kj.0 == q && ki.1 == kj.1 {
+                    several |= pair.is_some();
+                    pair = Some((i, j));
                 }
             }
-            found
-        };
-        if let (Some(i), Some(j)) = (loop_of(p, &mut parent), loop_of(q, &mut parent)) {
-            return Some((i, j));
+        }
+        if let (false, Some((i, j))) = (several, pair) {
+            return Some(Tunnel {
+                loops: (i, j),
+                saddle: s,
+                axis: dir,
+            });
         }
     }
     None
@@ -621,43 +683,144 @@ fn patch_at(
         .map(|i| q[i])
 }
 
-/// The triangles of a cell whose two loops `i`, `j` are joined by a tube, as edge triples:
-/// every other loop as a fan, and a band between the two, `i` walked forward and `j` backward so
-/// that every loop edge keeps the direction its fan would give it (and the neighbours see).
+/// Points of the ring a tube passes through at its saddle: the first vertex index after the 12
+/// edges.
+pub(crate) const RING_BASE: u8 = 12;
+/// Vertices of the ring.
+pub(crate) const RING: usize = 6;
+
+/// The triangles of a cell whose tunnel joins two of its loops, as vertex triples (edges 0–11,
+/// ring vertices from [`RING_BASE`]): every other loop as a fan, and a tube from the first loop
+/// through a ring of points on the isosurface around the body saddle (in the plane across the
+/// tunnel's axis) to the second. The ring keeps every wall triangle off the cell's faces, so the
+/// faces stay exactly as the decider cut them. `ring` receives the ring's cell-local points.
 pub(crate) fn tube(
     loops: &[Box<[u8]>],
-    i: usize,
-    j: usize,
+    tunnel: &Tunnel,
     v: &[f32; 8],
     iso: f32,
     out: &mut Vec<[u8; 3]>,
+    ring: &mut Vec<[f64; 3]>,
 ) {
+    let (i, j) = tunnel.loops;
     for (k, l) in loops.iter().enumerate() {
         if k != i && k != j {
-            out.extend(fan(l));
+            out.extend(triangulate(k, l));
         }
     }
-    let (p, q) = (&loops[i], &loops[j]);
+    let a: [f64; 8] = v.map(|x| f64::from(x) - f64::from(iso));
+    let f = Trilinear::new(&a);
+    let (s, axis) = (tunnel.saddle, tunnel.axis);
+    // Two directions across the axis.
+    let pick = if axis[0].abs() < 0.6 {
+        [1.0, 0.0, 0.0]
+    } else {
+        [0.0, 1.0, 0.0]
+    };
+    let u = {
+        let c = crate::mesh::cross(axis, pick);
+        let n = crate::mesh::norm(c);
+        c.map(|x| x / n)
+    };
+    let w = crate::mesh::cross(axis, u);
+    let p = &loops[i];
     let pp: Vec<[f64; 3]> = p.iter().map(|&e| edge_point(e as usize, v, iso)).collect();
+    // The ring winds against the first loop about the axis, as the far end of a tube does.
+    let winding: f64 = (0..pp.len())
+        .map(|k| {
+            let (x, y) = (
+                crate::mesh::sub(pp[k], s),
+                crate::mesh::sub(pp[(k + 1) % pp.len()], s),
+            );
+            crate::mesh::dot(crate::mesh::cross(x, y), axis)
+        })
+        .sum();
+    let turn = if winding > 0.0 { -1.0 } else { 1.0 };
+    ring.clear();
+    for k in 0..RING {
+        let th = turn * std::f64::consts::TAU * k as f64 / RING as f64;
+        let d: [f64; 3] = std::array::from_fn(|x| th.cos() * u[x] + th.sin() * w[x]);
+        // Out to the cell's boundary along d, then the first crossing of the isovalue by
+        // bisection (the saddle's side changes across the tunnel's wall); the boundary's
+        // neighbourhood if none.
+        let tmax = (0..3)
+            .filter(|&x| d[x].abs() > 1e-12)
+            .map(|x| {
+                if d[x] > 0.0 {
+                    (1.0 - s[x]) / d[x]
+                } else {
+                    -s[x] / d[x]
+                }
+            })
+            .fold(f64::INFINITY, f64::min)
+            * 0.98;
+        let at = |t: f64| -> [f64; 3] { std::array::from_fn(|x| s[x] + t * d[x]) };
+        let f0 = f.value(s);
+        let mut t = 0.5 * tmax;
+        let steps = 16;
+        if let Some(k) = (1..=steps)
+            .find(|&k| (f.value(at(tmax * k as f64 / steps as f64)) >= 0.0) != (f0 >= 0.0))
+        {
+            let (mut lo, mut hi) = (
+                tmax * (k - 1) as f64 / steps as f64,
+                tmax * k as f64 / steps as f64,
+            );
+            for _ in 0..30 {
+                let mid = 0.5 * (lo + hi);
+                if (f.value(at(mid)) >= 0.0) == (f0 >= 0.0) {
+                    lo = mid
+                } else {
+                    hi = mid
+                }
+            }
+            t = 0.5 * (lo + hi);
+        }
+        ring.push(at(t));
+    }
+    let rv: Vec<u8> = (0..RING as u8).map(|k| RING_BASE + k).collect();
+    let rrev: Vec<u8> = rv.iter().rev().copied().collect();
+    let rp: Vec<[f64; 3]> = ring.clone();
+    let rprev: Vec<[f64; 3]> = rp.iter().rev().copied().collect();
+    let q = &loops[j];
     let qp: Vec<[f64; 3]> = q.iter().map(|&e| edge_point(e as usize, v, iso)).collect();
+    band(p, &pp, &rv, &rp, out);
+    band(&rrev, &rprev, q, &qp, out);
+}
+
+/// Triangles between two closed polygons `p` and `q` with positions: every edge of both is used
+/// in its own direction (`p[k] → p[k + 1]`), so `p` is walked forward and `q` backward, each step
+/// taking the shorter new rung.
+fn band(p: &[u8], pp: &[[f64; 3]], q: &[u8], qp: &[[f64; 3]], out: &mut Vec<[u8; 3]>) {
     let d = |a: [f64; 3], b: [f64; 3]| crate::mesh::norm(crate::mesh::sub(a, b));
     let (n, m) = (p.len(), q.len());
     let start = (0..m)
         .min_by(|&x, &y| d(pp[0], qp[x]).total_cmp(&d(pp[0], qp[y])))
         .unwrap_or(0);
     let (mut a, mut b) = (0, 0);
+    let (mut first_a, mut first_b) = (None, None);
     while a < n || b < m {
         let (pi, qj) = (a % n, (start + m * 2 - b) % m);
         let (pn, qn) = ((a + 1) % n, (start + m * 2 - b - 1) % m);
-        let advance_p = b == m || (a < n && d(pp[pn], qp[qj]) <= d(pp[pi], qp[qn]));
+        // No rung may come back before both polygons are walked, or the band is pinched shut:
+        // walking all of one without a step on the other returns to a rung already made.
+        let can_p = a < n && !(a + 1 == n && Some(b) == first_b);
+        let can_q = b < m && !(b + 1 == m && Some(a) == first_a);
+        let advance_p = can_p && (!can_q || d(pp[pn], qp[qj]) <= d(pp[pi], qp[qn]));
         if advance_p {
             out.push([p[pi], p[pn], q[qj]]);
+            first_b.get_or_insert(b);
             a += 1;
         } else {
             out.push([q[qn], q[qj], p[pi]]);
+            first_a.get_or_insert(a);
             b += 1;
         }
     }
+}
+
+/// The gradient of the cell's trilinear interpolant at cell-local `p` (per voxel).
+pub(crate) fn cell_gradient(v: &[f32; 8], p: [f64; 3]) -> [f64; 3] {
+    Trilinear::new(&v.map(f64::from)).gradient(p)
 }
 
 /// The six tetrahedra of a cell: corner paths `0 → 0 + e_a → 0 + e_a + e_b → 7` for the six
@@ -778,7 +941,8 @@ mod tests {
         let e = t.entry(case, 0);
         assert_eq!(e.loops.len(), 2);
         let tunnel = [1.0, -0.1, -0.1, -0.1, -0.1, -0.1, -0.1, 1.0];
-        assert!(interior_join(&tunnel, 0, &e.loops).is_some());
+        let t = interior_join(&tunnel, 0, &e.loops).expect("a tunnel");
+        assert!(t.saddle.iter().all(|&x| (x - 0.5).abs() < 1e-9), "{t:?}");
         let caps = [0.1, -1.0, -1.0, -1.0, -1.0, -1.0, -1.0, 0.1];
         assert!(interior_join(&caps, 0, &e.loops).is_none());
     }

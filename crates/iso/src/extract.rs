@@ -273,6 +273,28 @@ impl<T: Scalar> Ctx<'_, '_, T> {
         })
     }
 
+    /// A vertex inside cell `c` (block-local lower corner) at cell-local `r`, with the normal of
+    /// the cell's trilinear interpolant: a tube's ring, owned by the cell alone.
+    fn free_vertex(&mut self, c: [i64; 3], r: [f64; 3], v: &[f32; 8], out: &mut BlockMesh) -> u32 {
+        let o = self.b.origin;
+        let level: [f64; 3] = std::array::from_fn(|a| (c[a] + o[a]) as f64 + r[a]);
+        let id = out.mesh.positions.len() as u32;
+        out.mesh
+            .positions
+            .push(self.f.grid.world(level).map(|x| x as f32));
+        if self.f.normals {
+            let g = cell::cell_gradient(v, r);
+            let g: [f64; 3] = std::array::from_fn(|a| g[a] / self.f.grid.spacing[a]);
+            let n = crate::mesh::norm(g);
+            out.mesh.normals.push(if n > 0.0 && n.is_finite() {
+                g.map(|x| (-x / n) as f32)
+            } else {
+                [0.0; 3]
+            });
+        }
+        id
+    }
+
     /// The vertex on the lattice edge of `kind` from block-local point `p`, made once.
     fn vertex(
         &mut self,
@@ -423,17 +445,44 @@ pub fn extract_block<T: Scalar>(
                 let joined = tables.joined(case, v, iso, method);
                 let entry = tables.entry(case, joined);
                 let mut tris: &[[u8; 3]] = &entry.tris;
+                let mut ring = [[0.0f64; 3]; cell::RING];
+                let mut ring_n = 0;
                 if method == Method::Mc33 && entry.loops.len() >= 2 {
                     let a: [f64; 8] = v.map(|x| f64::from(x) - f64::from(iso));
-                    if let Some((i, j)) = cell::interior_join(&a, joined, &entry.loops) {
+                    if let Some(tunnel) = cell::interior_join(&a, joined, &entry.loops) {
                         tube.clear();
-                        cell::tube(&entry.loops, i, j, v, iso, tube);
-                        tris = tube;
+                        let mut r = Vec::with_capacity(cell::RING);
+                        cell::tube(&entry.loops, &tunnel, v, iso, tube, &mut r);
+                        ring_n = r.len();
+                        ring[..ring_n].copy_from_slice(&r);
                         out.counts.tunnels += 1;
+                        tris = tube;
                     }
                 }
+                // Ring and loop-centre vertices belong to this cell alone: made on first use.
+                let mut extra = [u32::MAX; 32];
                 for tri in tris {
-                    let ids = tri.map(|e| put(ctx, out, cube_edge(e)));
+                    let ids = tri.map(|e| {
+                        if e < cell::RING_BASE {
+                            return put(ctx, out, cube_edge(e));
+                        }
+                        if extra[e as usize] == u32::MAX {
+                            let r = if e < cell::CENTRE_BASE {
+                                debug_assert!(((e - cell::RING_BASE) as usize) < ring_n);
+                                ring[(e - cell::RING_BASE) as usize]
+                            } else {
+                                let l = &entry.loops[(e - cell::CENTRE_BASE) as usize];
+                                let mut c = [0.0; 3];
+                                for &x in l.iter() {
+                                    let p = cell::edge_point(x as usize, v, iso);
+                                    (0..3).for_each(|a| c[a] += p[a] / l.len() as f64);
+                                }
+                                c
+                            };
+                            extra[e as usize] = ctx.free_vertex(c, r, v, out);
+                        }
+                        extra[e as usize]
+                    });
                     out.mesh.triangles.push(ids);
                 }
             }

@@ -202,7 +202,9 @@ fn bricked_equals_unbricked() {
 }
 
 /// Culling reads only what can cross: a ball in one corner of a big volume leaves most bricks
-/// unvisited, and the surface is still closed.
+/// unvisited, and the surface is still closed. With apron 2 every central difference a vertex
+/// needs is in its brick's payload, so nothing else is decoded (with apron 1, a vertex on a
+/// brick's upper face reads one voxel of the neighbour above for its normal).
 #[test]
 fn inactive_bricks_are_never_visited() {
     let dims = [96, 96, 96];
@@ -210,7 +212,7 @@ fn inactive_bricks_are_never_visited() {
         (10.0 - ((p[0] - 20.0).powi(2) + (p[1] - 20.0).powi(2) + (p[2] - 20.0).powi(2)).sqrt())
             as f32
     });
-    let (_d, store) = store_of(Grid::new(dims), &v, 16, 1);
+    let (_d, store) = store_of(Grid::new(dims), &v, 16, 2);
     let (m, s) = isosurface(&store, &opts(0.0, Method::Mc33)).unwrap();
     assert!(m.topology().is_closed_manifold());
     assert_eq!(s.bricks_total, 216);
