@@ -1,3 +1,4 @@
+#![allow(clippy::needless_range_loop)] // corners and edges are numbered
 //! Every cube configuration with randomized values: no cracks between neighbouring cells, faces
 //! cut as the asymptotic decider says, and inside each cell the topology of the trilinear
 //! interpolant (MC33), checked against a brute-force flood fill.
