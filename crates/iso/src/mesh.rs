@@ -101,7 +101,8 @@ impl Mesh {
     /// Counts edges by how many triangles use them and in which direction.
     pub fn topology(&self) -> Topology {
         // Per undirected edge: uses in the (lo → hi) direction and in the other.
-        let mut uses: HashMap<(u32, u32), (u32, u32)> = HashMap::with_capacity(self.triangles.len() * 2);
+        let mut uses: HashMap<(u32, u32), (u32, u32)> =
+            HashMap::with_capacity(self.triangles.len() * 2);
         let mut degenerate = 0;
         let mut used = vec![false; self.positions.len()];
         for t in &self.triangles {
