@@ -5,6 +5,7 @@ pub mod cell;
 pub mod extract;
 pub mod mesh;
 mod surface;
+pub mod write;
 
 pub use cell::Method;
 pub use extract::CellCounts;
@@ -12,3 +13,4 @@ pub use mesh::{Mesh, Topology};
 pub use surface::{
     IsoError, IsoOptions, IsoPhases, IsoStats, active_bricks, isosurface, isosurface_grid,
 };
+pub use write::{MeshFormat, MeshIoError, read_mesh, write_mesh};
