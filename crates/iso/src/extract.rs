@@ -154,24 +154,58 @@ impl CellCounts {
     }
 }
 
-/// One block's triangles, before vertices are shared with other blocks.
+/// The triangles of one or more blocks, before vertices are shared between blocks: what one
+/// thread made, block after block, in buffers it keeps growing (no allocation per block).
 #[derive(Debug, Default)]
 pub struct BlockMesh {
-    /// The vertices and triangles (indices local to the block).
+    /// The vertices and triangles (indices local to each block).
     pub mesh: Mesh,
-    /// Vertices on the block's border: (local index, global edge key).
+    /// Vertices on a block's border: (index local to its block, global edge key).
     pub shared: Vec<(u32, u64)>,
     /// What was counted.
     pub counts: CellCounts,
+    /// Where each block's part is.
+    pub blocks: Vec<BlockRange>,
 }
 
-impl BlockMesh {
+/// Where one block's vertices, triangles and shared vertices are in a [`BlockMesh`].
+#[derive(Clone, Debug, Default)]
+pub struct BlockRange {
+    /// The block's place in the fixed order of the merge.
+    pub index: usize,
+    /// Its vertices.
+    pub vertices: std::ops::Range<usize>,
+    /// Its triangles.
+    pub triangles: std::ops::Range<usize>,
+    /// Its shared vertices.
+    pub shared: std::ops::Range<usize>,
+}
+
+/// A vertex table of one plane or slab: ids by slot, and the slots set (to reset only those).
+#[derive(Default)]
+struct Slots {
+    ids: Vec<u32>,
+    touched: Vec<u32>,
+}
+
+impl Slots {
+    fn reset(&mut self, len: usize) {
+        if self.ids.len() != len {
+            self.ids.clear();
+            self.ids.resize(len, u32::MAX);
+        } else {
+            for &i in &self.touched {
+                self.ids[i as usize] = u32::MAX;
+            }
+        }
+        self.touched.clear();
+    }
+
     fn clear(&mut self) {
-        self.mesh.positions.clear();
-        self.mesh.normals.clear();
-        self.mesh.triangles.clear();
-        self.shared.clear();
-        self.counts = CellCounts::default();
+        for &i in &self.touched {
+            self.ids[i as usize] = u32::MAX;
+        }
+        self.touched.clear();
     }
 }
 
@@ -211,13 +245,13 @@ pub struct Frame<'g> {
     pub normals: bool,
 }
 
-/// Per-thread buffers reused from block to block.
+/// Per-thread buffers reused from block to block, and what the thread made.
 #[derive(Default)]
 pub struct Scratch {
-    planes: [Vec<u32>; 2],
-    slab: Vec<u32>,
+    planes: [Slots; 2],
+    slab: Slots,
     tube: Vec<[u8; 3]>,
-    /// The last block's output.
+    /// The blocks extracted so far.
     pub out: BlockMesh,
 }
 
@@ -232,6 +266,8 @@ struct Ctx<'a, 'f, T> {
     nx: usize,
     ny: usize,
     lo: [usize; 3],
+    /// The block's first vertex in the output: ids are local to the block.
+    base: usize,
 }
 
 impl<T: Scalar> Ctx<'_, '_, T> {
@@ -278,7 +314,7 @@ impl<T: Scalar> Ctx<'_, '_, T> {
     fn free_vertex(&mut self, c: [i64; 3], r: [f64; 3], v: &[f32; 8], out: &mut BlockMesh) -> u32 {
         let o = self.b.origin;
         let level: [f64; 3] = std::array::from_fn(|a| (c[a] + o[a]) as f64 + r[a]);
-        let id = out.mesh.positions.len() as u32;
+        let id = (out.mesh.positions.len() - self.base) as u32;
         out.mesh
             .positions
             .push(self.f.grid.world(level).map(|x| x as f32));
@@ -296,12 +332,13 @@ impl<T: Scalar> Ctx<'_, '_, T> {
     }
 
     /// The vertex on the lattice edge of `kind` from block-local point `p`, made once.
+    #[inline]
     fn vertex(
         &mut self,
         p: [i64; 3],
         kind: u8,
-        planes: &mut [Vec<u32>; 2],
-        slab: &mut [u32],
+        planes: &mut [Slots; 2],
+        slab: &mut Slots,
         out: &mut BlockMesh,
     ) -> u32 {
         let (in_plane, slot) = KIND_SLOT[kind as usize];
@@ -310,30 +347,75 @@ impl<T: Scalar> Ctx<'_, '_, T> {
             (p[1] - self.lo[1] as i64) as usize,
         );
         let cell = y * self.nx + x;
-        let table = if in_plane {
-            &mut planes[(p[2] as usize) & 1][cell * PLANE_KINDS + slot]
+        let (table, at) = if in_plane {
+            (&mut planes[(p[2] as usize) & 1], cell * PLANE_KINDS + slot)
         } else {
-            &mut slab[cell * SLAB_KINDS + slot]
+            (&mut *slab, cell * SLAB_KINDS + slot)
         };
-        if *table != u32::MAX {
-            return *table;
+        let id = table.ids[at];
+        if id != u32::MAX {
+            return id;
         }
+        table.touched.push(at as u32);
+        self.make_vertex(p, kind, in_plane, at, planes, slab, out)
+    }
+
+    /// Makes the vertex of [`Ctx::vertex`] and enters it in its table.
+    #[inline(never)]
+    #[allow(clippy::too_many_arguments)]
+    fn make_vertex(
+        &mut self,
+        p: [i64; 3],
+        kind: u8,
+        in_plane: bool,
+        at: usize,
+        planes: &mut [Slots; 2],
+        slab: &mut Slots,
+        out: &mut BlockMesh,
+    ) -> u32 {
         let step = KIND_STEP[kind as usize];
         let q: [i64; 3] = std::array::from_fn(|a| p[a] + step[a]);
-        let (va, vb) = (self.value(p), self.value(q));
+        let d = self.b.dims;
+        // Fast path: both ends and their central-difference neighbours inside the block, read
+        // straight from the voxels (at the level's border the apron holds clamped copies, so
+        // this equals the clamped slow path bit for bit).
+        let fast = self
+            .b
+            .voxels
+            .filter(|_| (0..3).all(|a| p[a] >= 1 && (q[a] + 1) < d[a] as i64));
+        let (va, vb, grads) = match fast {
+            Some(vox) => {
+                let s = [1usize, d[0], d[0] * d[1]];
+                let base = (p[2] as usize * d[1] + p[1] as usize) * d[0] + p[0] as usize;
+                let qb = base + (0..3).map(|a| step[a] as usize * s[a]).sum::<usize>();
+                let v = |i: usize| vox[i].to_f32();
+                let g = |c: usize| -> [f64; 3] {
+                    std::array::from_fn(|a| (f64::from(v(c + s[a])) - f64::from(v(c - s[a]))) * 0.5)
+                };
+                let grads = self.f.normals.then(|| (g(base), g(qb)));
+                (v(base), v(qb), grads)
+            }
+            None => {
+                let (va, vb) = (self.value(p), self.value(q));
+                let grads = self.f.normals.then(|| (self.gradient(p), self.gradient(q)));
+                (va, vb, grads)
+            }
+        };
         let t = cell::crossing(va, vb, self.f.iso);
         let o = self.b.origin;
         let level: [f64; 3] = std::array::from_fn(|a| (p[a] + o[a]) as f64 + t * step[a] as f64);
         let w = self.f.grid.world(level);
-        let id = out.mesh.positions.len() as u32;
+        let id = (out.mesh.positions.len() - self.base) as u32;
         out.mesh.positions.push(w.map(|v| v as f32));
-        if self.f.normals {
-            let (ga, gb) = (self.gradient(p), self.gradient(q));
+        if let Some((ga, gb)) = grads {
             let g: [f64; 3] =
                 std::array::from_fn(|a| (ga[a] + t * (gb[a] - ga[a])) / self.f.grid.spacing[a]);
-            let n = crate::mesh::norm(g);
-            out.mesh.normals.push(if n > 0.0 && n.is_finite() {
-                g.map(|v| (-v / n) as f32)
+            // Normalised in f32 (a unit normal needs no more), one reciprocal square root.
+            let g = g.map(|v| v as f32);
+            let n2 = g[0] * g[0] + g[1] * g[1] + g[2] * g[2];
+            out.mesh.normals.push(if n2 > 0.0 && n2.is_finite() {
+                let r = -1.0 / n2.sqrt();
+                g.map(|v| v * r)
             } else {
                 [0.0; 3]
             });
@@ -350,7 +432,12 @@ impl<T: Scalar> Ctx<'_, '_, T> {
             let lin = (gp[2] as u64 * d[1] as u64 + gp[1] as u64) * d[0] as u64 + gp[0] as u64;
             out.shared.push((id, lin << 3 | u64::from(kind)));
         }
-        *table = id;
+        let table = if in_plane {
+            &mut planes[(p[2] as usize) & 1]
+        } else {
+            slab
+        };
+        table.ids[at] = id;
         id
     }
 }
@@ -361,14 +448,37 @@ fn finite8(v: &[f32; 8]) -> bool {
     v.iter().all(|x| x.is_finite())
 }
 
-/// Extracts the isosurface of the cells `block` owns into `scratch.out`.
+/// Extracts the isosurface of the cells `block` owns, appending it to `scratch.out` as block
+/// `index` of the merge.
 pub fn extract_block<T: Scalar>(
+    block: &Block<'_, T>,
+    index: usize,
+    frame: &Frame<'_>,
+    outside: &mut dyn FnMut([i64; 3]) -> f32,
+    scratch: &mut Scratch,
+) {
+    let start = BlockRange {
+        index,
+        vertices: scratch.out.mesh.positions.len()..0,
+        triangles: scratch.out.mesh.triangles.len()..0,
+        shared: scratch.out.shared.len()..0,
+    };
+    extract_cells(block, frame, outside, scratch);
+    let out = &mut scratch.out;
+    out.blocks.push(BlockRange {
+        vertices: start.vertices.start..out.mesh.positions.len(),
+        triangles: start.triangles.start..out.mesh.triangles.len(),
+        shared: start.shared.start..out.shared.len(),
+        ..start
+    });
+}
+
+fn extract_cells<T: Scalar>(
     block: &Block<'_, T>,
     frame: &Frame<'_>,
     outside: &mut dyn FnMut([i64; 3]) -> f32,
     scratch: &mut Scratch,
 ) {
-    scratch.out.clear();
     let (lo, hi) = (block.lo, block.hi);
     if (0..3).any(|a| lo[a] >= hi[a]) {
         return;
@@ -383,6 +493,7 @@ pub fn extract_block<T: Scalar>(
         nx: hi[0] - lo[0] + 1,
         ny: hi[1] - lo[1] + 1,
         lo,
+        base: scratch.out.mesh.positions.len(),
     };
     let points = ctx.nx * ctx.ny;
     let Scratch {
@@ -392,11 +503,9 @@ pub fn extract_block<T: Scalar>(
         out,
     } = scratch;
     for p in planes.iter_mut() {
-        p.clear();
-        p.resize(points * PLANE_KINDS, u32::MAX);
+        p.reset(points * PLANE_KINDS);
     }
-    slab.clear();
-    slab.resize(points * SLAB_KINDS, u32::MAX);
+    slab.reset(points * SLAB_KINDS);
 
     let tables = Tables::get();
     let iso = frame.iso;
@@ -407,8 +516,8 @@ pub fn extract_block<T: Scalar>(
 
     // Emits the triangles of one cell with lower corner `c` (block-local), case `case`, values `v`.
     let emit = |ctx: &mut Ctx<'_, '_, T>,
-                planes: &mut [Vec<u32>; 2],
-                slab: &mut Vec<u32>,
+                planes: &mut [Slots; 2],
+                slab: &mut Slots,
                 out: &mut BlockMesh,
                 tube: &mut Vec<[u8; 3]>,
                 c: [i64; 3],
@@ -459,12 +568,14 @@ pub fn extract_block<T: Scalar>(
                         tris = tube;
                     }
                 }
-                // Ring and loop-centre vertices belong to this cell alone: made on first use.
+                // The cell's vertices by edge, ring point or loop centre (the last two belong to
+                // this cell alone): made or found on first use.
                 let mut extra = [u32::MAX; 32];
                 for tri in tris {
                     let ids = tri.map(|e| {
-                        if e < cell::RING_BASE {
-                            return put(ctx, out, cube_edge(e));
+                        // Each edge of the cell looked up once, however many triangles use it.
+                        if e < cell::RING_BASE && extra[e as usize] == u32::MAX {
+                            extra[e as usize] = put(ctx, out, cube_edge(e));
                         }
                         if extra[e as usize] == u32::MAX {
                             let r = if e < cell::CENTRE_BASE {
@@ -492,8 +603,8 @@ pub fn extract_block<T: Scalar>(
     for k in lo[2]..hi[2] {
         // Plane k + 1 and the slab between are new.
         if k > lo[2] {
-            planes[(k + 1) & 1].fill(u32::MAX);
-            slab.fill(u32::MAX);
+            planes[(k + 1) & 1].clear();
+            slab.clear();
         }
         for j in lo[1]..hi[1] {
             let fast_row = k < fast_hi[2] && j < fast_hi[1];
@@ -518,16 +629,39 @@ pub fn extract_block<T: Scalar>(
                             }
                         }
                         out.counts.cells_classified += (run_end - x) as u64;
-                        for i in x..run_end {
-                            let g = |r: &[T], i: usize| (r[i].to_f32() >= iso) as u8;
-                            let case = g(r00, i)
-                                | g(r00, i + 1) << 1
-                                | g(r10, i) << 2
-                                | g(r10, i + 1) << 3
-                                | g(r01, i) << 4
-                                | g(r01, i + 1) << 5
-                                | g(r11, i) << 6
-                                | g(r11, i + 1) << 7;
+                        // Inside bits of the run's four rows (9 voxels for 8 cells), then the
+                        // cases of the run at once; a run of all-inside or all-outside cells
+                        // is left at one comparison.
+                        let n = run_end - x;
+                        let mut bits = [[0u8; 9]; 4];
+                        for (b, r) in bits.iter_mut().zip([r00, r10, r01, r11]) {
+                            for (t, bit) in b.iter_mut().enumerate().take(n + 1) {
+                                *bit = (r[x + t].to_f32() >= iso) as u8;
+                            }
+                        }
+                        let mut cases = [0u8; 8];
+                        for (t, c) in cases.iter_mut().enumerate().take(n) {
+                            *c = bits[0][t]
+                                | bits[0][t + 1] << 1
+                                | bits[1][t] << 2
+                                | bits[1][t + 1] << 3
+                                | bits[2][t] << 4
+                                | bits[2][t + 1] << 5
+                                | bits[3][t] << 6
+                                | bits[3][t + 1] << 7;
+                        }
+                        let word = u64::from_le_bytes(cases);
+                        let full = if n == 8 {
+                            u64::MAX
+                        } else {
+                            (1u64 << (8 * n)) - 1
+                        };
+                        if word & full == 0 || word & full == full {
+                            x = run_end;
+                            continue;
+                        }
+                        for (t, &case) in cases.iter().enumerate().take(n) {
+                            let i = x + t;
                             if case == 0 || case == 255 {
                                 continue;
                             }
@@ -592,22 +726,52 @@ pub fn extract_block<T: Scalar>(
     }
 }
 
-/// Joins block meshes (in a fixed order) into one mesh: border vertices with equal edge keys
-/// become one vertex (the first block's), every other vertex is kept, triangles are renumbered.
-/// Blocks are copied in parallel.
-pub fn merge(blocks: Vec<BlockMesh>) -> (Mesh, CellCounts) {
+/// One block's part of a [`BlockMesh`].
+struct View<'a> {
+    pos: &'a [[f32; 3]],
+    nrm: &'a [[f32; 3]],
+    tris: &'a [[u32; 3]],
+    shared: &'a [(u32, u64)],
+}
+
+/// Joins the blocks of `parts` (in the order of their indices) into one mesh: border vertices
+/// with equal edge keys become one vertex (the first block's), every other vertex is kept,
+/// triangles are renumbered. Blocks are copied in parallel.
+pub fn merge(parts: Vec<BlockMesh>) -> (Mesh, CellCounts) {
     use rayon::prelude::*;
     use std::collections::HashMap;
     let mut counts = CellCounts::default();
-    for b in &blocks {
-        counts.add(&b.counts);
+    for p in &parts {
+        counts.add(&p.counts);
     }
+    let with_normals = parts
+        .iter()
+        .all(|p| p.mesh.normals.len() == p.mesh.positions.len());
+    let mut order: Vec<(usize, &BlockMesh, &BlockRange)> = parts
+        .iter()
+        .flat_map(|p| p.blocks.iter().map(move |r| (r.index, p, r)))
+        .collect();
+    order.sort_by_key(|x| x.0);
+    let blocks: Vec<View<'_>> = order
+        .iter()
+        .map(|&(_, p, r)| View {
+            pos: &p.mesh.positions[r.vertices.clone()],
+            nrm: if with_normals {
+                &p.mesh.normals[r.vertices.clone()]
+            } else {
+                &[]
+            },
+            tris: &p.mesh.triangles[r.triangles.clone()],
+            shared: &p.shared[r.shared.clone()],
+        })
+        .collect();
     // Owner of every shared key: the first block that has it.
     let shared_total: usize = blocks.iter().map(|b| b.shared.len()).sum();
-    let mut owner: HashMap<u64, (u32, u32)> = HashMap::with_capacity(shared_total);
+    let mut owner: HashMap<u64, (u32, u32), KeyHash> =
+        HashMap::with_capacity_and_hasher(shared_total, KeyHash);
     let mut dups: Vec<Vec<(u32, (u32, u32))>> = vec![Vec::new(); blocks.len()];
     for (bi, b) in blocks.iter().enumerate() {
-        for &(local, key) in &b.shared {
+        for &(local, key) in b.shared {
             match owner.entry(key) {
                 std::collections::hash_map::Entry::Vacant(e) => {
                     e.insert((bi as u32, local));
@@ -620,32 +784,30 @@ pub fn merge(blocks: Vec<BlockMesh>) -> (Mesh, CellCounts) {
     let kept: Vec<usize> = blocks
         .iter()
         .zip(&dups)
-        .map(|(b, d)| b.mesh.positions.len() - d.len())
+        .map(|(b, d)| b.pos.len() - d.len())
         .collect();
-    let mut voff = Vec::with_capacity(blocks.len() + 1);
-    let mut toff = Vec::with_capacity(blocks.len() + 1);
+    let mut voff = Vec::with_capacity(blocks.len());
     let (mut v, mut t) = (0usize, 0usize);
     for (b, k) in blocks.iter().zip(&kept) {
         voff.push(v);
-        toff.push(t);
         v += k;
-        t += b.mesh.triangles.len();
+        t += b.tris.len();
     }
-    // Local → global for kept vertices (u32::MAX for duplicates, resolved next).
+    // Local → global: kept vertices are numbered from the block's offset, duplicates take their
+    // owner's number (below the offset: owners come first).
     let mut remap: Vec<Vec<u32>> = blocks
         .par_iter()
         .zip(&dups)
         .zip(&voff)
         .map(|((b, d), &off)| {
-            let n = b.mesh.positions.len();
-            let mut dup = vec![false; n];
+            let n = b.pos.len();
+            let mut r = vec![0u32; n];
             for &(local, _) in d {
-                dup[local as usize] = true;
+                r[local as usize] = u32::MAX;
             }
             let mut next = off as u32;
-            let mut r = vec![u32::MAX; n];
-            for (x, &is_dup) in r.iter_mut().zip(&dup) {
-                if !is_dup {
+            for x in r.iter_mut() {
+                if *x == 0 {
                     *x = next;
                     next += 1;
                 }
@@ -661,15 +823,13 @@ pub fn merge(blocks: Vec<BlockMesh>) -> (Mesh, CellCounts) {
     }
     let mut mesh = Mesh {
         positions: vec![[0.0; 3]; v],
-        normals: Vec::new(),
+        normals: if with_normals {
+            vec![[0.0; 3]; v]
+        } else {
+            Vec::new()
+        },
         triangles: vec![[0; 3]; t],
     };
-    let with_normals = blocks
-        .iter()
-        .all(|b| b.mesh.normals.len() == b.mesh.positions.len());
-    if with_normals {
-        mesh.normals = vec![[0.0; 3]; v];
-    }
     // Split the outputs at the offsets and fill each block's part in parallel.
     let mut pos_parts = Vec::with_capacity(blocks.len());
     let mut nrm_parts = Vec::with_capacity(blocks.len());
@@ -681,14 +841,10 @@ pub fn merge(blocks: Vec<BlockMesh>) -> (Mesh, CellCounts) {
         let (a, rest) = pr.split_at_mut(*k);
         pos_parts.push(a);
         pr = rest;
-        let (a, rest) = if with_normals {
-            nr.split_at_mut(*k)
-        } else {
-            nr.split_at_mut(0)
-        };
+        let (a, rest) = nr.split_at_mut(if with_normals { *k } else { 0 });
         nrm_parts.push(a);
         nr = rest;
-        let (a, rest) = tr.split_at_mut(b.mesh.triangles.len());
+        let (a, rest) = tr.split_at_mut(b.tris.len());
         tri_parts.push(a);
         tr = rest;
     }
@@ -699,19 +855,47 @@ pub fn merge(blocks: Vec<BlockMesh>) -> (Mesh, CellCounts) {
         .zip(pos_parts.into_par_iter().zip(nrm_parts).zip(tri_parts))
         .for_each(|(((b, r), &off), ((pos, nrm), tris))| {
             for (i, &g) in r.iter().enumerate() {
-                // Kept vertices are numbered from the block's offset; duplicates point below it
-                // (their owners come first).
                 let g = g as usize;
                 if g >= off {
-                    pos[g - off] = b.mesh.positions[i];
+                    pos[g - off] = b.pos[i];
                     if !nrm.is_empty() {
-                        nrm[g - off] = b.mesh.normals[i];
+                        nrm[g - off] = b.nrm[i];
                     }
                 }
             }
-            for (dst, src) in tris.iter_mut().zip(&b.mesh.triangles) {
+            for (dst, src) in tris.iter_mut().zip(b.tris) {
                 *dst = src.map(|i| r[i as usize]);
             }
         });
     (mesh, counts)
+}
+
+/// A multiply-shift hash for edge keys (our own numbers, not input an attacker chooses): the
+/// merge's one sequential step, 3–4× faster than SipHash.
+#[derive(Clone, Copy, Default)]
+struct KeyHash;
+
+impl std::hash::BuildHasher for KeyHash {
+    type Hasher = KeyHasher;
+    fn build_hasher(&self) -> KeyHasher {
+        KeyHasher(0)
+    }
+}
+
+/// See [`KeyHash`].
+struct KeyHasher(u64);
+
+impl std::hash::Hasher for KeyHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 = (self.0 ^ u64::from(b)).wrapping_mul(0x9e37_79b9_7f4a_7c15);
+        }
+    }
+    fn write_u64(&mut self, k: u64) {
+        let h = (k ^ self.0).wrapping_mul(0x9e37_79b9_7f4a_7c15);
+        self.0 = h ^ (h >> 29);
+    }
 }

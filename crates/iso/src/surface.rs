@@ -198,23 +198,35 @@ pub fn isosurface(store: &Store, options: &IsoOptions) -> Result<(Mesh, IsoStats
         grid: &grid,
         normals: options.normals,
     };
-    let blocks: Vec<Result<BlockMesh, StoreError>> = with_scalar!(store.scalar(), T => {
+    let parts: Vec<Result<Scratch, StoreError>> = with_scalar!(store.scalar(), T => {
         bricks
             .par_iter()
-            .map_init(Scratch::default, |scratch, &key| brick_mesh::<T>(store, key, &frame, scratch))
+            .enumerate()
+            .fold(
+                || Ok(Scratch::default()),
+                |scratch, (i, &key)| {
+                    let mut scratch = scratch?;
+                    brick_mesh::<T>(store, key, i, &frame, &mut scratch)?;
+                    Ok(scratch)
+                },
+            )
             .collect()
     });
-    let blocks: Vec<BlockMesh> = blocks.into_iter().collect::<Result<_, _>>()?;
+    let parts: Vec<BlockMesh> = parts
+        .into_iter()
+        .map(|p| p.map(|s| s.out))
+        .collect::<Result<_, _>>()?;
     let t_extract = t0.elapsed().as_secs_f64();
-    let bricks_empty = blocks
+    let bricks_empty = parts
         .iter()
-        .filter(|b| b.mesh.triangles.is_empty())
+        .flat_map(|p| &p.blocks)
+        .filter(|b| b.triangles.is_empty())
         .count() as u64;
-    let total_vertices: usize = blocks.iter().map(|b| b.mesh.positions.len()).sum();
+    let total_vertices: usize = parts.iter().map(|p| p.mesh.positions.len()).sum();
     if total_vertices > u32::MAX as usize {
         return Err(IsoError::TooManyVertices(total_vertices));
     }
-    let (mesh, cells) = merge(blocks);
+    let (mesh, cells) = merge(parts);
     let seconds = t0.elapsed().as_secs_f64();
     let shape = layout.level(level).expect("the level exists");
     let bytes_stored = bricks
@@ -250,9 +262,10 @@ pub fn isosurface(store: &Store, options: &IsoOptions) -> Result<(Mesh, IsoStats
 fn brick_mesh<T: Scalar>(
     store: &Store,
     key: BrickKey,
+    index: usize,
     frame: &Frame<'_>,
     scratch: &mut Scratch,
-) -> Result<BlockMesh, StoreError> {
+) -> Result<(), StoreError> {
     let brick = store.brick(key)?;
     let view = brick.view::<T>().ok_or(StoreError::WrongType {
         store: store.scalar(),
@@ -296,11 +309,11 @@ fn brick_mesh<T: Scalar>(
             }
         }
     };
-    extract_block(&block, frame, &mut outside, scratch);
-    if let Some(e) = failed {
-        return Err(e);
+    extract_block(&block, index, frame, &mut outside, scratch);
+    match failed {
+        Some(e) => Err(e),
+        None => Ok(()),
     }
-    Ok(std::mem::take(&mut scratch.out))
 }
 
 /// The isosurface of an unbricked volume `values` (x fastest) on `grid` at `options.iso`
@@ -337,8 +350,7 @@ pub fn isosurface_grid<T: Scalar>(
         macro_cells: None,
     };
     let mut scratch = Scratch::default();
-    extract_block(&block, &frame, &mut |_| f32::NAN, &mut scratch);
-    let out = std::mem::take(&mut scratch.out);
-    let (mesh, counts) = merge(vec![out]);
+    extract_block(&block, 0, &frame, &mut |_| f32::NAN, &mut scratch);
+    let (mesh, counts) = merge(vec![scratch.out]);
     Ok((mesh, counts))
 }

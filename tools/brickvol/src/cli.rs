@@ -65,6 +65,9 @@ pub enum Command {
     Slice(SliceArgs),
     /// Render a store level as a PNG: direct volume rendering under a transfer function.
     Render(RenderArgs),
+    /// Extract an isosurface as a triangle mesh (PLY, OBJ, VTK legacy, STL): only the bricks
+    /// whose range can cross the isovalue are read; one watertight mesh across bricks.
+    Iso(IsoArgs),
     /// Plot the volume's value histogram as SVG or PNG (from the brick histograms, no voxel
     /// read) with a transfer function over it, or with --2d a level's value × gradient-magnitude
     /// histogram as a PNG heat map with a 2D transfer function's widgets.
@@ -306,6 +309,55 @@ fn parse_bins(s: &str) -> Result<(usize, usize), String> {
         return Err(bad());
     }
     Ok((v, g))
+}
+
+#[derive(Args)]
+pub struct IsoArgs {
+    pub store: PathBuf,
+    /// The isovalue in data units; inside is value ≥ ISO.
+    #[arg(long, allow_negative_numbers = true)]
+    pub iso: f32,
+    /// The mesh file: .ply (binary; --ascii for text), .obj, .vtk (legacy POLYDATA, opens in
+    /// ParaView) or .stl. Without it only the statistics are made.
+    #[arg(short, long)]
+    pub output: Option<PathBuf>,
+    /// Extract at this level (0 = finest).
+    #[arg(long, conflicts_with = "tolerance")]
+    pub level: Option<usize>,
+    /// Extract at the coarsest level whose error bound (data units, from the index) is at most
+    /// E over every brick the surface crosses.
+    #[arg(long)]
+    pub tolerance: Option<f64>,
+    /// mc33 (asymptotic decider and interior test: topologically correct), mc-classic (the 1987
+    /// table, for comparison: may leave holes), tetra (marching tetrahedra).
+    #[arg(long, value_enum, default_value = "mc33")]
+    pub method: IsoMethod,
+    /// Brick cache budget in MiB (bounds the decoded bricks resident at once).
+    #[arg(long, default_value_t = 512)]
+    pub cache: u64,
+    /// Write ASCII PLY or STL instead of binary.
+    #[arg(long)]
+    pub ascii: bool,
+    /// Leave out vertex normals.
+    #[arg(long)]
+    pub no_normals: bool,
+    /// Print the statistics as one JSON object.
+    #[arg(long)]
+    pub json: bool,
+    /// Extract N times in this process (warm cache after the first) and report each time and
+    /// the median of the warm ones.
+    #[arg(long, default_value_t = 1)]
+    pub repeat: usize,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum IsoMethod {
+    Mc33,
+    McClassic,
+    Tetra,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]

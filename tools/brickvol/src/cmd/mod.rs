@@ -7,6 +7,7 @@ pub mod extract;
 pub mod generate;
 pub mod histogram;
 pub mod info;
+pub mod iso;
 pub mod render;
 pub mod slice;
 pub mod verify;
@@ -33,6 +34,7 @@ pub fn run(command: Command) -> Result<ExitCode> {
         Command::Extract(args) => extract::run(&args),
         Command::Slice(args) => slice::run(&args),
         Command::Render(args) => render::run(&args),
+        Command::Iso(args) => iso::run(&args),
         Command::Histogram(args) => histogram::run(&args),
         Command::Bench { what } => bench::run(what),
     }
