@@ -15,7 +15,7 @@
 //! | [`render`], [`Renderer`], [`Wait`], [`RenderOptions`], [`Mode`], [`Shading`], [`Image`], [`FrameStats`], [`RenderError`] | the ray caster (DVR, MIP, MinIP, average, isosurface) over the frame's cut: level of detail by a pixel tolerance, seam-free mixed levels, empty-space skipping by bricks and macro-cells that changes no pixel, early ray termination, streaming through the prefetcher with progressive frames |
 //! | [`Scene`], [`SceneCamera`], [`SceneError`] | a frame's settings as a JSON scene file |
 //! | [`slice()`], [`Plane`], [`Basis`], [`SliceOptions`], [`SliceFrame`], [`Slice`], [`SliceError`], [`Window`], [`Colormap`], [`BACKGROUND`], [`draw_polyline`] | MPR: axis and oblique planes through any level in world units, window/level, colormaps, isolines drawn over |
-//! | [`isolines`], [`Polyline`], [`saddle_value`], [`IsolineError`] | marching squares with the asymptotic decider at saddles |
+//! | [`isolines`], [`Polyline`], [`saddle_value`], [`IsolineError`] | marching squares with the asymptotic decider at saddles: re-exported from [`brickvol_iso::squares`], where they live (the slice's isolines and the isosurface work share one implementation) |
 //! | [`Camera`], [`Projection`], [`Ray`], [`Aabb`], [`CameraError`], [`MAX_PIXELS`] | perspective and orthographic cameras in world units (look-at, orbit around a volume's box), pixel rays, projection, ray–box clipping |
 #![warn(missing_docs)]
 
@@ -23,7 +23,6 @@ mod camera;
 mod classify;
 mod composite;
 mod histogram;
-mod isoline;
 mod plan;
 mod preint;
 mod raycast;
@@ -32,13 +31,13 @@ mod slice;
 mod tf;
 mod tf2d;
 
+pub use brickvol_iso::squares::{IsolineError, Polyline, isolines, saddle_value};
 pub use camera::{Aabb, Camera, CameraError, MAX_PIXELS, Projection, Ray};
 pub use composite::{Accumulator, composite, lattice_range};
 pub use histogram::{
     Histogram2D, Histogram2DOptions, HistogramError, coarse_level, histogram_2d, histogram_2d_with,
     max_gradient,
 };
-pub use isoline::{IsolineError, Polyline, isolines, saddle_value};
 pub use preint::{MAX_PREINT_ENTRIES, PreIntegrated};
 pub use raycast::{
     FrameStats, Image, Mode, RenderError, RenderOptions, Renderer, Shading, Wait, render,
