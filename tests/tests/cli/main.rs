@@ -5,6 +5,7 @@ mod bad_input;
 mod build_flags;
 mod build_output;
 mod common;
+mod contour;
 mod crash;
 mod demo;
 mod errors;

@@ -63,6 +63,9 @@ pub enum Command {
     /// Write a slice of a level as a PNG: axis-aligned or any plane (MPR), window/level,
     /// colormaps, isolines drawn over it.
     Slice(SliceArgs),
+    /// Write the isolines of an axis-aligned slice (marching squares, asymptotic decider at
+    /// saddles) in world units: an SVG drawing or the polylines as JSON.
+    Contour(ContourArgs),
     /// Render a store level as a PNG: direct volume rendering under a transfer function.
     Render(RenderArgs),
     /// Plot the volume's value histogram as SVG or PNG (from the brick histograms, no voxel
@@ -138,6 +141,33 @@ pub struct SliceArgs {
     #[arg(long, value_name = "V[,V...]", value_delimiter = ',', value_parser = parse_finite, allow_hyphen_values = true)]
     pub iso: Vec<f64>,
     #[arg(short, long)]
+    pub output: PathBuf,
+    /// Print what was done as one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Args)]
+pub struct ContourArgs {
+    pub store: PathBuf,
+    /// Isovalues in data units (at least one); each gets its own colour in the SVG.
+    #[arg(long, required = true, value_name = "V[,V...]", value_delimiter = ',', value_parser = parse_isovalue, allow_hyphen_values = true)]
+    pub iso: Vec<f64>,
+    /// The axis the slice is normal to: points are (y, z) world for x, (x, z) for y, (x, y) for z.
+    #[arg(long, value_enum, default_value_t = Axis::Z)]
+    pub axis: Axis,
+    /// Slice index along --axis in voxels of --level (default: the middle).
+    #[arg(long)]
+    pub index: Option<usize>,
+    #[arg(long, default_value_t = 0)]
+    pub level: usize,
+    /// SVG only: draw the slice in grey under the lines (the store's value range from black to
+    /// white, as `brickvol slice` draws it).
+    #[arg(long)]
+    pub background: bool,
+    /// OUT.svg (a drawing: world units, the second in-plane axis down the page) or OUT.json (the
+    /// polylines).
+    #[arg(short, long, value_name = "OUT.svg|OUT.json")]
     pub output: PathBuf,
     /// Print what was done as one JSON object.
     #[arg(long)]
@@ -580,6 +610,19 @@ fn parse_finite(s: &str) -> Result<f64, String> {
         .ok()
         .filter(|v| v.is_finite())
         .ok_or_else(|| format!("'{s}' is not a finite number"))
+}
+
+/// An isovalue: a finite number that the slice's (f32) values can reach.
+fn parse_isovalue(s: &str) -> Result<f64, String> {
+    let v = parse_finite(s).map_err(|e| {
+        format!("{e}; give isovalues in data units, e.g. --iso 0 or --iso -0.5,0,0.5")
+    })?;
+    if v.abs() > f64::from(f32::MAX) {
+        return Err(format!(
+            "'{s}' is beyond the range of the slice's (f32) values; give a value within ±3.4e38"
+        ));
+    }
+    Ok(v)
 }
 
 fn parse_window(s: &str) -> Result<(f64, f64), String> {

@@ -2,6 +2,7 @@
 
 pub mod bench;
 pub mod build;
+pub mod contour;
 pub mod demo;
 pub mod extract;
 pub mod generate;
@@ -32,6 +33,7 @@ pub fn run(command: Command) -> Result<ExitCode> {
         } => verify::run(&store, sample, json),
         Command::Extract(args) => extract::run(&args),
         Command::Slice(args) => slice::run(&args),
+        Command::Contour(args) => contour::run(&args),
         Command::Render(args) => render::run(&args),
         Command::Histogram(args) => histogram::run(&args),
         Command::Bench { what } => bench::run(what),
