@@ -5,6 +5,7 @@
 #![warn(missing_docs)]
 
 pub mod cell;
+pub mod distance;
 pub mod extract;
 pub mod mesh;
 pub mod squares;
@@ -12,6 +13,7 @@ mod surface;
 pub mod write;
 
 pub use cell::Method;
+pub use distance::{Hausdorff, MeshDistance, hausdorff};
 pub use extract::CellCounts;
 pub use mesh::{Mesh, Topology};
 pub use squares::{IsolineError, Polyline, isolines, saddle_value};

@@ -56,6 +56,10 @@ pub struct IsoOptions {
     pub level: usize,
     /// Whether to compute vertex normals (central differences interpolated along the edge).
     pub normals: bool,
+    /// Active-cell culling: bricks from the index and macro-cell trimming. Off, every brick of
+    /// the level is decoded and every cell classified (the brute-force full scan benchmarks
+    /// compare against); the mesh is the same.
+    pub cull: bool,
 }
 
 impl Default for IsoOptions {
@@ -65,6 +69,7 @@ impl Default for IsoOptions {
             method: Method::Mc33,
             level: 0,
             normals: true,
+            cull: true,
         }
     }
 }
@@ -188,7 +193,11 @@ pub fn isosurface(store: &Store, options: &IsoOptions) -> Result<(Mesh, IsoStats
     check_keys(level, dims)?;
     let layout = store.layout();
     let grid = layout.level_grid(level).expect("the level exists");
-    let (bricks, records_read) = active_bricks(store, level, options.iso);
+    let (bricks, records_read) = if options.cull {
+        active_bricks(store, level, options.iso)
+    } else {
+        (layout.bricks(level).collect(), 0)
+    };
     let t_cut = t0.elapsed().as_secs_f64();
 
     let frame = Frame {
@@ -206,7 +215,7 @@ pub fn isosurface(store: &Store, options: &IsoOptions) -> Result<(Mesh, IsoStats
                 || Ok(Scratch::default()),
                 |scratch, (i, &key)| {
                     let mut scratch = scratch?;
-                    brick_mesh::<T>(store, key, i, &frame, &mut scratch)?;
+                    brick_mesh::<T>(store, key, i, &frame, options.cull, &mut scratch)?;
                     Ok(scratch)
                 },
             )
@@ -264,6 +273,7 @@ fn brick_mesh<T: Scalar>(
     key: BrickKey,
     index: usize,
     frame: &Frame<'_>,
+    trim: bool,
     scratch: &mut Scratch,
 ) -> Result<(), StoreError> {
     let brick = store.brick(key)?;
@@ -287,7 +297,7 @@ fn brick_mesh<T: Scalar>(
         origin: place.origin,
         lo: place.core_lo,
         hi,
-        macro_cells: Some(brick.macro_cells()),
+        macro_cells: trim.then(|| brick.macro_cells()),
     };
     let mut acc: Option<Accessor<'_, T>> = None;
     let mut failed: Option<StoreError> = None;

@@ -594,6 +594,34 @@ pub enum BenchCommand {
         #[arg(long)]
         only: Option<String>,
     },
+    /// Isosurface extraction: culled against a brute-force full scan of our own, per method
+    /// and per level (time against Hausdorff distance and area error to level 0), and time
+    /// against the fraction of active bricks over a sweep of isovalues.
+    Iso {
+        /// Synthetic dataset to build the store from (when --store is not given).
+        #[arg(long, default_value = "marschner-lobb")]
+        dataset: String,
+        #[arg(long, value_parser = parse_dims)]
+        dims: Option<[usize; 3]>,
+        /// An existing store instead of the synthetic one.
+        #[arg(long)]
+        store: Option<PathBuf>,
+        /// Isovalues, comma-separated (default: 0.5 for marschner-lobb, 400 (bone) and -500
+        /// (skin) for the CT phantoms, else the middle of the value range).
+        #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+        iso: Vec<f32>,
+        /// Output folder (store, report).
+        #[arg(long, default_value = "out/bench")]
+        out: PathBuf,
+        #[arg(long, default_value_t = 5)]
+        runs: usize,
+        /// Cache budget in MiB.
+        #[arg(long, default_value_t = 2048)]
+        cache: u64,
+        /// Isovalues in the sweep of time against active bricks (0: no sweep).
+        #[arg(long, default_value_t = 8)]
+        sweep: usize,
+    },
 }
 
 /// `LEVEL,X,Y,Z` of a brick.

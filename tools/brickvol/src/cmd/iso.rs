@@ -63,6 +63,7 @@ pub fn run(args: &IsoArgs) -> Result<ExitCode> {
         },
         level,
         normals: !args.no_normals,
+        cull: true,
     };
     let mut runs = Vec::with_capacity(args.repeat);
     let mut last = None;

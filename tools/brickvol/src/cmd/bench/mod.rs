@@ -2,6 +2,7 @@
 //! through [`brickvol_benches::report`], headed by the machine and the date.
 
 mod build;
+mod iso;
 pub mod render;
 
 use std::process::ExitCode;
@@ -21,6 +22,25 @@ pub fn run(cmd: BenchCommand) -> Result<ExitCode> {
             cold,
             threads,
         } => build::run(&dataset, dims, &out, runs.max(1), sweep, cold, threads),
+        BenchCommand::Iso {
+            dataset,
+            dims,
+            store,
+            iso,
+            out,
+            runs,
+            cache,
+            sweep,
+        } => iso::run(&iso::IsoBench {
+            dataset,
+            dims,
+            store,
+            isos: iso,
+            out,
+            runs: runs.max(1),
+            cache_mib: cache,
+            sweep,
+        }),
         BenchCommand::Render {
             dataset,
             dims,

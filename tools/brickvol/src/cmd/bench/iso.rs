@@ -1,0 +1,300 @@
+//! `brickvol bench iso`: isosurface extraction from a warm store against a brute-force full scan
+//! of our own (every brick decoded, every cell classified: the same mesh), per method, and per
+//! level with the sampled Hausdorff distance and area error against level 0; then time against
+//! the fraction of active bricks over a sweep of isovalues. Tables (markdown, CSV) and SVG
+//! plots headed by the machine.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+use brickvol_benches::report::{Align, Header, Point, Report, Scatter, Table};
+use brickvol_iso::{IsoOptions, IsoStats, Mesh, Method, hausdorff, isosurface};
+use brickvol_store::{BuildOptions, Store, StoreOptions};
+
+use super::{median, min_max};
+
+/// What `bench iso` is asked.
+pub struct IsoBench {
+    pub dataset: String,
+    pub dims: Option<[usize; 3]>,
+    pub store: Option<PathBuf>,
+    pub isos: Vec<f32>,
+    pub out: PathBuf,
+    pub runs: usize,
+    pub cache_mib: u64,
+    pub sweep: usize,
+}
+
+fn ensure_store(b: &IsoBench) -> Result<PathBuf> {
+    if let Some(s) = &b.store {
+        return Ok(s.clone());
+    }
+    let dims = b
+        .dims
+        .or_else(|| brickvol_synthetic::default_dims(&b.dataset))
+        .with_context(|| format!("unknown dataset {}", b.dataset))?;
+    let path = b.out.join(format!(
+        "iso-{}-{}x{}x{}.bvol",
+        b.dataset, dims[0], dims[1], dims[2]
+    ));
+    if !path.exists() {
+        std::fs::create_dir_all(&b.out)?;
+        eprintln!("building {} …", path.display());
+        let mut reader = brickvol_synthetic::dataset(&b.dataset, Some(dims), 0)?;
+        brickvol_store::build(
+            reader.as_mut(),
+            &path,
+            &BuildOptions::default(),
+            &brickvol_store::NoProgress,
+        )?;
+    }
+    Ok(path)
+}
+
+/// A warm run (the first, which decodes, is left out) and `runs` timed ones.
+fn timed(store: &Store, o: &IsoOptions, runs: usize) -> Result<(Vec<f64>, Mesh, IsoStats)> {
+    isosurface(store, o)?;
+    let mut secs = Vec::with_capacity(runs);
+    let mut last = None;
+    for _ in 0..runs {
+        let (m, s) = isosurface(store, o)?;
+        secs.push(s.seconds);
+        last = Some((m, s));
+    }
+    let (m, s) = last.expect("runs ≥ 1");
+    Ok((secs, m, s))
+}
+
+pub fn run(b: &IsoBench) -> Result<ExitCode> {
+    let path = ensure_store(b)?;
+    let store = Store::open_with(
+        &path,
+        &StoreOptions {
+            cache_bytes: b.cache_mib << 20,
+        },
+    )
+    .with_context(|| format!("cannot open {}", path.display()))?;
+    let range = store.manifest().value_range.unwrap_or([0.0, 1.0]);
+    let isos = if !b.isos.is_empty() {
+        b.isos.clone()
+    } else if b.dataset == "marschner-lobb" && b.store.is_none() {
+        vec![0.5]
+    } else if b.dataset.starts_with("ct-phantom") && b.store.is_none() {
+        vec![400.0, -500.0]
+    } else {
+        vec![((range[0] + range[1]) * 0.5) as f32]
+    };
+    let dims = store.level(0)?.dims;
+    let voxels = dims.iter().map(|&d| d as f64).product::<f64>();
+    let name = path
+        .file_stem()
+        .map_or("store".into(), |s| s.to_string_lossy().into_owned());
+    let threads = rayon::current_num_threads();
+    let spacing0 = store.layout().grid().spacing;
+    let voxel = spacing0.iter().copied().fold(f64::INFINITY, f64::min);
+
+    let mut table = Table::new(&[
+        ("iso", Align::Right),
+        ("configuration", Align::Left),
+        ("median s", Align::Right),
+        ("min–max s", Align::Right),
+        ("Mvoxels/s", Align::Right),
+        ("Mtriangles/s", Align::Right),
+        ("triangles", Align::Right),
+        ("bricks visited", Align::Right),
+        ("cells classified", Align::Right),
+        ("Hausdorff (voxels)", Align::Right),
+        ("area error", Align::Right),
+        ("index bound", Align::Right),
+    ]);
+    let mut plot = Scatter::new(
+        "median seconds",
+        "Hausdorff distance to level 0 (level-0 voxels)",
+        "Isosurfaces: time against geometric error",
+    );
+    let mut notes = String::new();
+    for &iso in &isos {
+        let base = IsoOptions {
+            iso,
+            ..Default::default()
+        };
+        let mut configs: Vec<(String, IsoOptions)> = vec![
+            (
+                "full scan (no culling), mc33".into(),
+                IsoOptions {
+                    cull: false,
+                    ..base
+                },
+            ),
+            ("culled, mc33".into(), base),
+            (
+                "culled, mc33, no normals".into(),
+                IsoOptions {
+                    normals: false,
+                    ..base
+                },
+            ),
+            (
+                "culled, mc-classic".into(),
+                IsoOptions {
+                    method: Method::McClassic,
+                    ..base
+                },
+            ),
+            (
+                "culled, tetra".into(),
+                IsoOptions {
+                    method: Method::Tetra,
+                    ..base
+                },
+            ),
+        ];
+        for l in 1..store.level_count() {
+            configs.push((
+                format!("culled, mc33, level {l}"),
+                IsoOptions { level: l, ..base },
+            ));
+        }
+        let mut reference: Option<Mesh> = None;
+        let mut full_median = None;
+        for (label, o) in &configs {
+            eprintln!("iso {iso}: {label} …");
+            let (mut secs, mesh, stats) = timed(&store, o, b.runs)?;
+            let (lo, hi) = min_max(&secs);
+            let med = median(&mut secs);
+            if label.starts_with("full scan") {
+                full_median = Some(med);
+            }
+            let (hd, area_err) = match (&reference, o.level) {
+                (Some(r), l) if l > 0 => {
+                    let h = hausdorff(&mesh, r);
+                    (
+                        Some(h.max / voxel),
+                        Some((mesh.area() - r.area()) / r.area()),
+                    )
+                }
+                _ => (None, None),
+            };
+            let bound = (o.level > 0).then(|| {
+                let (bricks, _) = brickvol_iso::active_bricks(&store, o.level, iso);
+                bricks
+                    .iter()
+                    .filter_map(|&k| store.record(k))
+                    .map(|r| r.error_max)
+                    .fold(0.0f32, f32::max)
+            });
+            if let (Some(h), true) = (hd, o.level > 0) {
+                plot.points
+                    .push(Point::new(format!("{iso}: level {}", o.level), med, h));
+            } else if label == "culled, mc33" {
+                plot.points
+                    .push(Point::new(format!("{iso}: level 0"), med, 0.0));
+            }
+            table.row([
+                format!("{iso}"),
+                label.clone(),
+                format!("{med:.4}"),
+                format!("{lo:.4}–{hi:.4}"),
+                format!("{:.0}", voxels / med / 1e6),
+                format!("{:.2}", stats.triangles as f64 / med / 1e6),
+                stats.triangles.to_string(),
+                format!("{}/{}", stats.bricks_visited, stats.bricks_total),
+                stats.cells.cells_classified.to_string(),
+                hd.map_or("—".into(), |h| format!("{h:.3}")),
+                area_err.map_or("—".into(), |e| format!("{:+.3}%", e * 100.0)),
+                bound.map_or("—".into(), |v| format!("{v:.4}")),
+            ]);
+            if o.level == 0 && o.method == Method::Mc33 && o.normals && o.cull {
+                if let Some(f) = full_median {
+                    notes.push_str(&format!(
+                        "- iso {iso}: culling is {:.1}× the full scan ({} of {} bricks visited, {:.1}% of the cells classified).\n",
+                        f / med,
+                        stats.bricks_visited,
+                        stats.bricks_total,
+                        100.0 * stats.cells.cells_classified as f64 / stats.level_voxels.max(1) as f64
+                    ));
+                }
+                reference = Some(mesh);
+            }
+        }
+    }
+    notes.push_str(&format!(
+        "- {threads} threads; warm cache (each configuration's first run, which decodes, is not timed); Mvoxels/s counts every voxel of level 0 (what a full scan must look at).\n\
+         - Hausdorff: sampled at every vertex of both meshes, in level-0 voxels ({voxel} world units); area error against the level-0 mesh; index bound: the largest error_max of the bricks the level's surface crosses (data units).\n"
+    ));
+    let mut rep = Report::new("Isosurfaces: speed against error", Header::now(), table);
+    rep.intro = format!(
+        "Store {} ({}×{}×{} {}), {} runs each, median.",
+        path.display(),
+        dims[0],
+        dims[1],
+        dims[2],
+        store.scalar().name(),
+        b.runs
+    );
+    rep.notes = notes;
+    rep.plot = Some(plot);
+    let written = rep.write(&b.out, &format!("iso-{name}"))?;
+    print!("{}", rep.markdown());
+    eprintln!("{}", written.describe());
+
+    if b.sweep > 0 {
+        sweep(b, &store, &name, range)?;
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Time against the fraction of active bricks, over isovalues spread across the value range.
+fn sweep(b: &IsoBench, store: &Store, name: &str, range: [f64; 2]) -> Result<()> {
+    let mut table = Table::new(&[
+        ("iso", Align::Right),
+        ("active bricks", Align::Right),
+        ("fraction", Align::Right),
+        ("median s", Align::Right),
+        ("ms per active brick", Align::Right),
+        ("triangles", Align::Right),
+    ]);
+    let mut plot = Scatter::new(
+        "fraction of active bricks",
+        "median seconds",
+        "Isosurfaces: time against the active bricks",
+    );
+    let n = b.sweep;
+    for k in 0..n {
+        // Quantiles of the value range, skewed towards both ends where few bricks are active.
+        let f = (k as f64 + 0.5) / n as f64;
+        let iso = (range[0] + (range[1] - range[0]) * f) as f32;
+        let o = IsoOptions {
+            iso,
+            ..Default::default()
+        };
+        let (mut secs, _, s) = timed(store, &o, b.runs)?;
+        let med = median(&mut secs);
+        let frac = s.bricks_visited as f64 / s.bricks_total.max(1) as f64;
+        plot.points.push(Point::new(format!("{iso}"), frac, med));
+        table.row([
+            format!("{iso}"),
+            format!("{}/{}", s.bricks_visited, s.bricks_total),
+            format!("{:.1}%", frac * 100.0),
+            format!("{med:.4}"),
+            if s.bricks_visited > 0 {
+                format!("{:.3}", med * 1e3 / s.bricks_visited as f64)
+            } else {
+                "—".into()
+            },
+            s.triangles.to_string(),
+        ]);
+    }
+    let mut rep = Report::new(
+        "Isosurfaces: time against the fraction of active bricks",
+        Header::now(),
+        table,
+    );
+    rep.intro = "Isovalues spread over the value range; warm cache; median of the runs.".into();
+    rep.plot = Some(plot);
+    let written = rep.write(&b.out, &format!("iso-sweep-{name}"))?;
+    print!("{}", rep.markdown());
+    eprintln!("{}", written.describe());
+    Ok(())
+}
