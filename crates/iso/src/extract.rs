@@ -168,6 +168,18 @@ pub struct BlockMesh {
     pub blocks: Vec<BlockRange>,
 }
 
+impl BlockMesh {
+    /// Empties the buffers, keeping their memory.
+    pub fn clear(&mut self) {
+        self.mesh.positions.clear();
+        self.mesh.normals.clear();
+        self.mesh.triangles.clear();
+        self.shared.clear();
+        self.blocks.clear();
+        self.counts = CellCounts::default();
+    }
+}
+
 /// Where one block's vertices, triangles and shared vertices are in a [`BlockMesh`].
 #[derive(Clone, Debug, Default)]
 pub struct BlockRange {
@@ -734,146 +746,234 @@ struct View<'a> {
     shared: &'a [(u32, u64)],
 }
 
-/// Joins the blocks of `parts` (in the order of their indices) into one mesh: border vertices
-/// with equal edge keys become one vertex (the first block's), every other vertex is kept,
-/// triangles are renumbered. Blocks are copied in parallel.
-pub fn merge(parts: Vec<BlockMesh>) -> (Mesh, CellCounts) {
-    use rayon::prelude::*;
-    use std::collections::HashMap;
-    let mut counts = CellCounts::default();
-    for p in &parts {
-        counts.add(&p.counts);
+/// Where merged vertices and triangles go, batch after batch, in their final order: a
+/// [`Mesh`] in memory, or files written as they come (the CLI's), so that a surface larger than
+/// memory never has to be held.
+pub trait MeshSink {
+    /// New vertices (numbered on from those already given); `normals` is empty or as long as
+    /// `positions`.
+    fn vertices(&mut self, positions: &[[f32; 3]], normals: &[[f32; 3]]) -> std::io::Result<()>;
+    /// New triangles (indices into every vertex given so far).
+    fn triangles(&mut self, triangles: &[[u32; 3]]) -> std::io::Result<()>;
+}
+
+impl MeshSink for Mesh {
+    fn vertices(&mut self, positions: &[[f32; 3]], normals: &[[f32; 3]]) -> std::io::Result<()> {
+        self.positions.extend_from_slice(positions);
+        self.normals.extend_from_slice(normals);
+        Ok(())
     }
-    let with_normals = parts
-        .iter()
-        .all(|p| p.mesh.normals.len() == p.mesh.positions.len());
-    let mut order: Vec<(usize, &BlockMesh, &BlockRange)> = parts
-        .iter()
-        .flat_map(|p| p.blocks.iter().map(move |r| (r.index, p, r)))
-        .collect();
-    order.sort_by_key(|x| x.0);
-    let blocks: Vec<View<'_>> = order
-        .iter()
-        .map(|&(_, p, r)| View {
-            pos: &p.mesh.positions[r.vertices.clone()],
-            nrm: if with_normals {
-                &p.mesh.normals[r.vertices.clone()]
-            } else {
-                &[]
-            },
-            tris: &p.mesh.triangles[r.triangles.clone()],
-            shared: &p.shared[r.shared.clone()],
-        })
-        .collect();
-    // Owner of every shared key: the first block that has it.
-    let shared_total: usize = blocks.iter().map(|b| b.shared.len()).sum();
-    let mut owner: HashMap<u64, (u32, u32), KeyHash> =
-        HashMap::with_capacity_and_hasher(shared_total, KeyHash);
-    let mut dups: Vec<Vec<(u32, (u32, u32))>> = vec![Vec::new(); blocks.len()];
-    for (bi, b) in blocks.iter().enumerate() {
-        for &(local, key) in b.shared {
-            match owner.entry(key) {
-                std::collections::hash_map::Entry::Vacant(e) => {
-                    e.insert((bi as u32, local));
-                }
-                std::collections::hash_map::Entry::Occupied(e) => dups[bi].push((local, *e.get())),
-            }
+    fn triangles(&mut self, triangles: &[[u32; 3]]) -> std::io::Result<()> {
+        self.triangles.extend_from_slice(triangles);
+        Ok(())
+    }
+}
+
+/// Errors of [`Merger::merge`].
+#[derive(Debug)]
+pub enum MergeError {
+    /// The sink failed.
+    Sink(std::io::Error),
+    /// More vertices than 32-bit indices reach.
+    TooManyVertices(u64),
+}
+
+/// Joins blocks into one mesh, batch after batch: a border vertex whose edge key was seen
+/// before (in this batch or an earlier one) is the first block's vertex, every other vertex is
+/// kept, triangles are renumbered, and what is final goes to a [`MeshSink`]. Only the keys of
+/// border vertices are remembered between batches.
+pub struct Merger {
+    owner: std::collections::HashMap<u64, u32, KeyHash>,
+    next: u64,
+    /// Buffers reused from batch to batch.
+    pos: Vec<[f32; 3]>,
+    nrm: Vec<[f32; 3]>,
+    tris: Vec<[u32; 3]>,
+    /// Cell counters of every block merged.
+    pub counts: CellCounts,
+    /// Area of every triangle merged (world units², f64).
+    pub area: f64,
+    /// Signed enclosed volume about `reference` (exact for a closed surface).
+    pub volume: f64,
+    /// The point volumes are taken about (near the data keeps precision).
+    pub reference: [f64; 3],
+    /// Blocks merged, and how many of them had no triangle.
+    pub blocks: u64,
+    /// See `blocks`.
+    pub empty_blocks: u64,
+}
+
+impl Merger {
+    /// A merger whose volumes are taken about `reference`.
+    pub fn new(reference: [f64; 3]) -> Merger {
+        Merger {
+            owner: std::collections::HashMap::with_hasher(KeyHash),
+            next: 0,
+            pos: Vec::new(),
+            nrm: Vec::new(),
+            tris: Vec::new(),
+            counts: CellCounts::default(),
+            area: 0.0,
+            volume: 0.0,
+            reference,
+            blocks: 0,
+            empty_blocks: 0,
         }
     }
-    // Vertex offsets (kept vertices) and triangle offsets per block.
-    let kept: Vec<usize> = blocks
-        .iter()
-        .zip(&dups)
-        .map(|(b, d)| b.pos.len() - d.len())
-        .collect();
-    let mut voff = Vec::with_capacity(blocks.len());
-    let (mut v, mut t) = (0usize, 0usize);
-    for (b, k) in blocks.iter().zip(&kept) {
-        voff.push(v);
-        v += k;
-        t += b.tris.len();
+
+    /// Vertices given to the sink so far.
+    pub fn vertices(&self) -> u64 {
+        self.next
     }
-    // Local → global: kept vertices are numbered from the block's offset, duplicates take their
-    // owner's number (below the offset: owners come first).
-    let mut remap: Vec<Vec<u32>> = blocks
-        .par_iter()
-        .zip(&dups)
-        .zip(&voff)
-        .map(|((b, d), &off)| {
-            let n = b.pos.len();
-            let mut r = vec![0u32; n];
-            for &(local, _) in d {
-                r[local as usize] = u32::MAX;
-            }
-            let mut next = off as u32;
-            for x in r.iter_mut() {
-                if *x == 0 {
-                    *x = next;
-                    next += 1;
+
+    /// Border keys remembered (what the merger holds between batches).
+    pub fn keys(&self) -> usize {
+        self.owner.len()
+    }
+
+    /// Merges the blocks of `parts` in the order of their indices (every index after those of
+    /// earlier batches) into `sink`.
+    pub fn merge(
+        &mut self,
+        parts: &[&BlockMesh],
+        sink: &mut dyn MeshSink,
+    ) -> Result<(), MergeError> {
+        use rayon::prelude::*;
+        for p in parts {
+            self.counts.add(&p.counts);
+        }
+        let with_normals = parts
+            .iter()
+            .all(|p| p.mesh.normals.len() == p.mesh.positions.len());
+        let mut order: Vec<(usize, &BlockMesh, &BlockRange)> = parts
+            .iter()
+            .flat_map(|&p| p.blocks.iter().map(move |r| (r.index, p, r)))
+            .collect();
+        order.sort_by_key(|x| x.0);
+        let blocks: Vec<View<'_>> = order
+            .iter()
+            .map(|&(_, p, r)| View {
+                pos: &p.mesh.positions[r.vertices.clone()],
+                nrm: if with_normals {
+                    &p.mesh.normals[r.vertices.clone()]
+                } else {
+                    &[]
+                },
+                tris: &p.mesh.triangles[r.triangles.clone()],
+                shared: &p.shared[r.shared.clone()],
+            })
+            .collect();
+        self.blocks += blocks.len() as u64;
+        self.empty_blocks += blocks.iter().filter(|b| b.tris.is_empty()).count() as u64;
+        // Pass 1, in order: which border vertices are earlier ones'. Duplicates are marked by
+        // their owner's global id with the top bit set until numbers are known.
+        let mut dups: Vec<Vec<(u32, u32)>> = vec![Vec::new(); blocks.len()];
+        let mut kept = Vec::with_capacity(blocks.len());
+        let mut first = Vec::with_capacity(blocks.len());
+        let mut next = self.next;
+        for (bi, b) in blocks.iter().enumerate() {
+            first.push(next);
+            // Kept vertices of this block are numbered in local order from `next`; a border
+            // vertex's number is its rank among them, so the border ones are ranked first.
+            let mut is_dup = Vec::new();
+            for &(local, key) in b.shared {
+                if let Some(&g) = self.owner.get(&key) {
+                    dups[bi].push((local, g));
+                    is_dup.push(local);
                 }
             }
-            r
-        })
-        .collect();
-    for (bi, d) in dups.iter().enumerate() {
-        for &(local, (ob, ol)) in d {
-            let g = remap[ob as usize][ol as usize];
-            remap[bi][local as usize] = g;
+            is_dup.sort_unstable();
+            // The global number of a kept local vertex i: first + i − (duplicates below i).
+            for &(local, key) in b.shared {
+                if is_dup.binary_search(&local).is_err() {
+                    let below = is_dup.partition_point(|&d| d < local) as u64;
+                    let g = first[bi] + u64::from(local) - below;
+                    self.owner.insert(key, g as u32);
+                }
+            }
+            let k = b.pos.len() - dups[bi].len();
+            kept.push(k);
+            next += k as u64;
         }
-    }
-    let mut mesh = Mesh {
-        positions: vec![[0.0; 3]; v],
-        normals: if with_normals {
-            vec![[0.0; 3]; v]
-        } else {
-            Vec::new()
-        },
-        triangles: vec![[0; 3]; t],
-    };
-    // Split the outputs at the offsets and fill each block's part in parallel.
-    let mut pos_parts = Vec::with_capacity(blocks.len());
-    let mut nrm_parts = Vec::with_capacity(blocks.len());
-    let mut tri_parts = Vec::with_capacity(blocks.len());
-    let mut pr: &mut [[f32; 3]] = &mut mesh.positions;
-    let mut nr: &mut [[f32; 3]] = &mut mesh.normals;
-    let mut tr: &mut [[u32; 3]] = &mut mesh.triangles;
-    for (b, k) in blocks.iter().zip(&kept) {
-        let (a, rest) = pr.split_at_mut(*k);
-        pos_parts.push(a);
-        pr = rest;
-        let (a, rest) = nr.split_at_mut(if with_normals { *k } else { 0 });
-        nrm_parts.push(a);
-        nr = rest;
-        let (a, rest) = tr.split_at_mut(b.tris.len());
-        tri_parts.push(a);
-        tr = rest;
-    }
-    blocks
-        .par_iter()
-        .zip(remap.par_iter())
-        .zip(voff.par_iter())
-        .zip(pos_parts.into_par_iter().zip(nrm_parts).zip(tri_parts))
-        .for_each(|(((b, r), &off), ((pos, nrm), tris))| {
-            for (i, &g) in r.iter().enumerate() {
-                let g = g as usize;
-                if g >= off {
-                    pos[g - off] = b.pos[i];
-                    if !nrm.is_empty() {
-                        nrm[g - off] = b.nrm[i];
+        if next > u64::from(u32::MAX) {
+            return Err(MergeError::TooManyVertices(next));
+        }
+        // Pass 2, in parallel: each block's local → global map, its kept vertices and
+        // renumbered triangles into the batch's buffers, its area and volume.
+        let (v, t): (usize, usize) = (kept.iter().sum(), blocks.iter().map(|b| b.tris.len()).sum());
+        self.pos.clear();
+        self.pos.resize(v, [0.0; 3]);
+        self.nrm.clear();
+        self.nrm.resize(if with_normals { v } else { 0 }, [0.0; 3]);
+        self.tris.clear();
+        self.tris.resize(t, [0; 3]);
+        let mut pos_parts = Vec::with_capacity(blocks.len());
+        let mut nrm_parts = Vec::with_capacity(blocks.len());
+        let mut tri_parts = Vec::with_capacity(blocks.len());
+        let mut pr: &mut [[f32; 3]] = &mut self.pos;
+        let mut nr: &mut [[f32; 3]] = &mut self.nrm;
+        let mut tr: &mut [[u32; 3]] = &mut self.tris;
+        for (b, k) in blocks.iter().zip(&kept) {
+            let (a, rest) = pr.split_at_mut(*k);
+            pos_parts.push(a);
+            pr = rest;
+            let (a, rest) = nr.split_at_mut(if with_normals { *k } else { 0 });
+            nrm_parts.push(a);
+            nr = rest;
+            let (a, rest) = tr.split_at_mut(b.tris.len());
+            tri_parts.push(a);
+            tr = rest;
+        }
+        let reference = self.reference;
+        let (area, volume) = blocks
+            .par_iter()
+            .zip(dups.par_iter())
+            .zip(first.par_iter())
+            .zip(pos_parts.into_par_iter().zip(nrm_parts).zip(tri_parts))
+            .map(|(((b, d), &first), ((pos, nrm), tris))| {
+                let mut r = vec![u32::MAX; b.pos.len()];
+                for &(local, g) in d {
+                    r[local as usize] = g;
+                }
+                let mut n = 0usize;
+                for (i, x) in r.iter_mut().enumerate() {
+                    if *x == u32::MAX {
+                        *x = (first + n as u64) as u32;
+                        pos[n] = b.pos[i];
+                        if !nrm.is_empty() {
+                            nrm[n] = b.nrm[i];
+                        }
+                        n += 1;
                     }
                 }
-            }
-            for (dst, src) in tris.iter_mut().zip(b.tris) {
-                *dst = src.map(|i| r[i as usize]);
-            }
-        });
-    (mesh, counts)
+                let (mut area, mut volume) = (0.0, 0.0);
+                for (dst, src) in tris.iter_mut().zip(b.tris) {
+                    let [p, q, s] = src.map(|i| {
+                        let v = b.pos[i as usize];
+                        std::array::from_fn::<f64, 3, _>(|a| f64::from(v[a]) - reference[a])
+                    });
+                    let c = crate::mesh::cross(crate::mesh::sub(q, p), crate::mesh::sub(s, p));
+                    area += crate::mesh::norm(c) * 0.5;
+                    volume += crate::mesh::dot(p, crate::mesh::cross(q, s)) / 6.0;
+                    *dst = src.map(|i| r[i as usize]);
+                }
+                (area, volume)
+            })
+            .reduce(|| (0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
+        self.area += area;
+        self.volume += volume;
+        self.next = next;
+        sink.vertices(&self.pos, &self.nrm)
+            .map_err(MergeError::Sink)?;
+        sink.triangles(&self.tris).map_err(MergeError::Sink)?;
+        Ok(())
+    }
 }
 
 /// A multiply-shift hash for edge keys (our own numbers, not input an attacker chooses): the
 /// merge's one sequential step, 3–4× faster than SipHash.
 #[derive(Clone, Copy, Default)]
-struct KeyHash;
+pub struct KeyHash;
 
 impl std::hash::BuildHasher for KeyHash {
     type Hasher = KeyHasher;
@@ -883,7 +983,7 @@ impl std::hash::BuildHasher for KeyHash {
 }
 
 /// See [`KeyHash`].
-struct KeyHasher(u64);
+pub struct KeyHasher(u64);
 
 impl std::hash::Hasher for KeyHasher {
     fn finish(&self) -> u64 {

@@ -54,10 +54,11 @@ pub mod write;
 
 pub use cell::Method;
 pub use distance::{Hausdorff, MeshDistance, hausdorff};
-pub use extract::CellCounts;
+pub use extract::{CellCounts, MeshSink};
 pub use mesh::{Mesh, Topology};
 pub use squares::{IsolineError, Polyline, isolines, saddle_value};
 pub use surface::{
     IsoError, IsoOptions, IsoPhases, IsoStats, active_bricks, isosurface, isosurface_grid,
+    isosurface_into,
 };
 pub use write::{MeshFormat, MeshIoError, read_mesh, write_mesh};

@@ -2,8 +2,6 @@
 //! enclosed volume, and its topology ([`Topology`]: Euler characteristic, boundary and
 //! non-manifold edges, consistent orientation).
 
-use std::collections::HashMap;
-
 /// An indexed triangle mesh: positions in world units, one unit normal per vertex (pointing out of
 /// the region `value ≥ iso`, down the gradient), and triangles wound counter-clockwise seen from
 /// outside, so the right-hand normal of every triangle points out as well.
@@ -40,6 +38,67 @@ pub struct Topology {
 }
 
 impl Topology {
+    /// The topology of `triangles` over `vertices` vertices: directed and undirected edges
+    /// counted by sorting (in parallel), so a mesh of tens of millions of triangles takes a
+    /// few seconds and 16 bytes a triangle.
+    pub fn of(vertices: usize, triangles: &[[u32; 3]]) -> Topology {
+        use rayon::prelude::*;
+        let degenerate = triangles
+            .par_iter()
+            .filter(|t| t[0] == t[1] || t[1] == t[2] || t[0] == t[2])
+            .count();
+        let mut directed: Vec<u64> = triangles
+            .par_iter()
+            .filter(|t| !(t[0] == t[1] || t[1] == t[2] || t[0] == t[2]))
+            .flat_map_iter(|t| {
+                (0..3).map(move |k| u64::from(t[k]) << 32 | u64::from(t[(k + 1) % 3]))
+            })
+            .collect();
+        directed.par_sort_unstable();
+        // A directed edge twice: two triangles on one edge wound the same way.
+        let misoriented = directed.par_windows(2).filter(|w| w[0] == w[1]).count();
+        let mut undirected = directed;
+        undirected.par_iter_mut().for_each(|d| {
+            let (a, b) = (*d >> 32, *d & 0xffff_ffff);
+            *d = a.min(b) << 32 | a.max(b);
+        });
+        undirected.par_sort_unstable();
+        let (mut edges, mut boundary, mut non_manifold) = (0, 0, 0);
+        let mut used = vec![false; vertices];
+        let mut i = 0;
+        while i < undirected.len() {
+            let mut j = i + 1;
+            while j < undirected.len() && undirected[j] == undirected[i] {
+                j += 1;
+            }
+            edges += 1;
+            match j - i {
+                1 => boundary += 1,
+                2 => {}
+                _ => non_manifold += 1,
+            }
+            let e = undirected[i];
+            for v in [e >> 32, e & 0xffff_ffff] {
+                if let Some(u) = used.get_mut(v as usize) {
+                    *u = true;
+                }
+            }
+            i = j;
+        }
+        let faces = triangles.len() - degenerate;
+        let vertices = used.iter().filter(|&&u| u).count();
+        Topology {
+            vertices,
+            edges,
+            faces,
+            euler: vertices as i64 - edges as i64 + faces as i64,
+            boundary_edges: boundary,
+            non_manifold_edges: non_manifold,
+            misoriented_edges: misoriented,
+            degenerate,
+        }
+    }
+
     /// Every edge is shared by exactly two triangles, wound oppositely: a closed, oriented
     /// 2-manifold (possibly with pinched vertices, which edges do not see).
     pub fn is_closed_manifold(&self) -> bool {
@@ -100,46 +159,7 @@ impl Mesh {
 
     /// Counts edges by how many triangles use them and in which direction.
     pub fn topology(&self) -> Topology {
-        // Per undirected edge: uses in the (lo → hi) direction and in the other.
-        let mut uses: HashMap<(u32, u32), (u32, u32)> =
-            HashMap::with_capacity(self.triangles.len() * 2);
-        let mut degenerate = 0;
-        let mut used = vec![false; self.positions.len()];
-        for t in &self.triangles {
-            if t[0] == t[1] || t[1] == t[2] || t[0] == t[2] {
-                degenerate += 1;
-                continue;
-            }
-            for k in 0..3 {
-                let (a, b) = (t[k], t[(k + 1) % 3]);
-                used[a as usize] = true;
-                let e = uses.entry((a.min(b), a.max(b))).or_default();
-                if a < b {
-                    e.0 += 1;
-                } else {
-                    e.1 += 1;
-                }
-            }
-        }
-        let mut topo = Topology {
-            vertices: used.iter().filter(|&&u| u).count(),
-            edges: uses.len(),
-            faces: self.triangles.len() - degenerate,
-            degenerate,
-            ..Default::default()
-        };
-        for &(f, b) in uses.values() {
-            match f + b {
-                1 => topo.boundary_edges += 1,
-                2 => {}
-                _ => topo.non_manifold_edges += 1,
-            }
-            if f > 1 || b > 1 {
-                topo.misoriented_edges += 1;
-            }
-        }
-        topo.euler = topo.vertices as i64 - topo.edges as i64 + topo.faces as i64;
-        topo
+        Topology::of(self.positions.len(), &self.triangles)
     }
 
     /// Appends `other`, offsetting its indices.

@@ -8,7 +8,9 @@ use brickvol_volume::{Grid, Scalar, with_scalar};
 use rayon::prelude::*;
 
 use crate::cell::Method;
-use crate::extract::{Block, BlockMesh, CellCounts, Frame, Scratch, extract_block, merge};
+use crate::extract::{
+    Block, BlockMesh, CellCounts, Frame, MergeError, Merger, MeshSink, Scratch, extract_block,
+};
 use crate::mesh::Mesh;
 
 /// Errors of isosurface extraction.
@@ -30,6 +32,9 @@ pub enum IsoError {
         /// Its voxels.
         dims: [usize; 3],
     },
+    /// The mesh sink (a file being written) failed.
+    #[error("cannot write the mesh: {0}")]
+    Sink(std::io::Error),
     /// The mesh has more vertices than u32 indices reach.
     #[error(
         "the surface has {0} vertices, more than 32-bit indices reach; raise the level or the tolerance"
@@ -119,6 +124,13 @@ pub struct IsoStats {
     pub level_voxels: u64,
     /// Bytes of stored payload under the visited bricks (what a cold run reads).
     pub bytes_stored: u64,
+    /// Surface area, world units² (summed in f64 as the triangles are made).
+    pub area: f64,
+    /// Signed enclosed volume, world units³ (positive when the region `value ≥ iso` is
+    /// enclosed; exact for a closed surface).
+    pub volume: f64,
+    /// Border-vertex keys the merge remembered (its memory beside the batches).
+    pub border_keys: u64,
 }
 
 fn check_iso(iso: f32) -> Result<(), IsoError> {
@@ -185,6 +197,25 @@ pub fn active_bricks(store: &Store, level: usize, iso: f32) -> (Vec<BrickKey>, u
 /// for vertex and triangle for triangle, as [`isosurface_grid`] on the unbricked level (up to the
 /// order of vertices and triangles, which is fixed: bricks in cut order).
 pub fn isosurface(store: &Store, options: &IsoOptions) -> Result<(Mesh, IsoStats), IsoError> {
+    let mut mesh = Mesh::default();
+    let stats = isosurface_into(store, options, &mut mesh, &|_, _| {})?;
+    Ok((mesh, stats))
+}
+
+/// Bricks extracted between two merges, per thread: what bounds the memory of a streamed
+/// surface beside the cache (each batch's triangles are in memory until they go to the sink).
+const BATCH_PER_THREAD: usize = 16;
+
+/// [`isosurface`] into any [`MeshSink`], batch after batch of bricks in cut order: a surface
+/// written to files as it is made is never held whole. `progress(done, total)` is called after
+/// each batch with the bricks done. The sink receives the same vertices and triangles, in the
+/// same order, as the [`Mesh`] of [`isosurface`].
+pub fn isosurface_into(
+    store: &Store,
+    options: &IsoOptions,
+    sink: &mut dyn MeshSink,
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<IsoStats, IsoError> {
     check_iso(options.iso)?;
     let t0 = Instant::now();
     let level = options.level;
@@ -207,35 +238,49 @@ pub fn isosurface(store: &Store, options: &IsoOptions) -> Result<(Mesh, IsoStats
         grid: &grid,
         normals: options.normals,
     };
-    let parts: Vec<Result<Scratch, StoreError>> = with_scalar!(store.scalar(), T => {
-        bricks
-            .par_iter()
-            .enumerate()
-            .fold(
-                || Ok(Scratch::default()),
-                |scratch, (i, &key)| {
-                    let mut scratch = scratch?;
-                    brick_mesh::<T>(store, key, i, &frame, options.cull, &mut scratch)?;
-                    Ok(scratch)
-                },
-            )
-            .collect()
-    });
-    let parts: Vec<BlockMesh> = parts
-        .into_iter()
-        .map(|p| p.map(|s| s.out))
-        .collect::<Result<_, _>>()?;
-    let t_extract = t0.elapsed().as_secs_f64();
-    let bricks_empty = parts
-        .iter()
-        .flat_map(|p| &p.blocks)
-        .filter(|b| b.triangles.is_empty())
-        .count() as u64;
-    let total_vertices: usize = parts.iter().map(|p| p.mesh.positions.len()).sum();
-    if total_vertices > u32::MAX as usize {
-        return Err(IsoError::TooManyVertices(total_vertices));
+    let mut merger = Merger::new(grid.origin);
+    // Per-thread buffers kept from batch to batch (no allocation once they have grown).
+    let pool = std::sync::Mutex::new(Vec::<Scratch>::new());
+    let take = || {
+        let mut s = pool.lock().expect("not poisoned").pop().unwrap_or_default();
+        s.out.clear();
+        s
+    };
+    let batch = BATCH_PER_THREAD * rayon::current_num_threads();
+    let (mut extract_s, mut merge_s, mut triangles) = (0.0, 0.0, 0usize);
+    for (n, chunk) in bricks.chunks(batch.max(1)).enumerate() {
+        let t1 = Instant::now();
+        let base = n * batch;
+        let parts: Vec<Result<Scratch, StoreError>> = with_scalar!(store.scalar(), T => {
+            chunk
+                .par_iter()
+                .enumerate()
+                .fold(
+                    || Ok(take()),
+                    |scratch, (i, &key)| {
+                        let mut scratch = scratch?;
+                        brick_mesh::<T>(store, key, base + i, &frame, options.cull, &mut scratch)?;
+                        Ok(scratch)
+                    },
+                )
+                .collect()
+        });
+        let parts: Vec<Scratch> = parts.into_iter().collect::<Result<_, _>>()?;
+        let t2 = Instant::now();
+        extract_s += (t2 - t1).as_secs_f64();
+        let outs: Vec<&BlockMesh> = parts.iter().map(|s| &s.out).collect();
+        triangles += outs.iter().map(|o| o.mesh.triangles.len()).sum::<usize>();
+        merger.merge(&outs, sink).map_err(|e| match e {
+            MergeError::Sink(e) => IsoError::Sink(e),
+            MergeError::TooManyVertices(n) => IsoError::TooManyVertices(n as usize),
+        })?;
+        merge_s += t2.elapsed().as_secs_f64();
+        pool.lock().expect("not poisoned").extend(parts);
+        progress(
+            ((n + 1) * batch).min(bricks.len()) as u64,
+            bricks.len() as u64,
+        );
     }
-    let (mesh, cells) = merge(parts);
     let seconds = t0.elapsed().as_secs_f64();
     let shape = layout.level(level).expect("the level exists");
     let bytes_stored = bricks
@@ -243,28 +288,30 @@ pub fn isosurface(store: &Store, options: &IsoOptions) -> Result<(Mesh, IsoStats
         .filter_map(|&k| store.record(k))
         .map(|r| u64::from(r.length))
         .sum();
-    let stats = IsoStats {
+    Ok(IsoStats {
         iso: options.iso,
         method: options.method.name(),
         level,
-        triangles: mesh.triangles.len(),
-        vertices: mesh.positions.len(),
+        triangles,
+        vertices: merger.vertices() as usize,
         seconds,
         phases: IsoPhases {
             cut: t_cut,
-            extract: t_extract - t_cut,
-            merge: seconds - t_extract,
+            extract: extract_s,
+            merge: merge_s,
         },
         bricks_total: shape.brick_count() as u64,
         bricks_visited: bricks.len() as u64,
         bricks_skipped: shape.brick_count() as u64 - bricks.len() as u64,
-        bricks_empty,
+        bricks_empty: merger.empty_blocks,
         records_read,
-        cells,
+        cells: merger.counts,
         level_voxels: dims.iter().map(|&d| d as u64).product(),
         bytes_stored,
-    };
-    Ok((mesh, stats))
+        area: merger.area,
+        volume: merger.volume,
+        border_keys: merger.keys() as u64,
+    })
 }
 
 /// One brick's part of the surface.
@@ -361,6 +408,13 @@ pub fn isosurface_grid<T: Scalar>(
     };
     let mut scratch = Scratch::default();
     extract_block(&block, 0, &frame, &mut |_| f32::NAN, &mut scratch);
-    let (mesh, counts) = merge(vec![scratch.out]);
-    Ok((mesh, counts))
+    let mut mesh = Mesh::default();
+    let mut merger = Merger::new(grid.origin);
+    merger
+        .merge(&[&scratch.out], &mut mesh)
+        .map_err(|e| match e {
+            MergeError::Sink(e) => IsoError::Sink(e),
+            MergeError::TooManyVertices(n) => IsoError::TooManyVertices(n as usize),
+        })?;
+    Ok((mesh, merger.counts))
 }

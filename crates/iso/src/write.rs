@@ -201,13 +201,84 @@ pub enum MeshIoError {
 /// triangles use missing vertices, or one with some but not all normals.
 pub fn write_mesh(mesh: &Mesh, format: MeshFormat, w: &mut impl Write) -> Result<(), MeshIoError> {
     check(mesh, format)?;
+    write_source(&mut &*mesh, format, w)
+}
+
+/// What the writers read, run after run in order: a [`Mesh`] in memory, or a mesh streamed to
+/// files as it was made (`brickvol iso`), which is never held whole (STL, whose facets repeat
+/// their corners, holds the positions).
+pub trait MeshSource {
+    /// Vertices.
+    fn vertex_count(&self) -> usize;
+    /// Triangles.
+    fn triangle_count(&self) -> usize;
+    /// Whether there is one normal per vertex.
+    fn has_normals(&self) -> bool;
+    /// Calls `f` with consecutive runs of positions and their normals (empty without normals).
+    fn vertices(
+        &mut self,
+        f: &mut dyn FnMut(&[[f32; 3]], &[[f32; 3]]) -> Result<(), MeshIoError>,
+    ) -> Result<(), MeshIoError>;
+    /// Calls `f` with consecutive runs of triangles, every index checked against the vertices.
+    fn triangles(
+        &mut self,
+        f: &mut dyn FnMut(&[[u32; 3]]) -> Result<(), MeshIoError>,
+    ) -> Result<(), MeshIoError>;
+    /// Positions alone.
+    fn positions(
+        &mut self,
+        f: &mut dyn FnMut(&[[f32; 3]]) -> Result<(), MeshIoError>,
+    ) -> Result<(), MeshIoError> {
+        self.vertices(&mut |p, _| f(p))
+    }
+    /// Normals alone.
+    fn normals(
+        &mut self,
+        f: &mut dyn FnMut(&[[f32; 3]]) -> Result<(), MeshIoError>,
+    ) -> Result<(), MeshIoError> {
+        self.vertices(&mut |_, n| f(n))
+    }
+}
+
+impl MeshSource for &Mesh {
+    fn vertex_count(&self) -> usize {
+        self.positions.len()
+    }
+    fn triangle_count(&self) -> usize {
+        self.triangles.len()
+    }
+    fn has_normals(&self) -> bool {
+        !self.normals.is_empty()
+    }
+    fn vertices(
+        &mut self,
+        f: &mut dyn FnMut(&[[f32; 3]], &[[f32; 3]]) -> Result<(), MeshIoError>,
+    ) -> Result<(), MeshIoError> {
+        f(&self.positions, &self.normals)
+    }
+    fn triangles(
+        &mut self,
+        f: &mut dyn FnMut(&[[u32; 3]]) -> Result<(), MeshIoError>,
+    ) -> Result<(), MeshIoError> {
+        f(&self.triangles)
+    }
+}
+
+/// Writes the mesh `src` gives in `format` (its counts checked against the format; its indices
+/// checked by the source).
+pub fn write_source(
+    src: &mut dyn MeshSource,
+    format: MeshFormat,
+    w: &mut impl Write,
+) -> Result<(), MeshIoError> {
+    check_counts(format, src.vertex_count(), src.triangle_count())?;
     match format {
-        MeshFormat::PlyBinary => ply::write(mesh, false, w),
-        MeshFormat::PlyAscii => ply::write(mesh, true, w),
-        MeshFormat::Obj => obj::write(mesh, w),
-        MeshFormat::Vtk => vtk::write(mesh, false, w),
-        MeshFormat::Stl => stl::write(mesh, false, w),
-        MeshFormat::StlAscii => stl::write(mesh, true, w),
+        MeshFormat::PlyBinary => ply::write(src, false, w),
+        MeshFormat::PlyAscii => ply::write(src, true, w),
+        MeshFormat::Obj => obj::write(src, w),
+        MeshFormat::Vtk => vtk::write(src, false, w),
+        MeshFormat::Stl => stl::write(src, false, w),
+        MeshFormat::StlAscii => stl::write(src, true, w),
     }
 }
 
@@ -431,7 +502,7 @@ mod tests {
     fn ascii_vtk_round_trips() {
         for mesh in [octahedron(), cube()] {
             let mut out = Vec::new();
-            vtk::write(&mesh, true, &mut out).unwrap();
+            vtk::write(&mut &mesh, true, &mut out).unwrap();
             assert!(out.starts_with(b"# vtk DataFile Version 3.0\nbrickvol mesh\nASCII\n"));
             assert_carried(
                 &mesh,

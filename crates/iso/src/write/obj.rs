@@ -4,33 +4,44 @@
 use std::io::{BufRead, BufWriter, Write};
 
 use super::input::Input;
-use super::{MeshIoError, fan};
+use super::{MeshIoError, MeshSource, fan};
 use crate::mesh::Mesh;
 
-pub(super) fn write(mesh: &Mesh, w: &mut impl Write) -> Result<(), MeshIoError> {
+pub(super) fn write(src: &mut dyn MeshSource, w: &mut impl Write) -> Result<(), MeshIoError> {
     let mut o = BufWriter::with_capacity(1 << 16, w);
     writeln!(
         o,
         "# written by brickvol: {} vertices, {} triangles",
-        mesh.positions.len(),
-        mesh.triangles.len()
+        src.vertex_count(),
+        src.triangle_count()
     )?;
-    for p in &mesh.positions {
-        writeln!(o, "v {} {} {}", p[0], p[1], p[2])?;
-    }
-    for n in &mesh.normals {
-        writeln!(o, "vn {} {} {}", n[0], n[1], n[2])?;
+    src.positions(&mut |ps| {
+        for p in ps {
+            writeln!(o, "v {} {} {}", p[0], p[1], p[2])?;
+        }
+        Ok(())
+    })?;
+    let normals = src.has_normals();
+    if normals {
+        src.normals(&mut |ns| {
+            for n in ns {
+                writeln!(o, "vn {} {} {}", n[0], n[1], n[2])?;
+            }
+            Ok(())
+        })?;
     }
     // OBJ indices are 1-based; vertex i has normal i.
-    let normals = !mesh.normals.is_empty();
-    for t in &mesh.triangles {
-        let [a, b, c] = t.map(|i| u64::from(i) + 1);
-        if normals {
-            writeln!(o, "f {a}//{a} {b}//{b} {c}//{c}")?;
-        } else {
-            writeln!(o, "f {a} {b} {c}")?;
+    src.triangles(&mut |ts| {
+        for t in ts {
+            let [a, b, c] = t.map(|i| u64::from(i) + 1);
+            if normals {
+                writeln!(o, "f {a}//{a} {b}//{b} {c}//{c}")?;
+            } else {
+                writeln!(o, "f {a} {b} {c}")?;
+            }
         }
-    }
+        Ok(())
+    })?;
     o.flush()?;
     Ok(())
 }

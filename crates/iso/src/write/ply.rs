@@ -4,12 +4,16 @@
 use std::io::{BufRead, BufWriter, Write};
 
 use super::input::Input;
-use super::{MeshIoError, fan, reserve_for, to_index};
+use super::{MeshIoError, MeshSource, fan, reserve_for, to_index};
 use crate::mesh::Mesh;
 
-pub(super) fn write(mesh: &Mesh, ascii: bool, w: &mut impl Write) -> Result<(), MeshIoError> {
+pub(super) fn write(
+    src: &mut dyn MeshSource,
+    ascii: bool,
+    w: &mut impl Write,
+) -> Result<(), MeshIoError> {
     let mut o = BufWriter::with_capacity(1 << 16, w);
-    let normals = !mesh.normals.is_empty();
+    let normals = src.has_normals();
     let encoding = if ascii {
         "ascii"
     } else {
@@ -19,7 +23,7 @@ pub(super) fn write(mesh: &Mesh, ascii: bool, w: &mut impl Write) -> Result<(), 
         o,
         "ply\nformat {encoding} 1.0\ncomment written by brickvol\nelement vertex {}\n\
          property float x\nproperty float y\nproperty float z\n",
-        mesh.positions.len()
+        src.vertex_count()
     )?;
     if normals {
         o.write_all(b"property float nx\nproperty float ny\nproperty float nz\n")?;
@@ -27,45 +31,49 @@ pub(super) fn write(mesh: &Mesh, ascii: bool, w: &mut impl Write) -> Result<(), 
     write!(
         o,
         "element face {}\nproperty list uchar int vertex_indices\nend_header\n",
-        mesh.triangles.len()
+        src.triangle_count()
     )?;
     // The indices fit an int: `check_counts` allows at most 2^31 vertices.
-    if ascii {
-        for (i, p) in mesh.positions.iter().enumerate() {
-            write!(o, "{} {} {}", p[0], p[1], p[2])?;
-            if normals {
-                let n = mesh.normals[i];
-                write!(o, " {} {} {}", n[0], n[1], n[2])?;
-            }
-            o.write_all(b"\n")?;
-        }
-        for t in &mesh.triangles {
-            writeln!(o, "3 {} {} {}", t[0], t[1], t[2])?;
-        }
-    } else {
-        let mut record = [0u8; 24];
-        for (i, p) in mesh.positions.iter().enumerate() {
-            put_le(&mut record[..12], p);
-            if normals {
-                put_le(&mut record[12..], &mesh.normals[i]);
-                o.write_all(&record)?;
+    let mut record = [0u8; 24];
+    src.vertices(&mut |ps, ns| {
+        for (i, p) in ps.iter().enumerate() {
+            if ascii {
+                write!(o, "{} {} {}", p[0], p[1], p[2])?;
+                if normals {
+                    let n = ns[i];
+                    write!(o, " {} {} {}", n[0], n[1], n[2])?;
+                }
+                o.write_all(b"\n")?;
             } else {
-                o.write_all(&record[..12])?;
+                put_le(&mut record[..12], p);
+                if normals {
+                    put_le(&mut record[12..], &ns[i]);
+                    o.write_all(&record)?;
+                } else {
+                    o.write_all(&record[..12])?;
+                }
             }
         }
-        let mut face = [3u8; 13];
-        for t in &mesh.triangles {
-            for (k, i) in t.iter().enumerate() {
-                face[1 + 4 * k..5 + 4 * k].copy_from_slice(&i.to_le_bytes());
+        Ok(())
+    })?;
+    let mut face = [3u8; 13];
+    src.triangles(&mut |ts| {
+        for t in ts {
+            if ascii {
+                writeln!(o, "3 {} {} {}", t[0], t[1], t[2])?;
+            } else {
+                for (k, i) in t.iter().enumerate() {
+                    face[1 + 4 * k..5 + 4 * k].copy_from_slice(&i.to_le_bytes());
+                }
+                o.write_all(&face)?;
             }
-            o.write_all(&face)?;
         }
-    }
+        Ok(())
+    })?;
     o.flush()?;
     Ok(())
 }
 
-/// Stores three floats little-endian into 12 bytes.
 fn put_le(out: &mut [u8], v: &[f32; 3]) {
     for (o, c) in out.chunks_exact_mut(4).zip(v) {
         o.copy_from_slice(&c.to_le_bytes());

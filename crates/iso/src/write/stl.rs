@@ -6,43 +6,65 @@ use std::collections::hash_map::Entry;
 use std::io::{BufRead, BufWriter, Read, Write};
 
 use super::input::Input;
-use super::{MeshIoError, RESERVE, facet_normal, fan, reserve_for};
+use super::{MeshIoError, MeshSource, RESERVE, facet_normal, fan, reserve_for};
 use crate::mesh::Mesh;
 
 /// The binary header: anything but "solid" at the start, which readers take for ASCII.
 const HEADER: &[u8] = b"binary STL written by brickvol";
 
-pub(super) fn write(mesh: &Mesh, ascii: bool, w: &mut impl Write) -> Result<(), MeshIoError> {
+pub(super) fn write(
+    src: &mut dyn MeshSource,
+    ascii: bool,
+    w: &mut impl Write,
+) -> Result<(), MeshIoError> {
+    // Facets repeat their corners: the positions (12 bytes a vertex) are held while the
+    // triangles stream.
+    let mut positions = Vec::with_capacity(src.vertex_count());
+    src.positions(&mut |ps| {
+        positions.extend_from_slice(ps);
+        Ok(())
+    })?;
+    let mesh = Mesh {
+        positions,
+        normals: Vec::new(),
+        triangles: Vec::new(),
+    };
     let mut o = BufWriter::with_capacity(1 << 16, w);
     let corners = |t: &[u32; 3]| t.map(|i| mesh.positions[i as usize]);
     if ascii {
         o.write_all(b"solid brickvol\n")?;
-        for t in &mesh.triangles {
-            let p = corners(t);
-            let n = facet_normal(p);
-            writeln!(o, "facet normal {} {} {}\nouter loop", n[0], n[1], n[2])?;
-            for v in p {
-                writeln!(o, "vertex {} {} {}", v[0], v[1], v[2])?;
+        src.triangles(&mut |ts| {
+            for t in ts {
+                let p = corners(t);
+                let n = facet_normal(p);
+                writeln!(o, "facet normal {} {} {}\nouter loop", n[0], n[1], n[2])?;
+                for v in p {
+                    writeln!(o, "vertex {} {} {}", v[0], v[1], v[2])?;
+                }
+                o.write_all(b"endloop\nendfacet\n")?;
             }
-            o.write_all(b"endloop\nendfacet\n")?;
-        }
+            Ok(())
+        })?;
         o.write_all(b"endsolid brickvol\n")?;
     } else {
         let mut header = [0u8; 80];
         header[..HEADER.len()].copy_from_slice(HEADER);
         o.write_all(&header)?;
         // `check_counts` allows at most u32::MAX triangles.
-        o.write_all(&(mesh.triangles.len() as u32).to_le_bytes())?;
+        o.write_all(&(src.triangle_count() as u32).to_le_bytes())?;
         // Normal, three corners, and a zero attribute byte count.
         let mut facet = [0u8; 50];
-        for t in &mesh.triangles {
-            let p = corners(t);
-            let n = facet_normal(p);
-            for (k, c) in n.iter().chain(p.as_flattened()).enumerate() {
-                facet[4 * k..4 * k + 4].copy_from_slice(&c.to_le_bytes());
+        src.triangles(&mut |ts| {
+            for t in ts {
+                let p = corners(t);
+                let n = facet_normal(p);
+                for (k, c) in n.iter().chain(p.as_flattened()).enumerate() {
+                    facet[4 * k..4 * k + 4].copy_from_slice(&c.to_le_bytes());
+                }
+                o.write_all(&facet)?;
             }
-            o.write_all(&facet)?;
-        }
+            Ok(())
+        })?;
     }
     o.flush()?;
     Ok(())

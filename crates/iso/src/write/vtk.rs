@@ -5,39 +5,48 @@
 use std::io::{BufRead, BufWriter, Write};
 
 use super::input::Input;
-use super::{MeshIoError, fan, reserve_for, to_index};
+use super::{MeshIoError, MeshSource, fan, reserve_for, to_index};
 use crate::mesh::Mesh;
 
 /// Writes `mesh` (checked by `write_mesh`), binary unless `ascii`.
-pub(super) fn write(mesh: &Mesh, ascii: bool, w: &mut impl Write) -> Result<(), MeshIoError> {
+pub(super) fn write(
+    src: &mut dyn MeshSource,
+    ascii: bool,
+    w: &mut impl Write,
+) -> Result<(), MeshIoError> {
     let mut o = BufWriter::with_capacity(1 << 16, w);
-    let (n, m) = (mesh.positions.len(), mesh.triangles.len());
+    let (n, m) = (src.vertex_count(), src.triangle_count());
     let encoding = if ascii { "ASCII" } else { "BINARY" };
     write!(
         o,
         "# vtk DataFile Version 3.0\nbrickvol mesh\n{encoding}\nDATASET POLYDATA\nPOINTS {n} float\n"
     )?;
-    vectors(&mut o, &mesh.positions, ascii)?;
+    src.positions(&mut |ps| vectors(&mut o, ps, ascii))?;
+    end_vectors(&mut o, ascii)?;
     // The connectivity size fits an int: `check_counts` allows at most i32::MAX / 4 triangles.
     writeln!(o, "POLYGONS {m} {}", 4 * m)?;
-    if ascii {
-        for t in &mesh.triangles {
-            writeln!(o, "3 {} {} {}", t[0], t[1], t[2])?;
-        }
-    } else {
-        let mut cell = [0u8; 16];
-        cell[..4].copy_from_slice(&3i32.to_be_bytes());
-        for t in &mesh.triangles {
-            for (k, i) in t.iter().enumerate() {
-                cell[4 + 4 * k..8 + 4 * k].copy_from_slice(&i.to_be_bytes());
+    let mut cell = [0u8; 16];
+    cell[..4].copy_from_slice(&3i32.to_be_bytes());
+    src.triangles(&mut |ts| {
+        for t in ts {
+            if ascii {
+                writeln!(o, "3 {} {} {}", t[0], t[1], t[2])?;
+            } else {
+                for (k, i) in t.iter().enumerate() {
+                    cell[4 + 4 * k..8 + 4 * k].copy_from_slice(&i.to_be_bytes());
+                }
+                o.write_all(&cell)?;
             }
-            o.write_all(&cell)?;
         }
+        Ok(())
+    })?;
+    if !ascii {
         o.write_all(b"\n")?;
     }
-    if !mesh.normals.is_empty() {
+    if src.has_normals() {
         write!(o, "POINT_DATA {n}\nNORMALS Normals float\n")?;
-        vectors(&mut o, &mesh.normals, ascii)?;
+        src.normals(&mut |ns| vectors(&mut o, ns, ascii))?;
+        end_vectors(&mut o, ascii)?;
     }
     o.flush()?;
     Ok(())
@@ -56,7 +65,13 @@ fn vectors(o: &mut impl Write, v: &[[f32; 3]], ascii: bool) -> Result<(), MeshIo
             }
             o.write_all(&record)?;
         }
-        // Binary data ends with a newline before the next keyword, as VTK's own writer does.
+    }
+    Ok(())
+}
+
+/// Binary data ends with a newline before the next keyword, as VTK's own writer does.
+fn end_vectors(o: &mut impl Write, ascii: bool) -> Result<(), MeshIoError> {
+    if !ascii {
         o.write_all(b"\n")?;
     }
     Ok(())
