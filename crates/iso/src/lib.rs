@@ -61,4 +61,6 @@ pub use surface::{
     IsoError, IsoOptions, IsoPhases, IsoStats, active_bricks, isosurface, isosurface_grid,
     isosurface_into,
 };
-pub use write::{MeshFormat, MeshIoError, read_mesh, write_mesh};
+pub use write::{
+    MeshFormat, MeshIoError, MeshSource, Spool, SpooledMesh, read_mesh, write_mesh, write_source,
+};

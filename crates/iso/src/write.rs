@@ -204,6 +204,13 @@ pub fn write_mesh(mesh: &Mesh, format: MeshFormat, w: &mut impl Write) -> Result
     write_source(&mut &*mesh, format, w)
 }
 
+/// A callback taking runs of positions and their normals.
+pub type VertexRuns<'a> = dyn FnMut(&[[f32; 3]], &[[f32; 3]]) -> Result<(), MeshIoError> + 'a;
+/// A callback taking runs of triangles.
+pub type TriangleRuns<'a> = dyn FnMut(&[[u32; 3]]) -> Result<(), MeshIoError> + 'a;
+/// A callback taking runs of positions or of normals.
+pub type VectorRuns<'a> = dyn FnMut(&[[f32; 3]]) -> Result<(), MeshIoError> + 'a;
+
 /// What the writers read, run after run in order: a [`Mesh`] in memory, or a mesh streamed to
 /// files as it was made (`brickvol iso`), which is never held whole (STL, whose facets repeat
 /// their corners, holds the positions).
@@ -215,27 +222,15 @@ pub trait MeshSource {
     /// Whether there is one normal per vertex.
     fn has_normals(&self) -> bool;
     /// Calls `f` with consecutive runs of positions and their normals (empty without normals).
-    fn vertices(
-        &mut self,
-        f: &mut dyn FnMut(&[[f32; 3]], &[[f32; 3]]) -> Result<(), MeshIoError>,
-    ) -> Result<(), MeshIoError>;
+    fn vertices(&mut self, f: &mut VertexRuns<'_>) -> Result<(), MeshIoError>;
     /// Calls `f` with consecutive runs of triangles, every index checked against the vertices.
-    fn triangles(
-        &mut self,
-        f: &mut dyn FnMut(&[[u32; 3]]) -> Result<(), MeshIoError>,
-    ) -> Result<(), MeshIoError>;
+    fn triangles(&mut self, f: &mut TriangleRuns<'_>) -> Result<(), MeshIoError>;
     /// Positions alone.
-    fn positions(
-        &mut self,
-        f: &mut dyn FnMut(&[[f32; 3]]) -> Result<(), MeshIoError>,
-    ) -> Result<(), MeshIoError> {
+    fn positions(&mut self, f: &mut VectorRuns<'_>) -> Result<(), MeshIoError> {
         self.vertices(&mut |p, _| f(p))
     }
     /// Normals alone.
-    fn normals(
-        &mut self,
-        f: &mut dyn FnMut(&[[f32; 3]]) -> Result<(), MeshIoError>,
-    ) -> Result<(), MeshIoError> {
+    fn normals(&mut self, f: &mut VectorRuns<'_>) -> Result<(), MeshIoError> {
         self.vertices(&mut |_, n| f(n))
     }
 }
@@ -250,17 +245,230 @@ impl MeshSource for &Mesh {
     fn has_normals(&self) -> bool {
         !self.normals.is_empty()
     }
-    fn vertices(
-        &mut self,
-        f: &mut dyn FnMut(&[[f32; 3]], &[[f32; 3]]) -> Result<(), MeshIoError>,
-    ) -> Result<(), MeshIoError> {
+    fn vertices(&mut self, f: &mut VertexRuns<'_>) -> Result<(), MeshIoError> {
         f(&self.positions, &self.normals)
     }
-    fn triangles(
-        &mut self,
-        f: &mut dyn FnMut(&[[u32; 3]]) -> Result<(), MeshIoError>,
-    ) -> Result<(), MeshIoError> {
+    fn triangles(&mut self, f: &mut TriangleRuns<'_>) -> Result<(), MeshIoError> {
         f(&self.triangles)
+    }
+}
+
+/// A mesh spooled to two files as it is made (a [`crate::MeshSink`]): vertex records (position,
+/// then normal when there are normals; f32 little-endian) and triangles (u32 little-endian), so
+/// that a surface larger than memory can be written in any format afterwards
+/// ([`Spool::finish`] → [`SpooledMesh`], a [`MeshSource`]). The files are removed when the
+/// spool or the spooled mesh is dropped.
+pub struct Spool {
+    files: SpoolFiles,
+    vertices: std::io::BufWriter<std::fs::File>,
+    triangles: std::io::BufWriter<std::fs::File>,
+    counts: (usize, usize),
+    normals: Option<bool>,
+}
+
+/// The two files, removed on drop.
+struct SpoolFiles {
+    vertices: PathBuf,
+    triangles: PathBuf,
+}
+
+impl Drop for SpoolFiles {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.vertices);
+        let _ = std::fs::remove_file(&self.triangles);
+    }
+}
+
+impl Spool {
+    /// A spool whose files are `PREFIX.vertices` and `PREFIX.triangles` (created, truncated).
+    pub fn create(prefix: &Path) -> std::io::Result<Spool> {
+        let name = |ext: &str| {
+            let mut p = prefix.as_os_str().to_owned();
+            p.push(ext);
+            PathBuf::from(p)
+        };
+        let files = SpoolFiles {
+            vertices: name(".vertices"),
+            triangles: name(".triangles"),
+        };
+        let open = |p: &Path| {
+            std::fs::OpenOptions::new()
+                .read(true)
+                .write(true)
+                .create_new(true)
+                .open(p)
+                .map(|f| std::io::BufWriter::with_capacity(1 << 20, f))
+        };
+        let vertices = open(&files.vertices)?;
+        let triangles = open(&files.triangles)?;
+        Ok(Spool {
+            files,
+            vertices,
+            triangles,
+            counts: (0, 0),
+            normals: None,
+        })
+    }
+
+    /// Ends the writing; the mesh can now be read back.
+    pub fn finish(self) -> std::io::Result<SpooledMesh> {
+        let Spool {
+            files,
+            vertices,
+            triangles,
+            counts,
+            normals,
+        } = self;
+        let vertices = vertices.into_inner().map_err(|e| e.into_error())?;
+        let triangles = triangles.into_inner().map_err(|e| e.into_error())?;
+        Ok(SpooledMesh {
+            _files: files,
+            vertices,
+            triangles,
+            counts,
+            normals: normals.unwrap_or(false),
+        })
+    }
+}
+
+impl crate::MeshSink for Spool {
+    fn vertices(&mut self, positions: &[[f32; 3]], normals: &[[f32; 3]]) -> std::io::Result<()> {
+        let with = !normals.is_empty();
+        if *self.normals.get_or_insert(with) != with && !positions.is_empty() {
+            return Err(std::io::Error::other(
+                "some vertices have normals and some not",
+            ));
+        }
+        for (i, p) in positions.iter().enumerate() {
+            for c in p {
+                self.vertices.write_all(&c.to_le_bytes())?;
+            }
+            if with {
+                for c in &normals[i] {
+                    self.vertices.write_all(&c.to_le_bytes())?;
+                }
+            }
+        }
+        self.counts.0 += positions.len();
+        Ok(())
+    }
+
+    fn triangles(&mut self, triangles: &[[u32; 3]]) -> std::io::Result<()> {
+        for t in triangles {
+            for i in t {
+                self.triangles.write_all(&i.to_le_bytes())?;
+            }
+        }
+        self.counts.1 += triangles.len();
+        Ok(())
+    }
+}
+
+/// A mesh read back from a [`Spool`], run after run (64 Ki records at a time).
+pub struct SpooledMesh {
+    _files: SpoolFiles,
+    vertices: std::fs::File,
+    triangles: std::fs::File,
+    counts: (usize, usize),
+    normals: bool,
+}
+
+const RUN: usize = 1 << 16;
+
+impl SpooledMesh {
+    fn read_runs(
+        file: &mut std::fs::File,
+        record: usize,
+        count: usize,
+        f: &mut dyn FnMut(&[u8]) -> Result<(), MeshIoError>,
+    ) -> Result<(), MeshIoError> {
+        use std::io::{Read, Seek};
+        file.seek(std::io::SeekFrom::Start(0))?;
+        let mut r = std::io::BufReader::with_capacity(1 << 20, &*file);
+        let mut buf = vec![0u8; RUN * record];
+        let mut left = count;
+        while left > 0 {
+            let n = left.min(RUN);
+            r.read_exact(&mut buf[..n * record])?;
+            f(&buf[..n * record])?;
+            left -= n;
+        }
+        Ok(())
+    }
+}
+
+fn f32s(b: &[u8]) -> impl Iterator<Item = f32> + '_ {
+    b.chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+}
+
+impl MeshSource for SpooledMesh {
+    fn vertex_count(&self) -> usize {
+        self.counts.0
+    }
+    fn triangle_count(&self) -> usize {
+        self.counts.1
+    }
+    fn has_normals(&self) -> bool {
+        self.normals
+    }
+    fn vertices(&mut self, f: &mut VertexRuns<'_>) -> Result<(), MeshIoError> {
+        let with = self.normals;
+        let record = if with { 24 } else { 12 };
+        let (mut ps, mut ns) = (Vec::with_capacity(RUN), Vec::with_capacity(RUN));
+        let count = self.counts.0;
+        Self::read_runs(&mut self.vertices, record, count, &mut |b| {
+            ps.clear();
+            ns.clear();
+            let mut it = f32s(b);
+            while let Some(x) = it.next() {
+                let p = [x, it.next().unwrap_or(0.0), it.next().unwrap_or(0.0)];
+                ps.push(p);
+                if with {
+                    ns.push([
+                        it.next().unwrap_or(0.0),
+                        it.next().unwrap_or(0.0),
+                        it.next().unwrap_or(0.0),
+                    ]);
+                }
+            }
+            f(&ps, &ns)
+        })
+    }
+    fn triangles(&mut self, f: &mut TriangleRuns<'_>) -> Result<(), MeshIoError> {
+        let mut ts: Vec<[u32; 3]> = Vec::with_capacity(RUN);
+        let (vertices, count) = self.counts;
+        let mut done = 0usize;
+        Self::read_runs(&mut self.triangles, 12, count, &mut |b| {
+            ts.clear();
+            for c in b.chunks_exact(12) {
+                let t: [u32; 3] = std::array::from_fn(|k| {
+                    u32::from_le_bytes([c[4 * k], c[4 * k + 1], c[4 * k + 2], c[4 * k + 3]])
+                });
+                if let Some(&index) = t.iter().find(|&&i| i as usize >= vertices) {
+                    return Err(MeshIoError::IndexOutOfRange {
+                        triangle: done + ts.len(),
+                        index: index.into(),
+                        vertices,
+                    });
+                }
+                ts.push(t);
+            }
+            done += ts.len();
+            f(&ts)
+        })
+    }
+}
+
+impl SpooledMesh {
+    /// Every triangle, read back into memory (12 bytes a triangle).
+    pub fn all_triangles(&mut self) -> Result<Vec<[u32; 3]>, MeshIoError> {
+        let mut all = Vec::with_capacity(self.counts.1);
+        self.triangles(&mut |ts| {
+            all.extend_from_slice(ts);
+            Ok(())
+        })?;
+        Ok(all)
     }
 }
 
@@ -384,6 +592,48 @@ fn reserve_for<T>(count: u64) -> Vec<T> {
 
 #[cfg(test)]
 mod tests {
+
+    /// A mesh spooled to files writes the same bytes, in every format, as the mesh in memory.
+    #[test]
+    fn spooled_meshes_write_what_meshes_in_memory_do() {
+        use crate::MeshSink;
+        let dir = tempfile::tempdir().unwrap();
+        for normals in [true, false] {
+            let mut m = Mesh::default();
+            for i in 0..70_000u32 {
+                let x = i as f32 * 0.25;
+                m.positions.push([x, x.sin(), -x]);
+                if normals {
+                    m.normals.push([0.0, 1.0, 0.0]);
+                }
+            }
+            for i in 0..69_998u32 {
+                m.triangles.push([i, i + 1, i + 2]);
+            }
+            let prefix = dir.path().join(format!("s{normals}"));
+            let mut spool = Spool::create(&prefix).unwrap();
+            // In uneven runs, as batches come.
+            for (a, b) in [(0, 5), (5, 40_000), (40_000, 70_000)] {
+                let ns = if normals { &m.normals[a..b] } else { &[][..] };
+                spool.vertices(&m.positions[a..b], ns).unwrap();
+            }
+            spool.triangles(&m.triangles[..3]).unwrap();
+            spool.triangles(&m.triangles[3..]).unwrap();
+            let mut spooled = spool.finish().unwrap();
+            for format in MeshFormat::ALL {
+                let (mut a, mut b) = (Vec::new(), Vec::new());
+                write_mesh(&m, format, &mut a).unwrap();
+                write_source(&mut spooled, format, &mut b).unwrap();
+                assert!(a == b, "{format} normals {normals}");
+            }
+            assert_eq!(spooled.all_triangles().unwrap(), m.triangles);
+            drop(spooled);
+            assert!(
+                !dir.path().join(format!("s{normals}.vertices")).exists(),
+                "removed on drop"
+            );
+        }
+    }
     use super::*;
     use proptest::prelude::*;
 

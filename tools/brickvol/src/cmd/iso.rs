@@ -65,16 +65,38 @@ pub fn run(args: &IsoArgs) -> Result<ExitCode> {
         normals: !args.no_normals,
         cull: true,
     };
+    // Timed runs before the last keep their mesh in memory (as a peer's would); the last one
+    // streams to the output (a spool beside it, then the format), so a surface larger than
+    // memory is never held whole; without -o it stays in memory.
+    let bar = crate::progress::Bar::count("bricks");
+    let progress = |done: u64, total: u64| bar.set(done, total);
     let mut runs = Vec::with_capacity(args.repeat);
-    let mut last = None;
-    for _ in 0..args.repeat {
-        let (mesh, stats) = isosurface(&store, &options).with_context(|| {
-            format!("cannot extract the isosurface of {}", args.store.display())
-        })?;
+    for _ in 1..args.repeat {
+        let (_, stats) = isosurface(&store, &options).with_context(|| extract_failed(args))?;
         runs.push(stats.seconds);
-        last = Some((mesh, stats));
     }
-    let (mesh, stats) = last.expect("at least one run");
+    let mut mesh = None;
+    let mut spooled = None;
+    let stats = match &out {
+        None => {
+            let mut m = brickvol_iso::Mesh::default();
+            let stats = brickvol_iso::isosurface_into(&store, &options, &mut m, &progress)
+                .with_context(|| extract_failed(args))?;
+            mesh = Some(m);
+            stats
+        }
+        Some((o, _)) => {
+            let prefix = o.begin()?.with_extension("spool");
+            let mut spool = brickvol_iso::Spool::create(&prefix)
+                .with_context(|| format!("cannot write beside {}", prefix.display()))?;
+            let stats = brickvol_iso::isosurface_into(&store, &options, &mut spool, &progress)
+                .with_context(|| extract_failed(args))?;
+            spooled = Some(spool.finish().context("cannot write the mesh")?);
+            stats
+        }
+    };
+    bar.finish();
+    runs.push(stats.seconds);
     let warm: Vec<f64> = if runs.len() > 1 {
         runs[1..].to_vec()
     } else {
@@ -84,15 +106,25 @@ pub fn run(args: &IsoArgs) -> Result<ExitCode> {
 
     let mut bytes_written = None;
     let t_write = std::time::Instant::now();
-    if let Some((out, format)) = out {
+    if let (Some((out, format)), Some(src)) = (out, spooled.as_mut()) {
         let path = args.output.as_ref().expect("an output");
         out.write_with(|w| {
-            brickvol_iso::write::write_mesh(&mesh, format, w).map_err(std::io::Error::other)
+            brickvol_iso::write_source(src, format, w).map_err(std::io::Error::other)
         })?;
         bytes_written = std::fs::metadata(path).ok().map(|m| m.len());
     }
     let write_seconds = t_write.elapsed().as_secs_f64();
-    let topo = mesh.topology();
+    // The topology needs every triangle (and 24 bytes each to sort its edges): up to
+    // TOPOLOGY_MAX triangles, read back from the spool when the mesh was streamed.
+    let topo = match (&mesh, spooled.as_mut()) {
+        (Some(m), _) => Some(m.topology()),
+        (None, Some(s)) if stats.triangles <= TOPOLOGY_MAX => {
+            let t = s.all_triangles().context("cannot read the mesh back")?;
+            Some(brickvol_iso::Topology::of(stats.vertices, &t))
+        }
+        _ => None,
+    };
+    drop(spooled);
     let cache = store.cache().stats();
     if args.json {
         let mut v = serde_json::to_value(&stats)?;
@@ -104,17 +136,15 @@ pub fn run(args: &IsoArgs) -> Result<ExitCode> {
             serde_json::json!(rayon::current_num_threads()),
         );
         o.insert("topology".into(), serde_json::to_value(topo)?);
-        o.insert("euler".into(), serde_json::json!(topo.euler));
+        o.insert("euler".into(), serde_json::json!(topo.map(|t| t.euler)));
         o.insert(
             "closed".into(),
-            serde_json::json!(topo.is_closed_manifold()),
+            serde_json::json!(topo.map(|t| t.is_closed_manifold())),
         );
         o.insert(
             "edge_manifold".into(),
-            serde_json::json!(topo.non_manifold_edges == 0),
+            serde_json::json!(topo.map(|t| t.non_manifold_edges == 0)),
         );
-        o.insert("area".into(), serde_json::json!(mesh.area()));
-        o.insert("volume".into(), serde_json::json!(mesh.volume()));
         o.insert("write_seconds".into(), serde_json::json!(write_seconds));
         o.insert("bytes_written".into(), serde_json::json!(bytes_written));
         o.insert(
@@ -134,9 +164,16 @@ pub fn run(args: &IsoArgs) -> Result<ExitCode> {
         );
         println!("{}", serde_json::to_string(&v)?);
     } else {
-        print_summary(args, &stats, median, &topo, bytes_written);
+        print_summary(args, &stats, median, topo.as_ref(), bytes_written);
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The most triangles whose topology is checked (the check sorts 24 bytes a triangle).
+const TOPOLOGY_MAX: usize = 20_000_000;
+
+fn extract_failed(args: &IsoArgs) -> String {
+    format!("cannot extract the isosurface of {}", args.store.display())
 }
 
 /// The coarsest level at which every brick the surface can cross has an error bound ≤ `tol`.
@@ -163,7 +200,7 @@ fn print_summary(
     args: &IsoArgs,
     s: &IsoStats,
     median: f64,
-    topo: &brickvol_iso::Topology,
+    topo: Option<&brickvol_iso::Topology>,
     bytes: Option<u64>,
 ) {
     println!(
@@ -196,15 +233,18 @@ fn print_summary(
         "  phases: cut {:.3} s, extract {:.3} s, merge {:.3} s",
         s.phases.cut, s.phases.extract, s.phases.merge
     );
-    let shape = if topo.is_closed_manifold() {
-        format!("closed, Euler characteristic {}", topo.euler)
-    } else {
-        format!(
+    let shape = match topo {
+        Some(t) if t.is_closed_manifold() => format!("closed, Euler characteristic {}", t.euler),
+        Some(t) => format!(
             "open: {} boundary edges, {} non-manifold",
-            topo.boundary_edges, topo.non_manifold_edges
-        )
+            t.boundary_edges, t.non_manifold_edges
+        ),
+        None => format!("topology not checked above {TOPOLOGY_MAX} triangles"),
     };
-    println!("  surface: {shape}");
+    println!(
+        "  surface: {shape}; area {:.6e}, enclosed volume {:.6e} (world units)",
+        s.area, s.volume
+    );
     if let (Some(p), Some(b)) = (&args.output, bytes) {
         println!("  wrote {} ({:.1} MB)", p.display(), b as f64 / 1e6);
     }
