@@ -755,7 +755,21 @@ pub trait MeshSink {
     fn vertices(&mut self, positions: &[[f32; 3]], normals: &[[f32; 3]]) -> std::io::Result<()>;
     /// New triangles (indices into every vertex given so far).
     fn triangles(&mut self, triangles: &[[u32; 3]]) -> std::io::Result<()>;
+    /// Room for `vertices` new vertices (with `normals` normals, 0 or as many) and `triangles`
+    /// new triangles to be written in place, in parallel, instead of through [`MeshSink::vertices`]
+    /// and [`MeshSink::triangles`]; `None` (the default) when the sink has no such room.
+    fn room(&mut self, _vertices: usize, _normals: usize, _triangles: usize) -> Option<Room<'_>> {
+        None
+    }
+    /// Whether the sink keeps everything in memory anyway, so that batching the extraction
+    /// would bound nothing (it is then done in one batch, the fastest).
+    fn holds_everything(&self) -> bool {
+        false
+    }
 }
+
+/// Slices of a sink's own buffers for [`MeshSink::room`]: positions, normals, triangles.
+pub type Room<'a> = (&'a mut [[f32; 3]], &'a mut [[f32; 3]], &'a mut [[u32; 3]]);
 
 impl MeshSink for Mesh {
     fn vertices(&mut self, positions: &[[f32; 3]], normals: &[[f32; 3]]) -> std::io::Result<()> {
@@ -766,6 +780,32 @@ impl MeshSink for Mesh {
     fn triangles(&mut self, triangles: &[[u32; 3]]) -> std::io::Result<()> {
         self.triangles.extend_from_slice(triangles);
         Ok(())
+    }
+    fn room(&mut self, vertices: usize, normals: usize, triangles: usize) -> Option<Room<'_>> {
+        let (v, n, t) = (
+            self.positions.len(),
+            self.normals.len(),
+            self.triangles.len(),
+        );
+        // Into an empty mesh: zeroed allocations (pages the parallel fill touches first).
+        fn grow<T: Copy>(x: &mut Vec<T>, by: usize, zero: T) {
+            if x.is_empty() {
+                *x = vec![zero; by];
+            } else {
+                x.resize(x.len() + by, zero);
+            }
+        }
+        grow(&mut self.positions, vertices, [0.0; 3]);
+        grow(&mut self.normals, normals, [0.0; 3]);
+        grow(&mut self.triangles, triangles, [0; 3]);
+        Some((
+            &mut self.positions[v..],
+            &mut self.normals[n..],
+            &mut self.triangles[t..],
+        ))
+    }
+    fn holds_everything(&self) -> bool {
+        true
     }
 }
 
@@ -901,18 +941,26 @@ impl Merger {
         // Pass 2, in parallel: each block's local → global map, its kept vertices and
         // renumbered triangles into the batch's buffers, its area and volume.
         let (v, t): (usize, usize) = (kept.iter().sum(), blocks.iter().map(|b| b.tris.len()).sum());
-        self.pos.clear();
-        self.pos.resize(v, [0.0; 3]);
-        self.nrm.clear();
-        self.nrm.resize(if with_normals { v } else { 0 }, [0.0; 3]);
-        self.tris.clear();
-        self.tris.resize(t, [0; 3]);
+        let nv = if with_normals { v } else { 0 };
+        // Straight into the sink's buffers where it offers them (a mesh in memory), else into
+        // the batch's buffers, handed over at the end.
+        let direct = sink.room(v, nv, t);
+        let in_place = direct.is_some();
+        let (mut pr, mut nr, mut tr): Room<'_> = match direct {
+            Some(room) => room,
+            None => {
+                self.pos.clear();
+                self.pos.resize(v, [0.0; 3]);
+                self.nrm.clear();
+                self.nrm.resize(nv, [0.0; 3]);
+                self.tris.clear();
+                self.tris.resize(t, [0; 3]);
+                (&mut self.pos, &mut self.nrm, &mut self.tris)
+            }
+        };
         let mut pos_parts = Vec::with_capacity(blocks.len());
         let mut nrm_parts = Vec::with_capacity(blocks.len());
         let mut tri_parts = Vec::with_capacity(blocks.len());
-        let mut pr: &mut [[f32; 3]] = &mut self.pos;
-        let mut nr: &mut [[f32; 3]] = &mut self.nrm;
-        let mut tr: &mut [[u32; 3]] = &mut self.tris;
         for (b, k) in blocks.iter().zip(&kept) {
             let (a, rest) = pr.split_at_mut(*k);
             pos_parts.push(a);
@@ -963,9 +1011,11 @@ impl Merger {
         self.area += area;
         self.volume += volume;
         self.next = next;
-        sink.vertices(&self.pos, &self.nrm)
-            .map_err(MergeError::Sink)?;
-        sink.triangles(&self.tris).map_err(MergeError::Sink)?;
+        if !in_place {
+            sink.vertices(&self.pos, &self.nrm)
+                .map_err(MergeError::Sink)?;
+            sink.triangles(&self.tris).map_err(MergeError::Sink)?;
+        }
         Ok(())
     }
 }

@@ -246,7 +246,11 @@ pub fn isosurface_into(
         s.out.clear();
         s
     };
-    let batch = BATCH_PER_THREAD * rayon::current_num_threads();
+    let batch = if sink.holds_everything() {
+        bricks.len().max(1)
+    } else {
+        BATCH_PER_THREAD * rayon::current_num_threads()
+    };
     let (mut extract_s, mut merge_s, mut triangles) = (0.0, 0.0, 0usize);
     for (n, chunk) in bricks.chunks(batch.max(1)).enumerate() {
         let t1 = Instant::now();

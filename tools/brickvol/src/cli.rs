@@ -381,6 +381,10 @@ pub struct IsoArgs {
     /// Worker threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Check the topology (Euler characteristic, closed, edge-manifold) of a surface written to
+    /// a file even above 2 M triangles (it costs 36 bytes a triangle beyond the cache).
+    #[arg(long)]
+    pub topology: bool,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]

@@ -64,8 +64,13 @@ pub fn build_options(args: &BuildArgs) -> Result<BuildOptions> {
 
 /// Peak resident memory of this process so far (VmHWM), bytes.
 pub fn peak_rss() -> Option<u64> {
+    proc_status("VmHWM:")
+}
+
+/// A memory line of `/proc/self/status` (`VmHWM:`, `RssAnon:`, `RssFile:`), bytes.
+pub fn proc_status(key: &str) -> Option<u64> {
     let s = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let line = s.lines().find(|l| l.starts_with(key))?;
     let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
     Some(kb * 1024)
 }

@@ -114,11 +114,11 @@ pub fn run(args: &IsoArgs) -> Result<ExitCode> {
         bytes_written = std::fs::metadata(path).ok().map(|m| m.len());
     }
     let write_seconds = t_write.elapsed().as_secs_f64();
-    // The topology needs every triangle (and 24 bytes each to sort its edges): up to
-    // TOPOLOGY_MAX triangles, read back from the spool when the mesh was streamed.
+    // The topology needs every triangle (and 24 bytes more each to sort its edges): for a
+    // streamed surface, up to TOPOLOGY_MAX triangles or with --topology, read back.
     let topo = match (&mesh, spooled.as_mut()) {
         (Some(m), _) => Some(m.topology()),
-        (None, Some(s)) if stats.triangles <= TOPOLOGY_MAX => {
+        (None, Some(s)) if stats.triangles <= TOPOLOGY_MAX || args.topology => {
             let t = s.all_triangles().context("cannot read the mesh back")?;
             Some(brickvol_iso::Topology::of(stats.vertices, &t))
         }
@@ -157,6 +157,16 @@ pub fn run(args: &IsoArgs) -> Result<ExitCode> {
             "peak_rss_bytes".into(),
             serde_json::json!(super::build::peak_rss()),
         );
+        // Now, at the end: anonymous memory (what the budget bounds) apart from the store's
+        // mapped file pages (page cache, reclaimable).
+        o.insert(
+            "rss_anon_bytes".into(),
+            serde_json::json!(super::build::proc_status("RssAnon:")),
+        );
+        o.insert(
+            "rss_file_bytes".into(),
+            serde_json::json!(super::build::proc_status("RssFile:")),
+        );
         o.insert("cache_budget_bytes".into(), serde_json::json!(cache_bytes));
         o.insert(
             "output".into(),
@@ -169,8 +179,9 @@ pub fn run(args: &IsoArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// The most triangles whose topology is checked (the check sorts 24 bytes a triangle).
-const TOPOLOGY_MAX: usize = 20_000_000;
+/// The most triangles of a streamed surface whose topology is checked without --topology (the
+/// check reads the triangles back and sorts their edges: 36 bytes a triangle, beyond the cache).
+const TOPOLOGY_MAX: usize = 2_000_000;
 
 fn extract_failed(args: &IsoArgs) -> String {
     format!("cannot extract the isosurface of {}", args.store.display())
@@ -239,7 +250,9 @@ fn print_summary(
             "open: {} boundary edges, {} non-manifold",
             t.boundary_edges, t.non_manifold_edges
         ),
-        None => format!("topology not checked above {TOPOLOGY_MAX} triangles"),
+        None => format!(
+            "topology not checked above {TOPOLOGY_MAX} triangles written to a file (--topology checks it)"
+        ),
     };
     println!(
         "  surface: {shape}; area {:.6e}, enclosed volume {:.6e} (world units)",
