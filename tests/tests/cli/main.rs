@@ -11,6 +11,7 @@ mod demo;
 mod errors;
 mod histogram;
 mod info;
+mod iso;
 mod memory;
 mod memory_budgets;
 mod open;
