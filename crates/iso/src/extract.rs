@@ -994,17 +994,31 @@ impl Merger {
                         n += 1;
                     }
                 }
-                let (mut area, mut volume) = (0.0, 0.0);
                 for (dst, src) in tris.iter_mut().zip(b.tris) {
-                    let [p, q, s] = src.map(|i| {
-                        let v = b.pos[i as usize];
-                        std::array::from_fn::<f64, 3, _>(|a| f64::from(v[a]) - reference[a])
-                    });
-                    let c = crate::mesh::cross(crate::mesh::sub(q, p), crate::mesh::sub(s, p));
-                    area += crate::mesh::norm(c) * 0.5;
-                    volume += crate::mesh::dot(p, crate::mesh::cross(q, s)) / 6.0;
                     *dst = src.map(|i| r[i as usize]);
                 }
+                // Area and volume (about the reference) in f32 per triangle from its edges,
+                // summed in f64: edges are short, so f32 keeps them to a few ulps.
+                let reference = reference.map(|x| x as f32);
+                let (mut area, mut volume) = (0.0f64, 0.0f64);
+                for src in b.tris {
+                    let [p, q, s] = src.map(|i| b.pos[i as usize]);
+                    let e1 = [q[0] - p[0], q[1] - p[1], q[2] - p[2]];
+                    let e2 = [s[0] - p[0], s[1] - p[1], s[2] - p[2]];
+                    let c = [
+                        e1[1] * e2[2] - e1[2] * e2[1],
+                        e1[2] * e2[0] - e1[0] * e2[2],
+                        e1[0] * e2[1] - e1[1] * e2[0],
+                    ];
+                    let rel = [
+                        p[0] - reference[0],
+                        p[1] - reference[1],
+                        p[2] - reference[2],
+                    ];
+                    area += f64::from((c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt());
+                    volume += f64::from(rel[0] * c[0] + rel[1] * c[1] + rel[2] * c[2]);
+                }
+                let (area, volume) = (area * 0.5, volume / 6.0);
                 (area, volume)
             })
             .reduce(|| (0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));

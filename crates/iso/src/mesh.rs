@@ -100,9 +100,11 @@ impl Topology {
     }
 
     /// Every edge is shared by exactly two triangles, wound oppositely: a closed, oriented
-    /// 2-manifold (possibly with pinched vertices, which edges do not see).
+    /// 2-manifold (possibly with pinched vertices, which edges do not see). No triangle at all is
+    /// no closed surface.
     pub fn is_closed_manifold(&self) -> bool {
-        self.boundary_edges == 0
+        self.faces > 0
+            && self.boundary_edges == 0
             && self.non_manifold_edges == 0
             && self.misoriented_edges == 0
             && self.degenerate == 0
@@ -132,7 +134,7 @@ impl Mesh {
                 let [a, b, c] = self.corners(t);
                 norm(cross(sub(b, a), sub(c, a))) * 0.5
             })
-            .sum()
+            .fold(0.0, |a, x| a + x)
     }
 
     /// Twice the area of each triangle (the length of its unnormalised normal), in world units².

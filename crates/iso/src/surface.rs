@@ -251,7 +251,7 @@ pub fn isosurface_into(
     } else {
         BATCH_PER_THREAD * rayon::current_num_threads()
     };
-    let (mut extract_s, mut merge_s, mut triangles) = (0.0, 0.0, 0usize);
+    let (mut extract_s, mut triangles) = (0.0, 0usize);
     for (n, chunk) in bricks.chunks(batch.max(1)).enumerate() {
         let t1 = Instant::now();
         let base = n * batch;
@@ -278,7 +278,6 @@ pub fn isosurface_into(
             MergeError::Sink(e) => IsoError::Sink(e),
             MergeError::TooManyVertices(n) => IsoError::TooManyVertices(n as usize),
         })?;
-        merge_s += t2.elapsed().as_secs_f64();
         pool.lock().expect("not poisoned").extend(parts);
         progress(
             ((n + 1) * batch).min(bricks.len()) as u64,
@@ -302,7 +301,9 @@ pub fn isosurface_into(
         phases: IsoPhases {
             cut: t_cut,
             extract: extract_s,
-            merge: merge_s,
+            // Everything else (the merges, the sink, the bookkeeping between batches), so that
+            // the phases add up to the whole.
+            merge: seconds - t_cut - extract_s,
         },
         bricks_total: shape.brick_count() as u64,
         bricks_visited: bricks.len() as u64,

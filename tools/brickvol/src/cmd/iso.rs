@@ -13,16 +13,21 @@ use crate::output::Output;
 
 pub fn run(args: &IsoArgs) -> Result<ExitCode> {
     if !args.iso.is_finite() {
-        bail!("--iso {}: give a finite isovalue in data units", args.iso);
+        bail!(
+            "--iso {}: give a finite isovalue in data units (an f32: within ±3.4e38)",
+            args.iso
+        );
     }
     if args.repeat == 0 {
         bail!("--repeat 0: give a number of runs ≥ 1");
     }
     let out = match &args.output {
         Some(path) => {
+            // The path first (its own clearer refusals), then the format its name gives.
+            let out = Output::from_store(path, "-o", &args.store)?;
             let format = brickvol_iso::write::MeshFormat::from_path(path, args.ascii)
                 .with_context(|| format!("-o {}", path.display()))?;
-            Some((Output::from_store(path, "-o", &args.store)?, format))
+            Some((out, format))
         }
         None => None,
     };
@@ -35,7 +40,13 @@ pub fn run(args: &IsoArgs) -> Result<ExitCode> {
         .cache
         .checked_mul(1 << 20)
         .filter(|&b| b > 0)
-        .with_context(|| format!("--cache {}: give a positive number of MiB", args.cache))?;
+        .with_context(|| {
+            format!(
+                "--cache {}: give a positive number of MiB (at most {})",
+                args.cache,
+                u64::MAX >> 20
+            )
+        })?;
     if let Some(n) = args.threads {
         if n == 0 {
             bail!("--threads 0: give at least one thread");
@@ -48,7 +59,7 @@ pub fn run(args: &IsoArgs) -> Result<ExitCode> {
     let store = super::open_store(&args.store, cache_bytes)?;
     let level = match (args.level, args.tolerance) {
         (Some(l), _) => {
-            super::check_level(&store, &args.store, l)?;
+            super::check_level(&store, &args.store, l).context("--level")?;
             l
         }
         (None, Some(t)) => level_for_tolerance(&store, args.iso, t),
