@@ -6,7 +6,8 @@
 #
 # - tensorstore + numpy: scripts/peer-tensorstore.py, timed by scripts/bench-vs-tensorstore.sh;
 # - vtk (the PyPI wheel, 9.4 or later; 9.7.2 when this was written) + numpy:
-#   scripts/vtk_render_peer.py, timed by scripts/bench-render-vs-vtk.sh.
+#   scripts/vtk_render_peer.py, timed by scripts/bench-render-vs-vtk.sh; scripts/vtk_iso_peer.py
+#   (vtkFlyingEdges3D), timed by scripts/bench-iso-vs-vtk.sh; scripts/check-mesh-in-vtk.py.
 #
 # VTK renders offscreen without an X display: its wheel picks the OpenGL window at run time and,
 # with VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow (the peer script sets it), goes to EGL, which
