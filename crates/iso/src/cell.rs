@@ -208,6 +208,9 @@ pub(crate) struct Entry {
     pub tris: Box<[[u8; 3]]>,
     /// The loops themselves (for the interior test and tubes).
     pub loops: Box<[Box<[u8]>]>,
+    /// The edges the surface crosses, when every triangle is on them (no loop centre): the
+    /// fast path, which makes each edge's vertex once and indexes the triangles by edge.
+    pub edges: Option<Box<[u8]>>,
 }
 
 /// The derived tables: per case, its ambiguous faces; per (case, decided faces), the polygons.
@@ -279,10 +282,15 @@ impl Tables {
                     .enumerate()
                     .map(|(k, l)| triangulate(k, l).into_boxed_slice())
                     .collect();
-                let tris = loop_tris.iter().flat_map(|t| t.iter().copied()).collect();
+                let tris: Box<[[u8; 3]]> =
+                    loop_tris.iter().flat_map(|t| t.iter().copied()).collect();
+                let centres = tris.iter().flatten().any(|&e| e >= CENTRE_BASE);
+                let mut edges: Vec<u8> = loops.iter().flatten().copied().collect();
+                edges.sort_unstable();
                 entries.push(Entry {
                     tris,
                     loops: loops.into_iter().map(Vec::into_boxed_slice).collect(),
+                    edges: (!centres).then(|| edges.into_boxed_slice()),
                 });
             }
         }

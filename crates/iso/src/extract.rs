@@ -565,20 +565,34 @@ fn extract_cells<T: Scalar>(
             method => {
                 let joined = tables.joined(case, v, iso, method);
                 let entry = tables.entry(case, joined);
+                let tunnel = if method == Method::Mc33 && entry.loops.len() >= 2 {
+                    let a: [f64; 8] = v.map(|x| f64::from(x) - f64::from(iso));
+                    cell::interior_join(&a, joined, &entry.loops)
+                } else {
+                    None
+                };
+                if let (None, Some(edges)) = (&tunnel, &entry.edges) {
+                    // The common case: one vertex per crossed edge, triangles by edge.
+                    let mut ids = [0u32; 12];
+                    for &e in edges.iter() {
+                        ids[e as usize] = put(ctx, out, cube_edge(e));
+                    }
+                    out.mesh
+                        .triangles
+                        .extend(entry.tris.iter().map(|t| t.map(|e| ids[e as usize])));
+                    return;
+                }
                 let mut tris: &[[u8; 3]] = &entry.tris;
                 let mut ring = [[0.0f64; 3]; cell::RING];
                 let mut ring_n = 0;
-                if method == Method::Mc33 && entry.loops.len() >= 2 {
-                    let a: [f64; 8] = v.map(|x| f64::from(x) - f64::from(iso));
-                    if let Some(tunnel) = cell::interior_join(&a, joined, &entry.loops) {
-                        tube.clear();
-                        let mut r = Vec::with_capacity(cell::RING);
-                        cell::tube(&entry.loops, &tunnel, v, iso, tube, &mut r);
-                        ring_n = r.len();
-                        ring[..ring_n].copy_from_slice(&r);
-                        out.counts.tunnels += 1;
-                        tris = tube;
-                    }
+                if let Some(tunnel) = tunnel {
+                    tube.clear();
+                    let mut r = Vec::with_capacity(cell::RING);
+                    cell::tube(&entry.loops, &tunnel, v, iso, tube, &mut r);
+                    ring_n = r.len();
+                    ring[..ring_n].copy_from_slice(&r);
+                    out.counts.tunnels += 1;
+                    tris = tube;
                 }
                 // The cell's vertices by edge, ring point or loop centre (the last two belong to
                 // this cell alone): made or found on first use.
@@ -612,6 +626,22 @@ fn extract_cells<T: Scalar>(
         }
     };
 
+    // Macro-cell rows (along x) with no cell that can cross: their voxel rows are skipped at
+    // one test (a thin surface leaves most rows of an active brick so).
+    let row_active: Vec<bool> = match block.macro_cells {
+        Some(m) => {
+            let n = m.cells;
+            (0..n[1] * n[2])
+                .map(|r| {
+                    (0..n[0]).any(|cx| {
+                        let at = r * n[0] + cx;
+                        m.min[at] < iso && iso <= m.max[at]
+                    })
+                })
+                .collect()
+        }
+        None => Vec::new(),
+    };
     for k in lo[2]..hi[2] {
         // Plane k + 1 and the slab between are new.
         if k > lo[2] {
@@ -629,6 +659,13 @@ fn extract_cells<T: Scalar>(
                     let (r00, r10, r01, r11) =
                         (row(j, k), row(j + 1, k), row(j, k + 1), row(j + 1, k + 1));
                     let end = fast_hi[0];
+                    if let Some(m) = block.macro_cells {
+                        let (cy, cz) = ((j / 8).min(m.cells[1] - 1), (k / 8).min(m.cells[2] - 1));
+                        if !row_active[cz * m.cells[1] + cy] {
+                            out.counts.cells_trimmed += end.saturating_sub(x) as u64;
+                            x = end.max(x);
+                        }
+                    }
                     while x < end {
                         // The run to the end of this macro-cell.
                         let run_end = ((x / 8 + 1) * 8).min(end);

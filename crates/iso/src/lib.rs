@@ -58,8 +58,8 @@ pub use extract::{CellCounts, MeshSink};
 pub use mesh::{Mesh, Topology};
 pub use squares::{IsolineError, Polyline, isolines, saddle_value};
 pub use surface::{
-    IsoError, IsoOptions, IsoPhases, IsoStats, active_bricks, isosurface, isosurface_grid,
-    isosurface_into,
+    Extractor, IsoError, IsoOptions, IsoPhases, IsoStats, active_bricks, isosurface,
+    isosurface_grid, isosurface_into,
 };
 pub use write::{
     MeshFormat, MeshIoError, MeshSource, Spool, SpooledMesh, read_mesh, write_mesh, write_source,

@@ -197,9 +197,39 @@ pub fn active_bricks(store: &Store, level: usize, iso: f32) -> (Vec<BrickKey>, u
 /// for vertex and triangle for triangle, as [`isosurface_grid`] on the unbricked level (up to the
 /// order of vertices and triangles, which is fixed: bricks in cut order).
 pub fn isosurface(store: &Store, options: &IsoOptions) -> Result<(Mesh, IsoStats), IsoError> {
-    let mut mesh = Mesh::default();
-    let stats = isosurface_into(store, options, &mut mesh, &|_, _| {})?;
-    Ok((mesh, stats))
+    Extractor::default().isosurface(store, options)
+}
+
+/// [`isosurface`] and [`isosurface_into`] with the per-thread buffers kept from call to call:
+/// what repeated extractions (a viewer's isovalue slider, a benchmark's runs) use so that only
+/// the output is allocated anew. Dropping it frees them.
+#[derive(Default)]
+pub struct Extractor {
+    pool: std::sync::Mutex<Vec<Scratch>>,
+}
+
+impl Extractor {
+    /// See [`isosurface`].
+    pub fn isosurface(
+        &self,
+        store: &Store,
+        options: &IsoOptions,
+    ) -> Result<(Mesh, IsoStats), IsoError> {
+        let mut mesh = Mesh::default();
+        let stats = self.isosurface_into(store, options, &mut mesh, &|_, _| {})?;
+        Ok((mesh, stats))
+    }
+
+    /// See [`isosurface_into`].
+    pub fn isosurface_into(
+        &self,
+        store: &Store,
+        options: &IsoOptions,
+        sink: &mut dyn MeshSink,
+        progress: &(dyn Fn(u64, u64) + Sync),
+    ) -> Result<IsoStats, IsoError> {
+        extract_into(&self.pool, store, options, sink, progress)
+    }
 }
 
 /// Bricks extracted between two merges, per thread: what bounds the memory of a streamed
@@ -211,6 +241,16 @@ const BATCH_PER_THREAD: usize = 16;
 /// each batch with the bricks done. The sink receives the same vertices and triangles, in the
 /// same order, as the [`Mesh`] of [`isosurface`].
 pub fn isosurface_into(
+    store: &Store,
+    options: &IsoOptions,
+    sink: &mut dyn MeshSink,
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<IsoStats, IsoError> {
+    Extractor::default().isosurface_into(store, options, sink, progress)
+}
+
+fn extract_into(
+    pool: &std::sync::Mutex<Vec<Scratch>>,
     store: &Store,
     options: &IsoOptions,
     sink: &mut dyn MeshSink,
@@ -240,7 +280,6 @@ pub fn isosurface_into(
     };
     let mut merger = Merger::new(grid.origin);
     // Per-thread buffers kept from batch to batch (no allocation once they have grown).
-    let pool = std::sync::Mutex::new(Vec::<Scratch>::new());
     let take = || {
         let mut s = pool.lock().expect("not poisoned").pop().unwrap_or_default();
         s.out.clear();

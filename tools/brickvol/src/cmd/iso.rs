@@ -5,7 +5,7 @@
 use std::process::ExitCode;
 
 use anyhow::{Context, Result, bail};
-use brickvol_iso::{IsoOptions, IsoStats, Method, active_bricks, isosurface};
+use brickvol_iso::{IsoOptions, IsoStats, Method, active_bricks};
 use brickvol_store::Store;
 
 use crate::cli::{IsoArgs, IsoMethod};
@@ -82,8 +82,11 @@ pub fn run(args: &IsoArgs) -> Result<ExitCode> {
     let bar = crate::progress::Bar::count("bricks");
     let progress = |done: u64, total: u64| bar.set(done, total);
     let mut runs = Vec::with_capacity(args.repeat);
+    let extractor = brickvol_iso::Extractor::default();
     for _ in 1..args.repeat {
-        let (_, stats) = isosurface(&store, &options).with_context(|| extract_failed(args))?;
+        let (_, stats) = extractor
+            .isosurface(&store, &options)
+            .with_context(|| extract_failed(args))?;
         runs.push(stats.seconds);
     }
     let mut mesh = None;
@@ -91,7 +94,8 @@ pub fn run(args: &IsoArgs) -> Result<ExitCode> {
     let stats = match &out {
         None => {
             let mut m = brickvol_iso::Mesh::default();
-            let stats = brickvol_iso::isosurface_into(&store, &options, &mut m, &progress)
+            let stats = extractor
+                .isosurface_into(&store, &options, &mut m, &progress)
                 .with_context(|| extract_failed(args))?;
             mesh = Some(m);
             stats
@@ -100,7 +104,8 @@ pub fn run(args: &IsoArgs) -> Result<ExitCode> {
             let prefix = o.begin()?.with_extension("spool");
             let mut spool = brickvol_iso::Spool::create(&prefix)
                 .with_context(|| format!("cannot write beside {}", prefix.display()))?;
-            let stats = brickvol_iso::isosurface_into(&store, &options, &mut spool, &progress)
+            let stats = extractor
+                .isosurface_into(&store, &options, &mut spool, &progress)
                 .with_context(|| extract_failed(args))?;
             spooled = Some(spool.finish().context("cannot write the mesh")?);
             stats

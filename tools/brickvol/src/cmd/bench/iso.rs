@@ -9,7 +9,7 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result};
 use brickvol_benches::report::{Align, Header, Point, Report, Scatter, Table};
-use brickvol_iso::{IsoOptions, IsoStats, Mesh, Method, hausdorff, isosurface};
+use brickvol_iso::{IsoOptions, IsoStats, Mesh, Method, hausdorff};
 use brickvol_store::{BuildOptions, Store, StoreOptions};
 
 use super::{median, min_max};
@@ -54,11 +54,12 @@ fn ensure_store(b: &IsoBench) -> Result<PathBuf> {
 
 /// A warm run (the first, which decodes, is left out) and `runs` timed ones.
 fn timed(store: &Store, o: &IsoOptions, runs: usize) -> Result<(Vec<f64>, Mesh, IsoStats)> {
-    isosurface(store, o)?;
+    let extractor = brickvol_iso::Extractor::default();
+    extractor.isosurface(store, o)?;
     let mut secs = Vec::with_capacity(runs);
     let mut last = None;
     for _ in 0..runs {
-        let (m, s) = isosurface(store, o)?;
+        let (m, s) = extractor.isosurface(store, o)?;
         secs.push(s.seconds);
         last = Some((m, s));
     }
