@@ -195,6 +195,19 @@ fn bricked_equals_unbricked() {
                     m.positions.iter().map(|p| p.map(f32::to_bits)).collect();
                 assert_eq!(unique.len(), m.positions.len(), "duplicate vertices");
                 assert_eq!(stats.triangles, m.triangles.len());
+                // Area and volume summed as the batches were merged equal the mesh's own.
+                assert!(
+                    (stats.area - m.area()).abs() <= 1e-6 * m.area(),
+                    "{} {}",
+                    stats.area,
+                    m.area()
+                );
+                let v = m.volume();
+                assert!(
+                    (stats.volume - v).abs() <= 1e-5 * v.abs().max(1.0),
+                    "{} {v}",
+                    stats.volume
+                );
                 assert!(stats.bricks_visited <= stats.bricks_total);
             }
         }

@@ -36,4 +36,10 @@ fn demo_runs_end_to_end() {
         .filter(|n| n.starts_with("slice-y-level"))
         .collect();
     assert_eq!(coarse.len(), 1, "{coarse:?}");
+    // The bone surface: a closed mesh in the phantom's world box (mm).
+    let mut f = std::io::BufReader::new(std::fs::File::open(out.join("bone.ply")).unwrap());
+    let m = brickvol_iso::read_mesh(&mut f, brickvol_iso::MeshFormat::PlyBinary).unwrap();
+    assert!(m.triangles.len() > 1000, "{} triangles", m.triangles.len());
+    assert!(m.topology().is_closed_manifold());
+    assert!(o.stdout.contains("closed, Euler characteristic"), "{o}");
 }

@@ -1,4 +1,5 @@
-//! `brickvol demo`: generate a CT phantom, build its store, print info, write slices, render, verify.
+//! `brickvol demo`: generate a CT phantom, build its store, print info, write slices, render,
+//! extract the bone surface, verify.
 
 use std::path::Path;
 use std::process::ExitCode;
@@ -13,7 +14,7 @@ pub fn run(out: &Path, dims: [usize; 3]) -> Result<ExitCode> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let input = out.join("ct-phantom.nrrd");
     eprintln!(
-        "1/5 generating a CT phantom {}×{}×{} i16 → {}",
+        "1/6 generating a CT phantom {}×{}×{} i16 → {}",
         dims[0],
         dims[1],
         dims[2],
@@ -22,7 +23,7 @@ pub fn run(out: &Path, dims: [usize; 3]) -> Result<ExitCode> {
     // The demo folder is the demo's own: a rerun replaces its phantom.
     super::generate::gen_file("ct-phantom", Some(dims), 0, &input, true)?;
     let store = out.join("ct-phantom.bvol");
-    eprintln!("2/5 building {}", store.display());
+    eprintln!("2/6 building {}", store.display());
     let mut reader = brickvol_volume::open(&input, &Default::default())
         .with_context(|| format!("cannot read {}", input.display()))?;
     // The library's defaults, replacing the store of an earlier demo.
@@ -31,9 +32,9 @@ pub fn run(out: &Path, dims: [usize; 3]) -> Result<ExitCode> {
         ..BuildOptions::default()
     };
     super::build::build_store(reader.as_mut(), &store, &opts, false)?;
-    eprintln!("3/5 info");
+    eprintln!("3/6 info");
     super::info::run(&store, false, None)?;
-    eprintln!("4/5 slices");
+    eprintln!("4/6 slices");
     let slice = super::slice::slice_png;
     for (axis, name) in [(Axis::Z, "slice-z.png"), (Axis::Y, "slice-y.png")] {
         slice(&store, axis, None, 0, Some((40.0, 400.0)), &out.join(name))?;
@@ -48,7 +49,7 @@ pub fn run(out: &Path, dims: [usize; 3]) -> Result<ExitCode> {
         Some((40.0, 400.0)),
         &out.join(format!("slice-y-level{coarse}.png")),
     )?;
-    eprintln!("5/5 render");
+    eprintln!("5/6 render");
     super::render::run(&crate::cli::RenderArgs {
         store: store.clone(),
         output: out.join("render-bone.png"),
@@ -60,6 +61,22 @@ pub fn run(out: &Path, dims: [usize; 3]) -> Result<ExitCode> {
         until_complete: true,
         frames: 1,
         ..Default::default()
+    })?;
+    eprintln!("6/6 isosurface");
+    super::iso::run(&crate::cli::IsoArgs {
+        store: store.clone(),
+        iso: 400.0,
+        output: Some(out.join("bone.ply")),
+        level: None,
+        tolerance: None,
+        method: crate::cli::IsoMethod::Mc33,
+        cache: 512,
+        ascii: false,
+        no_normals: false,
+        json: false,
+        repeat: 1,
+        threads: None,
+        topology: false,
     })?;
     let report = verify(&store, 1, &|_, _| {});
     outln!(

@@ -106,6 +106,7 @@ pub fn run(b: &IsoBench) -> Result<ExitCode> {
         ("bricks visited", Align::Right),
         ("cells classified", Align::Right),
         ("Hausdorff (voxels)", Align::Right),
+        ("mean distance (voxels)", Align::Right),
         ("area error", Align::Right),
         ("index bound", Align::Right),
     ]);
@@ -203,6 +204,7 @@ pub fn run(b: &IsoBench) -> Result<ExitCode> {
                 format!("{}/{}", stats.bricks_visited, stats.bricks_total),
                 stats.cells.cells_classified.to_string(),
                 hd.map_or("—".into(), |h| format!("{h:.3}")),
+                mean.map_or("—".into(), |h| format!("{h:.3}")),
                 area_err.map_or("—".into(), |e| format!("{:+.3}%", e * 100.0)),
                 bound.map_or("—".into(), |v| format!("{v:.4}")),
             ]);
@@ -222,7 +224,7 @@ pub fn run(b: &IsoBench) -> Result<ExitCode> {
     }
     notes.push_str(&format!(
         "- {threads} threads; warm cache (each configuration's first run, which decodes, is not timed); Mvoxels/s counts every voxel of level 0 (what a full scan must look at).\n\
-         - Hausdorff: sampled at every vertex of both meshes, in level-0 voxels ({voxel} world units); area error against the level-0 mesh; index bound: the largest error_max of the bricks the level's surface crosses (data units).\n"
+         - Hausdorff: sampled at every vertex of both meshes (the largest, and the mean, of the distances from each mesh's vertices to the other mesh), in level-0 voxels ({voxel} world units); area error against the level-0 mesh; index bound: the largest error_max of the bricks the level's surface crosses (data units).\n"
     ));
     let mut rep = Report::new("Isosurfaces: speed against error", Header::now(), table);
     rep.intro = format!(
