@@ -168,15 +168,16 @@ pub fn run(b: &IsoBench) -> Result<ExitCode> {
             if label.starts_with("full scan") {
                 full_median = Some(med);
             }
-            let (hd, area_err) = match (&reference, o.level) {
+            let (hd, mean, area_err) = match (&reference, o.level) {
                 (Some(r), l) if l > 0 => {
                     let h = hausdorff(&mesh, r);
                     (
                         Some(h.max / voxel),
+                        Some(h.mean / voxel),
                         Some((mesh.area() - r.area()) / r.area()),
                     )
                 }
-                _ => (None, None),
+                _ => (None, None, None),
             };
             let bound = (o.level > 0).then(|| {
                 let (bricks, _) = brickvol_iso::active_bricks(&store, o.level, iso);
