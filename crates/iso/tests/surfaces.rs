@@ -195,18 +195,13 @@ fn bricked_equals_unbricked() {
                     m.positions.iter().map(|p| p.map(f32::to_bits)).collect();
                 assert_eq!(unique.len(), m.positions.len(), "duplicate vertices");
                 assert_eq!(stats.triangles, m.triangles.len());
-                // Area and volume summed as the batches were merged equal the mesh's own.
+                // The area summed as the batches were merged equals the mesh's own (this surface
+                // is open: its volume depends on the point it is taken about).
                 assert!(
                     (stats.area - m.area()).abs() <= 1e-6 * m.area(),
                     "{} {}",
                     stats.area,
                     m.area()
-                );
-                let v = m.volume();
-                assert!(
-                    (stats.volume - v).abs() <= 1e-5 * v.abs().max(1.0),
-                    "{} {v}",
-                    stats.volume
                 );
                 assert!(stats.bricks_visited <= stats.bricks_total);
             }
@@ -228,6 +223,8 @@ fn inactive_bricks_are_never_visited() {
     let (_d, store) = store_of(Grid::new(dims), &v, 16, 2);
     let (m, s) = isosurface(&store, &opts(0.0, Method::Mc33)).unwrap();
     assert!(m.topology().is_closed_manifold());
+    // Closed: the volume summed as the mesh was made is the mesh's own, about any point.
+    assert!((s.volume - m.volume()).abs() <= 1e-6 * m.volume(), "{} {}", s.volume, m.volume());
     assert_eq!(s.bricks_total, 216);
     assert!(s.bricks_visited <= 27, "{s:?}");
     assert_eq!(s.bricks_visited + s.bricks_skipped, s.bricks_total);
