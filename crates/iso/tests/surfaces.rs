@@ -224,7 +224,12 @@ fn inactive_bricks_are_never_visited() {
     let (m, s) = isosurface(&store, &opts(0.0, Method::Mc33)).unwrap();
     assert!(m.topology().is_closed_manifold());
     // Closed: the volume summed as the mesh was made is the mesh's own, about any point.
-    assert!((s.volume - m.volume()).abs() <= 1e-6 * m.volume(), "{} {}", s.volume, m.volume());
+    assert!(
+        (s.volume - m.volume()).abs() <= 1e-6 * m.volume(),
+        "{} {}",
+        s.volume,
+        m.volume()
+    );
     assert_eq!(s.bricks_total, 216);
     assert!(s.bricks_visited <= 27, "{s:?}");
     assert_eq!(s.bricks_visited + s.bricks_skipped, s.bricks_total);

@@ -36,10 +36,40 @@ fn demo_runs_end_to_end() {
         .filter(|n| n.starts_with("slice-y-level"))
         .collect();
     assert_eq!(coarse.len(), 1, "{coarse:?}");
-    // The bone surface: a closed mesh in the phantom's world box (mm).
+    // The bone surface: an edge-manifold, consistently wound mesh, open only where the bones
+    // leave the phantom's box (both ends of a boundary edge on one face of the mesh's box).
     let mut f = std::io::BufReader::new(std::fs::File::open(out.join("bone.ply")).unwrap());
     let m = brickvol_iso::read_mesh(&mut f, brickvol_iso::MeshFormat::PlyBinary).unwrap();
     assert!(m.triangles.len() > 1000, "{} triangles", m.triangles.len());
-    assert!(m.topology().is_closed_manifold());
-    assert!(o.stdout.contains("closed, Euler characteristic"), "{o}");
+    let t = m.topology();
+    assert_eq!(
+        (t.non_manifold_edges, t.misoriented_edges, t.degenerate),
+        (0, 0, 0),
+        "{t:?}"
+    );
+    let (lo, hi) = m
+        .positions
+        .iter()
+        .fold(([f32::MAX; 3], [f32::MIN; 3]), |(l, h), p| {
+            (
+                std::array::from_fn(|a| l[a].min(p[a])),
+                std::array::from_fn(|a| h[a].max(p[a])),
+            )
+        });
+    let mut uses = std::collections::HashMap::new();
+    for tri in &m.triangles {
+        for k in 0..3 {
+            let (a, b) = (tri[k], tri[(k + 1) % 3]);
+            *uses.entry((a.min(b), a.max(b))).or_insert(0) += 1;
+        }
+    }
+    for ((a, b), n) in uses {
+        if n == 1 {
+            let (p, q) = (m.positions[a as usize], m.positions[b as usize]);
+            let on_box = (0..3)
+                .any(|x| (p[x] == lo[x] && q[x] == lo[x]) || (p[x] == hi[x] && q[x] == hi[x]));
+            assert!(on_box, "an open edge inside the box: {p:?} {q:?}");
+        }
+    }
+    assert!(o.stdout.contains("bone.ply"), "{o}");
 }
