@@ -263,6 +263,12 @@ pub struct Scratch {
     planes: [Slots; 2],
     slab: Slots,
     tube: Vec<[u8; 3]>,
+    /// Per voxel row of the planes z = k and z = k + 1 (by parity), the two-bit codes
+    /// `inside(i) | inside(i + 1) << 1`, made once a row and shared by the four cell rows it
+    /// bounds; whether each row is made.
+    codes: [Vec<u8>; 2],
+    coded: [Vec<bool>; 2],
+    bits: Vec<u8>,
     /// The blocks extracted so far.
     pub out: BlockMesh,
 }
@@ -512,6 +518,9 @@ fn extract_cells<T: Scalar>(
         planes,
         slab,
         tube,
+        codes,
+        coded,
+        bits,
         out,
     } = scratch;
     for p in planes.iter_mut() {
@@ -642,11 +651,43 @@ fn extract_cells<T: Scalar>(
         }
         None => Vec::new(),
     };
+    for c in codes.iter_mut() {
+        c.clear();
+        c.resize(d[0] * d[1], 0);
+    }
+    for f in coded.iter_mut() {
+        f.clear();
+        f.resize(d[1], false);
+    }
+    bits.clear();
+    bits.resize(d[0], 0);
+    // Makes the codes of voxel row `jj` of plane `z` (once per layer pair).
+    let code_row = |codes: &mut [Vec<u8>; 2],
+                    coded: &mut [Vec<bool>; 2],
+                    bits: &mut [u8],
+                    vox: &[T],
+                    z: usize,
+                    jj: usize| {
+        let slot = z & 1;
+        if coded[slot][jj] {
+            return;
+        }
+        let row = &vox[(z * d[1] + jj) * d[0]..(z * d[1] + jj + 1) * d[0]];
+        for (b, v) in bits.iter_mut().zip(row) {
+            *b = (v.to_f32() >= iso) as u8;
+        }
+        let c = &mut codes[slot][jj * d[0]..(jj + 1) * d[0]];
+        for i in 0..d[0] - 1 {
+            c[i] = bits[i] | bits[i + 1] << 1;
+        }
+        coded[slot][jj] = true;
+    };
     for k in lo[2]..hi[2] {
         // Plane k + 1 and the slab between are new.
         if k > lo[2] {
             planes[(k + 1) & 1].clear();
             slab.clear();
+            coded[(k + 1) & 1].fill(false);
         }
         for j in lo[1]..hi[1] {
             let fast_row = k < fast_hi[2] && j < fast_hi[1];
@@ -666,6 +707,16 @@ fn extract_cells<T: Scalar>(
                             x = end.max(x);
                         }
                     }
+                    if x < end {
+                        for (z, jj) in [(k, j), (k, j + 1), (k + 1, j), (k + 1, j + 1)] {
+                            code_row(codes, coded, bits, vox, z, jj);
+                        }
+                    }
+                    let (ck, ck1) = (&codes[k & 1], &codes[(k + 1) & 1]);
+                    let c00 = &ck[j * d[0]..(j + 1) * d[0]];
+                    let c10 = &ck[(j + 1) * d[0]..(j + 2) * d[0]];
+                    let c01 = &ck1[j * d[0]..(j + 1) * d[0]];
+                    let c11 = &ck1[(j + 1) * d[0]..(j + 2) * d[0]];
                     while x < end {
                         // The run to the end of this macro-cell.
                         let run_end = ((x / 8 + 1) * 8).min(end);
@@ -678,26 +729,13 @@ fn extract_cells<T: Scalar>(
                             }
                         }
                         out.counts.cells_classified += (run_end - x) as u64;
-                        // Inside bits of the run's four rows (9 voxels for 8 cells), then the
-                        // cases of the run at once; a run of all-inside or all-outside cells
-                        // is left at one comparison.
+                        // The run's cases from the rows' codes; a run of all-inside or
+                        // all-outside cells is left at one comparison.
                         let n = run_end - x;
-                        let mut bits = [[0u8; 9]; 4];
-                        for (b, r) in bits.iter_mut().zip([r00, r10, r01, r11]) {
-                            for (t, bit) in b.iter_mut().enumerate().take(n + 1) {
-                                *bit = (r[x + t].to_f32() >= iso) as u8;
-                            }
-                        }
                         let mut cases = [0u8; 8];
                         for (t, c) in cases.iter_mut().enumerate().take(n) {
-                            *c = bits[0][t]
-                                | bits[0][t + 1] << 1
-                                | bits[1][t] << 2
-                                | bits[1][t + 1] << 3
-                                | bits[2][t] << 4
-                                | bits[2][t + 1] << 5
-                                | bits[3][t] << 6
-                                | bits[3][t + 1] << 7;
+                            let i = x + t;
+                            *c = c00[i] | c10[i] << 2 | c01[i] << 4 | c11[i] << 6;
                         }
                         let word = u64::from_le_bytes(cases);
                         let full = if n == 8 {
