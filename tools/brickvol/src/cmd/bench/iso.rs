@@ -10,7 +10,7 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 use brickvol_benches::report::{Align, Header, Point, Report, Scatter, Table};
 use brickvol_iso::{IsoOptions, IsoStats, Mesh, Method, hausdorff};
-use brickvol_store::{BuildOptions, Store, StoreOptions};
+use brickvol_store::{Store, StoreOptions};
 
 use super::{median, min_max};
 
@@ -27,29 +27,7 @@ pub struct IsoBench {
 }
 
 fn ensure_store(b: &IsoBench) -> Result<PathBuf> {
-    if let Some(s) = &b.store {
-        return Ok(s.clone());
-    }
-    let dims = b
-        .dims
-        .or_else(|| brickvol_synthetic::default_dims(&b.dataset))
-        .with_context(|| format!("unknown dataset {}", b.dataset))?;
-    let path = b.out.join(format!(
-        "iso-{}-{}x{}x{}.bvol",
-        b.dataset, dims[0], dims[1], dims[2]
-    ));
-    if !path.exists() {
-        std::fs::create_dir_all(&b.out)?;
-        eprintln!("building {} …", path.display());
-        let mut reader = brickvol_synthetic::dataset(&b.dataset, Some(dims), 0)?;
-        brickvol_store::build(
-            reader.as_mut(),
-            &path,
-            &BuildOptions::default(),
-            &brickvol_store::NoProgress,
-        )?;
-    }
-    Ok(path)
+    super::ensure_store(b.store.as_deref(), &b.dataset, b.dims, &b.out, "iso")
 }
 
 /// A warm run (the first, which decodes, is left out) and `runs` timed ones.

@@ -73,6 +73,41 @@ pub fn run(cmd: BenchCommand) -> Result<ExitCode> {
     }
 }
 
+/// The store a benchmark runs on: `store` when given, else the synthetic `dataset` at `dims` (its
+/// default size when none), built with the default options into `out/PREFIX-NAME-XxYxZ.bvol`
+/// unless an earlier run left it there.
+pub fn ensure_store(
+    store: Option<&std::path::Path>,
+    dataset: &str,
+    dims: Option<[usize; 3]>,
+    out: &std::path::Path,
+    prefix: &str,
+) -> Result<std::path::PathBuf> {
+    use anyhow::Context;
+    if let Some(s) = store {
+        return Ok(s.to_path_buf());
+    }
+    let dims = dims
+        .or_else(|| brickvol_synthetic::default_dims(dataset))
+        .with_context(|| format!("unknown dataset {dataset}"))?;
+    let path = out.join(format!(
+        "{prefix}-{dataset}-{}x{}x{}.bvol",
+        dims[0], dims[1], dims[2]
+    ));
+    if !path.exists() {
+        std::fs::create_dir_all(out)?;
+        eprintln!("building {} …", path.display());
+        let mut reader = brickvol_synthetic::dataset(dataset, Some(dims), 0)?;
+        brickvol_store::build(
+            reader.as_mut(),
+            &path,
+            &brickvol_store::BuildOptions::default(),
+            &brickvol_store::NoProgress,
+        )?;
+    }
+    Ok(path)
+}
+
 /// The median of `v` (sorted in place); 0 for an empty slice.
 pub fn median(v: &mut [f64]) -> f64 {
     if v.is_empty() {

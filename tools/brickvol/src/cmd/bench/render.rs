@@ -13,7 +13,7 @@ use brickvol_benches::report::{Align, Header, Point, Report, Scatter, Table};
 use brickvol_render::{
     Aabb, Camera, FrameStats, Image, Mode, Projection, RenderOptions, TransferFunction, render,
 };
-use brickvol_store::{BuildOptions, Store, StoreOptions};
+use brickvol_store::{Store, StoreOptions};
 
 use super::{median, min_max};
 
@@ -65,29 +65,7 @@ pub fn psnr(rmse: f64) -> f64 {
 }
 
 fn ensure_store(b: &RenderBench) -> Result<PathBuf> {
-    if let Some(s) = &b.store {
-        return Ok(s.clone());
-    }
-    let dims = b
-        .dims
-        .or_else(|| brickvol_synthetic::default_dims(&b.dataset))
-        .with_context(|| format!("unknown dataset {}", b.dataset))?;
-    let path = b.out.join(format!(
-        "render-{}-{}x{}x{}.bvol",
-        b.dataset, dims[0], dims[1], dims[2]
-    ));
-    if !path.exists() {
-        std::fs::create_dir_all(&b.out)?;
-        eprintln!("building {} …", path.display());
-        let mut reader = brickvol_synthetic::dataset(&b.dataset, Some(dims), 0)?;
-        brickvol_store::build(
-            reader.as_mut(),
-            &path,
-            &BuildOptions::default(),
-            &brickvol_store::NoProgress,
-        )?;
-    }
-    Ok(path)
+    super::ensure_store(b.store.as_deref(), &b.dataset, b.dims, &b.out, "render")
 }
 
 pub fn run(b: &RenderBench) -> Result<ExitCode> {
