@@ -23,7 +23,7 @@ set -uo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 SECS="${1:-60}"
 shift || true
-ALL=(nrrd nifti vtk raw_sidecar store_open)
+ALL=(nrrd nifti vtk raw_sidecar store_open mesh_read)
 TARGETS=("$@")
 [ ${#TARGETS[@]} -eq 0 ] && TARGETS=("${ALL[@]}")
 SAN="${FUZZ_SANITIZER:-none}"
