@@ -37,6 +37,14 @@ fn fill<R: BufRead>(r: &mut R) -> io::Result<&[u8]> {
     r.fill_buf()
 }
 
+/// How an ASCII number token is parsed ([`Input::number`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Number {
+    F32,
+    F64,
+    Int,
+}
+
 impl<'r, R: BufRead> Input<'r, R> {
     pub fn new(r: &'r mut R, format: &'static str) -> Self {
         Input {
@@ -208,6 +216,30 @@ impl<'r, R: BufRead> Input<'r, R> {
     }
 
     /// The next token; the end of input is [`MeshIoError::Truncated`] in `what`.
+    /// The next token as a number of an ASCII body: parsed as an f32 for `float` (so that it
+    /// comes back bit for bit), as an f64 for `double`, as an integer otherwise; `name` is the
+    /// declared type, for the message.
+    pub fn number(
+        &mut self,
+        kind: Number,
+        name: &dyn std::fmt::Debug,
+        what: &str,
+    ) -> Result<f64, MeshIoError> {
+        let tok = self.expect(what)?;
+        let v = match kind {
+            Number::F32 => tok.parse::<f32>().map(f64::from).ok(),
+            Number::F64 => tok.parse::<f64>().ok(),
+            Number::Int => tok.parse::<i64>().ok().map(|v| v as f64),
+        };
+        match v {
+            Some(v) => Ok(v),
+            None => {
+                let tok = tok.to_owned();
+                Err(self.malformed(format!("{what}: {tok:?} is not a {name:?} number")))
+            }
+        }
+    }
+
     pub fn expect(&mut self, what: &str) -> Result<&str, MeshIoError> {
         if !self.next_token()? {
             return Err(self.truncated(what));

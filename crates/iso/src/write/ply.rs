@@ -3,7 +3,7 @@
 
 use std::io::{BufRead, BufWriter, Write};
 
-use super::input::Input;
+use super::input::{Input, Number};
 use super::{MeshIoError, MeshSource, fan, reserve_for, to_index};
 use crate::mesh::Mesh;
 
@@ -146,21 +146,12 @@ impl<R: BufRead> Body<'_, '_, R> {
     /// so that ASCII positions come back bit for bit).
     fn value(&mut self, t: Scalar, what: &str) -> Result<f64, MeshIoError> {
         if self.encoding == Encoding::Ascii {
-            let tok = self.input.expect(what)?;
-            let v = match t {
-                Scalar::F32 => tok.parse::<f32>().map(f64::from).ok(),
-                Scalar::F64 => tok.parse::<f64>().ok(),
-                _ => tok.parse::<i64>().ok().map(|v| v as f64),
+            let kind = match t {
+                Scalar::F32 => Number::F32,
+                Scalar::F64 => Number::F64,
+                _ => Number::Int,
             };
-            return match v {
-                Some(v) => Ok(v),
-                None => {
-                    let tok = tok.to_owned();
-                    Err(self
-                        .input
-                        .malformed(format!("{what}: {tok:?} is not a {t:?} number")))
-                }
-            };
+            return self.input.number(kind, &t, what);
         }
         let mut b = [0u8; 8];
         self.input.read_exact(&mut b[..t.size()], what)?;

@@ -4,7 +4,7 @@
 
 use std::io::{BufRead, BufWriter, Write};
 
-use super::input::Input;
+use super::input::{Input, Number};
 use super::{MeshIoError, MeshSource, fan, reserve_for, to_index};
 use crate::mesh::Mesh;
 
@@ -177,21 +177,12 @@ impl<R: BufRead> Reader<'_, '_, R> {
     /// One value of type `t` (an f32 is parsed as one in ASCII, so it comes back bit for bit).
     fn value(&mut self, t: Type, what: &str) -> Result<f64, MeshIoError> {
         if !self.binary {
-            let tok = self.input.expect(what)?;
-            let v = match t {
-                Type::F32 => tok.parse::<f32>().map(f64::from).ok(),
-                Type::F64 => tok.parse::<f64>().ok(),
-                _ => tok.parse::<i64>().ok().map(|v| v as f64),
+            let kind = match t {
+                Type::F32 => Number::F32,
+                Type::F64 => Number::F64,
+                _ => Number::Int,
             };
-            return match v {
-                Some(v) => Ok(v),
-                None => {
-                    let tok = tok.to_owned();
-                    Err(self
-                        .input
-                        .malformed(format!("{what}: {tok:?} is not a {t:?} number")))
-                }
-            };
+            return self.input.number(kind, &t, what);
         }
         let mut b = [0u8; 8];
         self.input.read_exact(&mut b[..t.size()], what)?;

@@ -7,10 +7,10 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use brickvol_benches::report::{Align, Header, Point, Report, Scatter, Table};
 use brickvol_iso::{IsoOptions, IsoStats, Mesh, Method, hausdorff};
-use brickvol_store::{Store, StoreOptions};
+use brickvol_store::Store;
 
 use super::{median, min_max};
 
@@ -47,13 +47,7 @@ fn timed(store: &Store, o: &IsoOptions, runs: usize) -> Result<(Vec<f64>, Mesh, 
 
 pub fn run(b: &IsoBench) -> Result<ExitCode> {
     let path = ensure_store(b)?;
-    let store = Store::open_with(
-        &path,
-        &StoreOptions {
-            cache_bytes: b.cache_mib << 20,
-        },
-    )
-    .with_context(|| format!("cannot open {}", path.display()))?;
+    let store = crate::cmd::open_store(&path, b.cache_mib << 20)?;
     let range = store.manifest().value_range.unwrap_or([0.0, 1.0]);
     let isos = if !b.isos.is_empty() {
         b.isos.clone()

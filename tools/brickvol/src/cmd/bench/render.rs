@@ -8,12 +8,12 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use brickvol_benches::report::{Align, Header, Point, Report, Scatter, Table};
 use brickvol_render::{
     Aabb, Camera, FrameStats, Image, Mode, Projection, RenderOptions, TransferFunction, render,
 };
-use brickvol_store::{Store, StoreOptions};
+use brickvol_store::Store;
 
 use super::{median, min_max};
 
@@ -70,13 +70,7 @@ fn ensure_store(b: &RenderBench) -> Result<PathBuf> {
 
 pub fn run(b: &RenderBench) -> Result<ExitCode> {
     let path = ensure_store(b)?;
-    let store = Store::open_with(
-        &path,
-        &StoreOptions {
-            cache_bytes: b.cache_mib << 20,
-        },
-    )
-    .with_context(|| format!("cannot open {}", path.display()))?;
+    let store = crate::cmd::open_store(&path, b.cache_mib << 20)?;
     let range = store.manifest().value_range.unwrap_or([0.0, 1.0]);
     let tf = TransferFunction::preset(&b.preset, [range[0] as f32, range[1] as f32])?;
     let cam = Camera::orbit(
