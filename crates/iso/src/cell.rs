@@ -415,15 +415,20 @@ impl Trilinear {
     /// The critical points (zero gradient): at most two, in closed form. Shifting to
     /// `(p, q, r) = −(cyz, cxz, cxy) / cxyz` removes the quadratic terms, leaving
     /// `C0 + C1·X + C2·Y + C3·Z + k·XYZ`, whose critical points have `(XYZ)² = −C1C2C3 / k³`.
-    /// Without the cubic term the gradient is linear.
-    fn critical_points(&self) -> Vec<[f64; 3]> {
+    /// Without the cubic term the gradient is linear. No allocation: it runs for every cell
+    /// with two loops or more.
+    fn critical_points(&self) -> impl Iterator<Item = [f64; 3]> {
+        self.critical_pair().into_iter().flatten()
+    }
+
+    fn critical_pair(&self) -> [Option<[f64; 3]>; 2] {
         let scale = [
             self.cx, self.cy, self.cz, self.cxy, self.cyz, self.cxz, self.cxyz,
         ]
         .iter()
         .fold(self.c0.abs(), |m, v| m.max(v.abs()));
         if scale == 0.0 {
-            return vec![];
+            return [None, None];
         }
         let k = self.cxyz;
         if k.abs() <= 1e-12 * scale {
@@ -434,23 +439,20 @@ impl Trilinear {
                 [self.cxz, self.cyz, 0.0],
             ];
             let b = [-self.cx, -self.cy, -self.cz];
-            return solve3(m, b).into_iter().collect();
+            return [solve3(m, b), None];
         }
         let (p, q, r) = (-self.cyz / k, -self.cxz / k, -self.cxy / k);
         let g = self.gradient([p, q, r]);
         let (c1, c2, c3) = (g[0], g[1], g[2]);
         if c1 == 0.0 || c2 == 0.0 || c3 == 0.0 {
-            return vec![];
+            return [None, None];
         }
         let d = -c1 * c2 * c3 / (k * k * k);
         if d.is_nan() || d < 0.0 {
-            return vec![];
+            return [None, None];
         }
         let s = d.sqrt();
-        [s, -s]
-            .iter()
-            .map(|&xyz| [p - xyz * k / c1, q - xyz * k / c2, r - xyz * k / c3])
-            .collect()
+        [s, -s].map(|xyz| Some([p - xyz * k / c1, q - xyz * k / c2, r - xyz * k / c3]))
     }
 }
 
