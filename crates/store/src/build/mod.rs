@@ -67,7 +67,8 @@ pub struct BuildOptions {
     /// Stop after this many levels (default: down to one brick).
     pub max_levels: Option<usize>,
     /// Memory budget in bytes for the build's buffers; the build refuses to start if its estimate
-    /// exceeds it. Default 512 MiB.
+    /// exceeds it. The optional look-ahead is sized to leave 8 MiB of it to the program itself,
+    /// so the whole process stays under the budget. Default 512 MiB.
     pub memory: u64,
     /// Worker threads (default: all cores).
     pub threads: Option<usize>,
@@ -254,6 +255,10 @@ pub(crate) struct MemoryPlan {
     pub(crate) write_queue: usize,
 }
 
+/// Memory the budget keeps for the program beyond the build's buffers when it sizes the
+/// optional look-ahead (bricks in flight, the writer's queue).
+const PROCESS_ALLOWANCE: u64 = 8 << 20;
+
 /// The data writer's output buffer (`DataSink`: an 8 MiB chunk and a block of alignment slack).
 const SINK_BYTES: u64 = (8 << 20) + 4096;
 
@@ -408,7 +413,11 @@ pub(crate) fn memory_plan(
     let row = shapes.first().map_or(0, |s| s.bricks[0] * s.bricks[1]) as u64;
     let ahead = row.min(opts.memory / 4 / per_brick);
     let most = in_flight_bricks(threads as usize, payload as usize) as u64 + ahead;
-    let room = opts.memory.saturating_sub(others);
+    // What is left after the buffers every build needs, less an allowance for the program
+    // itself (binary, libraries, thread stacks, allocator arenas: 6.7 MiB for the CLI's empty
+    // build), so that filling the budget with look-ahead never pushes the whole process over it.
+    // The look-ahead is optional; the minimum plan is refused or accepted as before.
+    let room = opts.memory.saturating_sub(others + PROCESS_ALLOWANCE);
     plan.in_flight = (room / per_brick).clamp(1, most) as usize;
     // The writer's queue takes what is left, up to WRITE_QUEUE: the writer blocks on the disk
     // (O_DIRECT), and a short queue stalls the thread that hands it bricks.
