@@ -121,7 +121,7 @@ pub const FACE_UV: [[u8; 4]; 6] = {
 
 /// Face `f`'s corners counter-clockwise seen from outside the cell (`u × v` is the axis, so
 /// `(u, v)` order is counter-clockwise from the positive side).
-const FACE_CCW: [[u8; 4]; 6] = {
+pub(crate) const FACE_CCW: [[u8; 4]; 6] = {
     let mut t = [[0u8; 4]; 6];
     let mut f = 0;
     while f < 6 {

@@ -47,6 +47,7 @@
 pub mod cell;
 pub mod distance;
 pub mod extract;
+pub mod lod;
 pub mod mesh;
 pub mod squares;
 mod surface;
@@ -55,6 +56,7 @@ pub mod write;
 pub use cell::Method;
 pub use distance::{Hausdorff, MeshDistance, hausdorff};
 pub use extract::{CellCounts, MeshSink};
+pub use lod::{LodCut, LodSelect, isosurface_lod_into, lod_cut};
 pub use mesh::{Mesh, Topology};
 pub use squares::{IsolineError, Polyline, isolines, saddle_value};
 pub use surface::{

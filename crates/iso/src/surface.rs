@@ -40,6 +40,11 @@ pub enum IsoError {
         "the surface has {0} vertices, more than 32-bit indices reach; raise the level or the tolerance"
     )]
     TooManyVertices(usize),
+    /// Mixed-level surfaces are polygonised by MC33 only.
+    #[error(
+        "mixed-level surfaces use the method mc33 (transition cells are derived for it), not {0}"
+    )]
+    LodMethod(&'static str),
     /// The values do not fill the grid.
     #[error("{values} values for a grid of {dims:?} voxels")]
     WrongLength {
@@ -131,6 +136,9 @@ pub struct IsoStats {
     pub volume: f64,
     /// Border-vertex keys the merge remembered (its memory beside the batches).
     pub border_keys: u64,
+    /// Mixed-level surfaces: the bricks polygonised per level (index = level); empty for one level.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub lod_leaves: Vec<u64>,
 }
 
 fn check_iso(iso: f32) -> Result<(), IsoError> {
@@ -355,6 +363,7 @@ fn extract_into(
         area: merger.area,
         volume: merger.volume,
         border_keys: merger.keys() as u64,
+        lod_leaves: Vec::new(),
     })
 }
 

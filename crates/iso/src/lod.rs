@@ -1,0 +1,1070 @@
+//! Mixed-level isosurfaces: each part of the volume at the coarsest level its error allows, joined
+//! without cracks.
+//!
+//! **The cut.** [`lod_cut`] covers the volume with bricks of the octree (*leaves*): a brick is a
+//! leaf when its footprint range cannot cross the isovalue, when it is at level 0, or when the
+//! caller's test says it is fine enough (for [`LodSelect::Tolerance`], its `error_max` is within
+//! the tolerance). The cut is then *balanced*: leaves that touch (by a face, an edge or a corner)
+//! differ by at most one level, splitting coarser ones as needed.
+//!
+//! **One lattice.** The store's levels are cell-centred (a level-`l` voxel sits at level-0
+//! coordinate `2^l·i + (2^l − 1)/2`), so their samples are not nested. Here a leaf of level `l`
+//! is polygonised on the *vertex-nested* lattice of level-0 points whose coordinates are multiples
+//! of `2^l` (and the last voxel of each axis), each valued by the level's trilinear interpolant
+//! `T_l` there. The store guarantees `|T_l(p) − T_0(p)| ≤ error_max` over the brick, so a leaf's
+//! samples are within its bound of the level-0 voxels at the same points. A point several leaves
+//! share takes the value of the finest of them, computed by one function, so every leaf sees the
+//! same value there.
+//!
+//! **Transition cells.** Where a leaf touches a finer one, its boundary cells become polyhedra: a
+//! face on the finer leaf is split into that leaf's cells' faces, and an edge a finer leaf touches
+//! gains its midpoint. Such a cell is polygonised as the tables of [`crate::cell`] are derived:
+//! on every face polygon the inside points are cut off by segments oriented with the inside on
+//! the left, ambiguous squares decided by the asymptotic decider exactly as the finer leaf's cells
+//! decide them, and the segments close into loops around the cell, each a polygon of the surface.
+//! Every face is cut the same way by the two cells that share it, so the surface has no crack
+//! between levels (the method of Transvoxel, Lengyel 2010, derived for any face split rather than
+//! tabulated). Cells that are not transition cells are ordinary MC33 cells.
+
+// Axes and faces are numbered: loops over their indices read as the geometry does.
+#![allow(clippy::needless_range_loop)]
+
+use std::collections::{HashMap, HashSet};
+use std::time::Instant;
+
+use brickvol_store::{Accessor, BrickKey, Store, StoreError};
+use brickvol_volume::{Grid, Scalar, with_scalar};
+use rayon::prelude::*;
+
+use crate::cell::{self, EDGE_LO, FACE_CCW, Method, Tables, edge_hi};
+use crate::extract::{BlockMesh, BlockRange, MergeError, Merger, MeshSink};
+use crate::surface::{IsoError, IsoOptions, IsoPhases, IsoStats};
+
+/// How [`lod_cut`] picks each brick's level.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum LodSelect {
+    /// The coarsest brick whose stored error bound (`error_max`, in data units) is at most this.
+    Tolerance(f64),
+    /// Every brick at this level or finer (the uniform cut of one level, balanced: a test of the
+    /// machinery against single-level extraction).
+    Level(usize),
+    /// By distance from a point of interest (world units), as a viewer refines near the eye: a
+    /// brick of level `l ≥ 1` is fine enough when its box is at least `radius · 2^(l−1)` away.
+    Focus {
+        /// The point.
+        point: [f64; 3],
+        /// The distance within which level 0 is used.
+        radius: f64,
+    },
+}
+
+/// A balanced cover of the volume by bricks of mixed levels.
+#[derive(Clone, Debug)]
+pub struct LodCut {
+    /// The leaves, in a fixed order (depth first from the coarsest level).
+    pub leaves: Vec<BrickKey>,
+    set: HashSet<BrickKey>,
+    /// Index records the selection read.
+    pub records_read: u64,
+    /// Leaves split to balance the cut.
+    pub splits: u64,
+}
+
+impl LodCut {
+    /// Whether `key` is a leaf.
+    pub fn contains(&self, key: BrickKey) -> bool {
+        self.set.contains(&key)
+    }
+
+    /// Leaves per level (index = level).
+    pub fn per_level(&self, levels: usize) -> Vec<u64> {
+        let mut n = vec![0; levels];
+        for k in &self.leaves {
+            n[k.level as usize] += 1;
+        }
+        n
+    }
+}
+
+/// Whether a brick's cells can cross `iso`: its footprint range, with the apron; without one,
+/// the ranges of its same-level neighbours too (its boundary cells reach into them).
+fn active(store: &Store, key: BrickKey, iso: f32) -> bool {
+    let Some(rec) = store.record(key) else {
+        return false;
+    };
+    if store.layout().apron() > 0 {
+        return rec.may_cross(iso);
+    }
+    let (mut lo, mut hi, mut any) = (f32::INFINITY, f32::NEG_INFINITY, false);
+    for d in NEIGHBOURS.iter().chain(std::iter::once(&[0, 0, 0])) {
+        if let Some(n) = offset(key, *d)
+            && let Some(r) = store.record(n)
+            && !r.is_all_nan()
+        {
+            lo = lo.min(r.min);
+            hi = hi.max(r.max);
+            any = true;
+        }
+    }
+    any && lo < iso && iso <= hi
+}
+
+/// The 26 neighbour offsets.
+const NEIGHBOURS: [[i32; 3]; 26] = {
+    let mut t = [[0i32; 3]; 26];
+    let (mut n, mut i) = (0, 0);
+    while i < 27 {
+        let d = [i % 3 - 1, i / 3 % 3 - 1, i / 9 - 1];
+        if !(d[0] == 0 && d[1] == 0 && d[2] == 0) {
+            t[n] = d;
+            n += 1;
+        }
+        i += 1;
+    }
+    t
+};
+
+fn offset(key: BrickKey, d: [i32; 3]) -> Option<BrickKey> {
+    let mut c = [0u32; 3];
+    for a in 0..3 {
+        c[a] = u32::try_from(i64::from(key.coord[a]) + i64::from(d[a])).ok()?;
+    }
+    Some(BrickKey::new(key.level, c))
+}
+
+/// The world distance from `point` to the box of brick `key` (0 inside).
+fn distance(layout: &brickvol_store::Layout, key: BrickKey, point: [f64; 3]) -> f64 {
+    let extent = (layout.brick() << key.level) as f64;
+    let g = layout.grid();
+    let mut d2 = 0.0;
+    for a in 0..3 {
+        let lo = f64::from(key.coord[a]) * extent;
+        let hi = (lo + extent).min(g.dims[a] as f64 - 1.0);
+        let p = (point[a] - g.origin[a]) / g.spacing[a];
+        let d = (lo - p).max(p - hi).max(0.0) * g.spacing[a];
+        d2 += d * d;
+    }
+    d2.sqrt()
+}
+
+/// The balanced cut for `iso` under `select` (see the module's documentation).
+pub fn lod_cut(store: &Store, iso: f32, select: LodSelect) -> LodCut {
+    let layout = store.layout();
+    let top = layout.level_count() - 1;
+    let mut records_read = 0u64;
+    let mut leaves = Vec::new();
+    let mut stack: Vec<BrickKey> = layout.bricks(top).collect();
+    stack.reverse();
+    while let Some(key) = stack.pop() {
+        records_read += 1;
+        let l = key.level as usize;
+        let fine = l == 0
+            || !active(store, key, iso)
+            || match select {
+                LodSelect::Tolerance(e) => store
+                    .record(key)
+                    .is_some_and(|r| f64::from(r.error_max) <= e),
+                LodSelect::Level(level) => l <= level,
+                LodSelect::Focus { point, radius } => {
+                    distance(layout, key, point) >= radius * (1u64 << (l - 1)) as f64
+                }
+            };
+        if fine {
+            leaves.push(key);
+        } else {
+            let mut kids: Vec<BrickKey> = layout.children(key).collect();
+            kids.reverse();
+            stack.extend(kids);
+        }
+    }
+    let mut set: HashSet<BrickKey> = leaves.iter().copied().collect();
+    // Balance: no leaf may touch one two or more levels finer. Splitting a leaf can unbalance
+    // its own neighbours, so the children go back on the work list.
+    let mut work = leaves.clone();
+    let mut splits = 0u64;
+    let containing = |set: &HashSet<BrickKey>, key: BrickKey| -> Option<BrickKey> {
+        (key.level as usize..=top)
+            .map(|m| {
+                let up = m as u32 - key.level;
+                BrickKey::new(m as u32, key.coord.map(|c| c >> up))
+            })
+            .find(|k| set.contains(k))
+    };
+    while let Some(f) = work.pop() {
+        if !set.contains(&f) {
+            continue;
+        }
+        for d in NEIGHBOURS {
+            let Some(n) = offset(f, d).filter(|&n| layout.contains(n)) else {
+                continue;
+            };
+            while let Some(a) = containing(&set, n) {
+                if a.level < f.level + 2 {
+                    break;
+                }
+                set.remove(&a);
+                splits += 1;
+                for k in layout.children(a) {
+                    set.insert(k);
+                    work.push(k);
+                }
+            }
+        }
+    }
+    // The leaves in depth-first order from the top (a fixed order for the merge).
+    let mut ordered = Vec::with_capacity(set.len());
+    let mut stack: Vec<BrickKey> = layout.bricks(top).collect();
+    stack.reverse();
+    while let Some(key) = stack.pop() {
+        if set.contains(&key) {
+            ordered.push(key);
+        } else {
+            let mut kids: Vec<BrickKey> = layout.children(key).collect();
+            kids.reverse();
+            stack.extend(kids);
+        }
+    }
+    LodCut {
+        leaves: ordered,
+        set,
+        records_read,
+        splits,
+    }
+}
+
+/// Edge keys: the level-0 linear index of a segment's lower end, its axis and its length, packed.
+const KEY_LINEAR_BITS: u32 = 46;
+const KEY_MAX_LENGTH: i64 = 1 << 16;
+
+/// The mixed-level isosurface over `cut` (from [`lod_cut`]) into `sink`: see the module's
+/// documentation. `options.level` is ignored, and `options.method` must be [`Method::Mc33`].
+/// Leaves that neither cross the isovalue nor touch one that does are never read.
+pub fn isosurface_lod_into(
+    store: &Store,
+    cut: &LodCut,
+    options: &IsoOptions,
+    sink: &mut dyn MeshSink,
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<IsoStats, IsoError> {
+    if !options.iso.is_finite() {
+        return Err(IsoError::BadIso(options.iso));
+    }
+    if options.method != Method::Mc33 {
+        return Err(IsoError::LodMethod(options.method.name()));
+    }
+    let t0 = Instant::now();
+    let layout = store.layout();
+    let grid = *layout.grid();
+    let d0 = grid.dims;
+    let points = d0.iter().try_fold(1u64, |a, &d| a.checked_mul(d as u64));
+    if points.is_none_or(|p| p >= 1 << KEY_LINEAR_BITS) || layout.level_count() > 16 {
+        return Err(IsoError::TooLarge { level: 0, dims: d0 });
+    }
+    // The leaves to polygonise: those that can cross, and those that touch one that can (their
+    // boundary takes values from it).
+    let is_active: HashMap<BrickKey, bool> = cut
+        .leaves
+        .par_iter()
+        .map(|&k| (k, active(store, k, options.iso)))
+        .collect();
+    let touching = |k: BrickKey| -> bool {
+        is_active[&k]
+            || neighbour_leaves(store, cut, k)
+                .iter()
+                .any(|n| is_active.get(n).copied().unwrap_or(false))
+    };
+    let work: Vec<BrickKey> = cut
+        .leaves
+        .par_iter()
+        .copied()
+        .filter(|&k| touching(k))
+        .collect();
+    let t_cut = t0.elapsed().as_secs_f64();
+
+    let mut merger = Merger::new(grid.origin);
+    let batch = if sink.holds_everything() {
+        work.len().max(1)
+    } else {
+        16 * rayon::current_num_threads()
+    };
+    let mut per_level = vec![0u64; layout.level_count()];
+    for k in &work {
+        per_level[k.level as usize] += 1;
+    }
+    let (mut extract_s, mut triangles) = (0.0, 0usize);
+    for (n, chunk) in work.chunks(batch.max(1)).enumerate() {
+        let t1 = Instant::now();
+        let base = n * batch;
+        let parts: Vec<Result<LeafScratch, StoreError>> = with_scalar!(store.scalar(), T => {
+            chunk
+                .par_iter()
+                .enumerate()
+                .fold(
+                    || Ok(LeafScratch::default()),
+                    |scratch, (i, &key)| {
+                        let mut scratch = scratch?;
+                        leaf_mesh::<T>(store, cut, key, base + i, options, &grid, &mut scratch)?;
+                        Ok(scratch)
+                    },
+                )
+                .collect()
+        });
+        let parts: Vec<LeafScratch> = parts.into_iter().collect::<Result<_, _>>()?;
+        extract_s += t1.elapsed().as_secs_f64();
+        let outs: Vec<&BlockMesh> = parts.iter().map(|s| &s.out).collect();
+        triangles += outs.iter().map(|o| o.mesh.triangles.len()).sum::<usize>();
+        merger.merge(&outs, sink).map_err(|e| match e {
+            MergeError::Sink(e) => IsoError::Sink(e),
+            MergeError::TooManyVertices(n) => IsoError::TooManyVertices(n as usize),
+        })?;
+        progress(((n + 1) * batch).min(work.len()) as u64, work.len() as u64);
+    }
+    let seconds = t0.elapsed().as_secs_f64();
+    let bytes_stored = work
+        .iter()
+        .filter_map(|&k| store.record(k))
+        .map(|r| u64::from(r.length))
+        .sum();
+    Ok(IsoStats {
+        iso: options.iso,
+        method: options.method.name(),
+        level: work.iter().map(|k| k.level as usize).min().unwrap_or(0),
+        triangles,
+        vertices: merger.vertices() as usize,
+        seconds,
+        phases: IsoPhases {
+            cut: t_cut,
+            extract: extract_s,
+            merge: seconds - t_cut - extract_s,
+        },
+        bricks_total: cut.leaves.len() as u64,
+        bricks_visited: work.len() as u64,
+        bricks_skipped: (cut.leaves.len() - work.len()) as u64,
+        bricks_empty: merger.empty_blocks,
+        records_read: cut.records_read,
+        cells: merger.counts,
+        level_voxels: d0.iter().map(|&d| d as u64).product(),
+        bytes_stored,
+        area: merger.area,
+        volume: merger.volume,
+        border_keys: merger.keys() as u64,
+        lod_leaves: per_level,
+    })
+}
+
+/// The leaves that touch `key` (a leaf): same-level neighbours, coarser ones containing a
+/// neighbour slot, and the children of split slots that touch it.
+fn neighbour_leaves(store: &Store, cut: &LodCut, key: BrickKey) -> Vec<BrickKey> {
+    let layout = store.layout();
+    let top = layout.level_count() - 1;
+    let mut out = Vec::new();
+    for d in NEIGHBOURS {
+        let Some(n) = offset(key, d).filter(|&n| layout.contains(n)) else {
+            continue;
+        };
+        let up = (key.level as usize..=top)
+            .map(|m| BrickKey::new(m as u32, n.coord.map(|c| c >> (m as u32 - key.level))))
+            .find(|k| cut.contains(*k));
+        match up {
+            Some(k) => out.push(k),
+            None => out.extend(layout.children(n).filter(|&c| {
+                cut.contains(c)
+                    && (0..3).all(|a| {
+                        // The child's side that faces `key` along each offset axis.
+                        let side = c.coord[a] & 1;
+                        d[a] == 0 || (d[a] < 0) == (side == 1)
+                    })
+            })),
+        }
+    }
+    out.sort_unstable_by_key(|k| (k.level, k.coord));
+    out.dedup();
+    out
+}
+
+/// Per-thread buffers.
+#[derive(Default)]
+struct LeafScratch {
+    out: BlockMesh,
+    values: Vec<f32>,
+    ids: HashMap<u64, u32>,
+    tube: Vec<[u8; 3]>,
+}
+
+/// What a leaf needs to value points and name edges.
+struct LeafCtx<'s, 'g, T> {
+    level: usize,
+    step: i64,
+    /// Closed region in level-0 coordinates.
+    lo: [i64; 3],
+    hi: [i64; 3],
+    /// Lattice coordinates per axis.
+    coords: [Vec<i64>; 3],
+    /// Level-0 extent of a brick of this level.
+    extent: i64,
+    key: BrickKey,
+    /// Same-level neighbour slots (index `(dz+1)·9 + (dy+1)·3 + dx+1`) subdivided into finer
+    /// leaves.
+    split: [bool; 27],
+    d0: [usize; 3],
+    grid: &'g Grid,
+    iso: f32,
+    normals: bool,
+    acc: Accessor<'s, T>,
+    fine: Option<Accessor<'s, T>>,
+    dims: [usize; 3],
+    fine_dims: [usize; 3],
+    failed: Option<StoreError>,
+}
+
+impl<T: Scalar> LeafCtx<'_, '_, T> {
+    /// `T_m` at level-0 point `p` (clamped into the volume), through `acc` of level `m`.
+    fn sample(
+        acc: &mut Accessor<'_, T>,
+        m: usize,
+        dims: [usize; 3],
+        p: [i64; 3],
+        d0: [usize; 3],
+        failed: &mut Option<StoreError>,
+    ) -> f32 {
+        let p: [i64; 3] = std::array::from_fn(|a| p[a].clamp(0, d0[a] as i64 - 1));
+        let mut read = |v: [i64; 3]| -> f64 {
+            match acc.voxel(v) {
+                Ok(x) => f64::from(x.to_f32()),
+                Err(e) => {
+                    failed.get_or_insert(e);
+                    f64::NAN
+                }
+            }
+        };
+        if m == 0 {
+            return read(p) as f32;
+        }
+        let s = 1i64 << m;
+        // Level-m coordinate (2p − s + 1) / 2s: its floor and fraction, exact.
+        let mut i0 = [0i64; 3];
+        let mut t = [0f64; 3];
+        for a in 0..3 {
+            let (num, den) = (2 * p[a] - s + 1, 2 * s);
+            let f = num.div_euclid(den);
+            if f < 0 {
+                (i0[a], t[a]) = (0, 0.0);
+            } else if f >= dims[a] as i64 - 1 {
+                (i0[a], t[a]) = (dims[a] as i64 - 1, 0.0);
+            } else {
+                (i0[a], t[a]) = (f, (num - f * den) as f64 / den as f64);
+            }
+        }
+        let mut v = [0f64; 8];
+        for (n, x) in v.iter_mut().enumerate() {
+            let q: [i64; 3] = std::array::from_fn(|a| i0[a] + (n >> a & 1) as i64);
+            // A zero weight reads nothing (a NaN beyond the border must not leak in).
+            *x = if (0..3).any(|a| n >> a & 1 == 1 && t[a] == 0.0) {
+                0.0
+            } else {
+                read(q)
+            };
+        }
+        let lerp = |a: f64, b: f64, t: f64| if t == 0.0 { a } else { (1.0 - t) * a + t * b };
+        let x: [f64; 4] = std::array::from_fn(|k| lerp(v[2 * k], v[2 * k + 1], t[0]));
+        let y = [lerp(x[0], x[1], t[1]), lerp(x[2], x[3], t[1])];
+        lerp(y[0], y[1], t[2]) as f32
+    }
+
+    /// Whether a finer leaf contains level-0 point `p` (on or in this leaf).
+    fn fine_at(&self, p: [i64; 3]) -> bool {
+        if self.level == 0 || !self.split.iter().any(|&s| s) {
+            return false;
+        }
+        // The neighbour slots containing p along each axis.
+        let mut opts = [[0i32; 2]; 3];
+        let mut n = [0usize; 3];
+        for a in 0..3 {
+            let start = i64::from(self.key.coord[a]) * self.extent;
+            opts[a][0] = 0;
+            n[a] = 1;
+            if p[a] == start && p[a] > 0 {
+                opts[a][1] = -1;
+                n[a] = 2;
+            } else if p[a] == start + self.extent && p[a] < self.d0[a] as i64 - 1 {
+                opts[a][1] = 1;
+                n[a] = 2;
+            }
+        }
+        for i in 0..n[0] {
+            for j in 0..n[1] {
+                for k in 0..n[2] {
+                    let d = [opts[0][i], opts[1][j], opts[2][k]];
+                    if self.split[((d[2] + 1) * 9 + (d[1] + 1) * 3 + d[0] + 1) as usize] {
+                        return true;
+                    }
+                }
+            }
+        }
+        false
+    }
+
+    /// The value at a level-0 point of this leaf: the finest leaf's interpolant there.
+    fn value(&mut self, p: [i64; 3]) -> f32 {
+        if self.fine_at(p) {
+            let fine = self.fine.as_mut().expect("a finer level exists");
+            Self::sample(
+                fine,
+                self.level - 1,
+                self.fine_dims,
+                p,
+                self.d0,
+                &mut self.failed,
+            )
+        } else {
+            Self::sample(
+                &mut self.acc,
+                self.level,
+                self.dims,
+                p,
+                self.d0,
+                &mut self.failed,
+            )
+        }
+    }
+
+    /// Central-difference gradient (world units) of this level's interpolant at `p`.
+    fn gradient(&mut self, p: [i64; 3]) -> [f64; 3] {
+        let s = self.step;
+        std::array::from_fn(|a| {
+            let (mut lo, mut hi) = (p, p);
+            lo[a] = (p[a] - s).max(0);
+            hi[a] = (p[a] + s).min(self.d0[a] as i64 - 1);
+            let (vl, vh) = (
+                Self::sample(
+                    &mut self.acc,
+                    self.level,
+                    self.dims,
+                    lo,
+                    self.d0,
+                    &mut self.failed,
+                ),
+                Self::sample(
+                    &mut self.acc,
+                    self.level,
+                    self.dims,
+                    hi,
+                    self.d0,
+                    &mut self.failed,
+                ),
+            );
+            (f64::from(vh) - f64::from(vl)) * 0.5 / (s as f64 * self.grid.spacing[a])
+        })
+    }
+
+    /// Whether the segment from `p` to `q` lies on this leaf's boundary (its vertex may be
+    /// another leaf's too).
+    fn on_border(&self, p: [i64; 3], q: [i64; 3]) -> bool {
+        (0..3).any(|a| p[a] == q[a] && (p[a] == self.lo[a] || p[a] == self.hi[a]))
+    }
+
+    /// The vertex on the elementary segment from `p` to `q` (one axis apart, either order) with
+    /// values `va`, `vb`: made once per leaf, named by the segment.
+    fn vertex(
+        &mut self,
+        (p, va): ([i64; 3], f32),
+        (q, vb): ([i64; 3], f32),
+        scratch: &mut LeafScratch,
+    ) -> u32 {
+        let ((p, va), (q, vb)) = if p <= q {
+            ((p, va), (q, vb))
+        } else {
+            ((q, vb), (p, va))
+        };
+        let axis = (0..3).find(|&a| p[a] != q[a]).expect("a segment");
+        let d = self.d0.map(|x| x as u64);
+        let lin = (p[2] as u64 * d[1] + p[1] as u64) * d[0] + p[0] as u64;
+        let len = q[axis] - p[axis];
+        debug_assert!(len > 0 && len <= KEY_MAX_LENGTH);
+        let key = lin << 18 | (axis as u64) << 16 | (len - 1) as u64;
+        if let Some(&id) = scratch.ids.get(&key) {
+            return id;
+        }
+        let out = &mut scratch.out;
+        let t = cell::crossing(va, vb, self.iso);
+        let mut at = p.map(|x| x as f64);
+        at[axis] += t * len as f64;
+        let base = out.blocks.last().map_or(0, |b| b.vertices.start);
+        let id = (out.mesh.positions.len() - base) as u32;
+        out.mesh
+            .positions
+            .push(self.grid.world(at).map(|x| x as f32));
+        if self.normals {
+            let (ga, gb) = (self.gradient(p), self.gradient(q));
+            let g: [f64; 3] = std::array::from_fn(|a| ga[a] + t * (gb[a] - ga[a]));
+            out.mesh.normals.push(unit_down(g));
+        }
+        if self.on_border(p, q) {
+            out.shared.push((id, key));
+        }
+        scratch.ids.insert(key, id);
+        id
+    }
+
+    /// A vertex of this cell alone (loop centres, tube rings) at level-0 coordinates `at`, with
+    /// normal `g` (world-unit gradient).
+    fn free_vertex(&self, at: [f64; 3], g: [f64; 3], out: &mut BlockMesh) -> u32 {
+        let base = out.blocks.last().map_or(0, |b| b.vertices.start);
+        let id = (out.mesh.positions.len() - base) as u32;
+        out.mesh
+            .positions
+            .push(self.grid.world(at).map(|x| x as f32));
+        if self.normals {
+            out.mesh.normals.push(unit_down(g));
+        }
+        id
+    }
+}
+
+/// The unit normal down the gradient `g`, or zero.
+fn unit_down(g: [f64; 3]) -> [f32; 3] {
+    let n = crate::mesh::norm(g);
+    if n > 0.0 && n.is_finite() {
+        g.map(|x| (-x / n) as f32)
+    } else {
+        [0.0; 3]
+    }
+}
+
+fn leaf_mesh<T: Scalar>(
+    store: &Store,
+    cut: &LodCut,
+    key: BrickKey,
+    index: usize,
+    options: &IsoOptions,
+    grid: &Grid,
+    scratch: &mut LeafScratch,
+) -> Result<(), StoreError> {
+    let layout = store.layout();
+    let level = key.level as usize;
+    let top = layout.level_count() - 1;
+    let step = 1i64 << level;
+    let extent = layout.brick() as i64 * step;
+    let d0 = grid.dims;
+    let lo: [i64; 3] = std::array::from_fn(|a| i64::from(key.coord[a]) * extent);
+    let hi: [i64; 3] = std::array::from_fn(|a| (lo[a] + extent).min(d0[a] as i64 - 1));
+    let out_start = (
+        scratch.out.mesh.positions.len(),
+        scratch.out.mesh.triangles.len(),
+        scratch.out.shared.len(),
+    );
+    // Open the block's range first, so vertex ids are local to it.
+    scratch.out.blocks.push(BlockRange {
+        index,
+        vertices: out_start.0..out_start.0,
+        triangles: out_start.1..out_start.1,
+        shared: out_start.2..out_start.2,
+    });
+    let close = |scratch: &mut LeafScratch| {
+        let b = scratch.out.blocks.last_mut().expect("opened");
+        b.vertices = out_start.0..scratch.out.mesh.positions.len();
+        b.triangles = out_start.1..scratch.out.mesh.triangles.len();
+        b.shared = out_start.2..scratch.out.shared.len();
+    };
+    if (0..3).any(|a| lo[a] >= hi[a]) {
+        close(scratch);
+        return Ok(());
+    }
+    let mut split = [false; 27];
+    for (i, s) in split.iter_mut().enumerate() {
+        let d = [i as i32 % 3 - 1, i as i32 / 3 % 3 - 1, i as i32 / 9 - 1];
+        if d == [0, 0, 0] {
+            continue;
+        }
+        if let Some(n) = offset(key, d).filter(|&n| layout.contains(n)) {
+            *s = !(level..=top).any(|m| {
+                cut.contains(BrickKey::new(
+                    m as u32,
+                    n.coord.map(|c| c >> (m - level) as u32),
+                ))
+            });
+        }
+    }
+    let coords: [Vec<i64>; 3] = std::array::from_fn(|a| {
+        let mut c: Vec<i64> = (lo[a]..hi[a]).step_by(step as usize).collect();
+        c.push(hi[a]);
+        c
+    });
+    let mut ctx = LeafCtx::<T> {
+        level,
+        step,
+        lo,
+        hi,
+        coords,
+        extent,
+        key,
+        split,
+        d0,
+        grid,
+        iso: options.iso,
+        normals: options.normals,
+        acc: Accessor::new(store, level)?,
+        fine: if level > 0 && split.iter().any(|&s| s) {
+            Some(Accessor::new(store, level - 1)?)
+        } else {
+            None
+        },
+        dims: store.level(level)?.dims,
+        fine_dims: if level > 0 {
+            store.level(level - 1)?.dims
+        } else {
+            [0; 3]
+        },
+        failed: None,
+    };
+    scratch.ids.clear();
+    let n: [usize; 3] = std::array::from_fn(|a| ctx.coords[a].len());
+    scratch.values.clear();
+    for k in 0..n[2] {
+        for j in 0..n[1] {
+            for i in 0..n[0] {
+                let p = [ctx.coords[0][i], ctx.coords[1][j], ctx.coords[2][k]];
+                let v = ctx.value(p);
+                scratch.values.push(v);
+            }
+        }
+    }
+    let any_split = split.iter().any(|&s| s);
+    let tables = Tables::get();
+    let iso = options.iso;
+    for k in 0..n[2] - 1 {
+        for j in 0..n[1] - 1 {
+            for i in 0..n[0] - 1 {
+                let idx = [i, j, k];
+                let corner = |c: usize| -> [i64; 3] {
+                    std::array::from_fn(|a| ctx.coords[a][idx[a] + (c >> a & 1)])
+                };
+                let v: [f32; 8] = std::array::from_fn(|c| {
+                    let q: [usize; 3] = std::array::from_fn(|a| idx[a] + (c >> a & 1));
+                    scratch.values[(q[2] * n[1] + q[1]) * n[0] + q[0]]
+                });
+                scratch.out.counts.cells_classified += 1;
+                if !v.iter().all(|x| x.is_finite()) {
+                    scratch.out.counts.cells_non_finite += 1;
+                    continue;
+                }
+                let boundary = (0..3).any(|a| idx[a] == 0 || idx[a] + 2 == n[a]);
+                let pts: [[i64; 3]; 8] = std::array::from_fn(corner);
+                if any_split && boundary && transition(&mut ctx, &pts, &v, scratch)? {
+                    continue;
+                }
+                let mut case = 0u8;
+                for (c, &x) in v.iter().enumerate() {
+                    case |= ((x >= iso) as u8) << c;
+                }
+                if case == 0 || case == 255 {
+                    continue;
+                }
+                regular(&mut ctx, tables, &pts, &v, case, scratch);
+            }
+        }
+    }
+    close(scratch);
+    match ctx.failed {
+        Some(e) => Err(e),
+        None => Ok(()),
+    }
+}
+
+/// An ordinary MC33 cell with corners `pts` (level-0 coordinates) and values `v`.
+fn regular<T: Scalar>(
+    ctx: &mut LeafCtx<'_, '_, T>,
+    tables: &Tables,
+    pts: &[[i64; 3]; 8],
+    v: &[f32; 8],
+    case: u8,
+    scratch: &mut LeafScratch,
+) {
+    let iso = ctx.iso;
+    scratch.out.counts.cells_active += 1;
+    let joined = tables.joined(case, v, iso, Method::Mc33);
+    let entry = tables.entry(case, joined);
+    let tunnel = if entry.loops.len() >= 2 {
+        let a: [f64; 8] = v.map(|x| f64::from(x) - f64::from(iso));
+        cell::interior_join(&a, joined, &entry.loops)
+    } else {
+        None
+    };
+    let mut tube = std::mem::take(&mut scratch.tube);
+    let mut ring = Vec::new();
+    let tris: &[[u8; 3]] = if let Some(t) = &tunnel {
+        tube.clear();
+        cell::tube(&entry.loops, t, v, iso, &mut tube, &mut ring);
+        scratch.out.counts.tunnels += 1;
+        &tube
+    } else {
+        &entry.tris
+    };
+    let size: [f64; 3] = std::array::from_fn(|a| (pts[7][a] - pts[0][a]) as f64);
+    let local =
+        |r: [f64; 3]| -> [f64; 3] { std::array::from_fn(|a| pts[0][a] as f64 + r[a] * size[a]) };
+    let mut ids = [u32::MAX; 32];
+    for tri in tris {
+        let t = tri.map(|e| {
+            let e = e as usize;
+            if ids[e] == u32::MAX {
+                ids[e] = if e < cell::RING_BASE as usize {
+                    let (a, b) = (EDGE_LO[e] as usize, edge_hi(e) as usize);
+                    ctx.vertex((pts[a], v[a]), (pts[b], v[b]), scratch)
+                } else {
+                    let r = if e < cell::CENTRE_BASE as usize {
+                        ring[e - cell::RING_BASE as usize]
+                    } else {
+                        let l = &entry.loops[e - cell::CENTRE_BASE as usize];
+                        let mut c = [0.0; 3];
+                        for &x in l.iter() {
+                            let p = cell::edge_point(x as usize, v, iso);
+                            (0..3).for_each(|a| c[a] += p[a] / l.len() as f64);
+                        }
+                        c
+                    };
+                    let g = cell::cell_gradient(v, r);
+                    let g: [f64; 3] =
+                        std::array::from_fn(|a| g[a] / (size[a] * ctx.grid.spacing[a]));
+                    ctx.free_vertex(local(r), g, &mut scratch.out)
+                };
+            }
+            ids[e]
+        });
+        scratch.out.mesh.triangles.push(t);
+    }
+    scratch.tube = tube;
+}
+
+/// Polygonises the cell with corners `pts` as a transition cell when one of its faces or edges
+/// is split by a finer leaf; returns whether it was one.
+fn transition<T: Scalar>(
+    ctx: &mut LeafCtx<'_, '_, T>,
+    pts: &[[i64; 3]; 8],
+    v: &[f32; 8],
+    scratch: &mut LeafScratch,
+) -> Result<bool, StoreError> {
+    let half = ctx.step / 2;
+    // The midpoint of the segment from a to b (one axis apart) when a finer leaf has it.
+    let mid = |ctx: &LeafCtx<'_, '_, T>, a: [i64; 3], b: [i64; 3]| -> Option<[i64; 3]> {
+        let axis = (0..3).find(|&x| a[x] != b[x])?;
+        let (l, h) = (a[axis].min(b[axis]), a[axis].max(b[axis]));
+        let mut m = a;
+        m[axis] = l + half;
+        (half > 0 && m[axis] < h && ctx.on_border(a, b) && ctx.fine_at(m)).then_some(m)
+    };
+    // Face polygons, counter-clockwise seen from outside the cell.
+    let mut polys: Vec<Vec<[i64; 3]>> = Vec::with_capacity(24);
+    let mut special = false;
+    for f in 0..6 {
+        let q = FACE_CCW[f].map(|c| pts[c as usize]);
+        let axis = f / 2;
+        // The face is on the leaf's boundary and the slot across holds finer leaves.
+        let across = {
+            let side = f % 2;
+            // (Not at the volume's far end, where a slot beyond holds no cell.)
+            let on = if side == 0 {
+                q[0][axis] == ctx.lo[axis]
+            } else {
+                q[0][axis] == ctx.hi[axis] && ctx.hi[axis] < ctx.d0[axis] as i64 - 1
+            };
+            let mut d = [0i32; 3];
+            d[axis] = if side == 0 { -1 } else { 1 };
+            on && ctx.split[((d[2] + 1) * 9 + (d[1] + 1) * 3 + d[0] + 1) as usize]
+        };
+        if across && half > 0 {
+            special = true;
+            // Split into the finer leaf's faces: the in-plane coordinates with the midpoints.
+            let u: Vec<[i64; 3]> = chain(q[0], q[1], half);
+            let w: Vec<[i64; 3]> = chain(q[0], q[3], half);
+            for bi in 0..w.len() - 1 {
+                for ai in 0..u.len() - 1 {
+                    let at = |x: usize, y: usize| -> [i64; 3] {
+                        std::array::from_fn(|c| u[x][c] + w[y][c] - q[0][c])
+                    };
+                    polys.push(vec![
+                        at(ai, bi),
+                        at(ai + 1, bi),
+                        at(ai + 1, bi + 1),
+                        at(ai, bi + 1),
+                    ]);
+                }
+            }
+        } else {
+            let mut p = Vec::with_capacity(8);
+            for e in 0..4 {
+                let (a, b) = (q[e], q[(e + 1) % 4]);
+                p.push(a);
+                if let Some(m) = mid(ctx, a, b) {
+                    p.push(m);
+                    special = true;
+                }
+            }
+            polys.push(p);
+        }
+    }
+    if !special {
+        return Ok(false);
+    }
+    // Values: corners from the cell, the rest (finer points) from the finer level.
+    let value = |ctx: &mut LeafCtx<'_, '_, T>, p: [i64; 3]| -> f32 {
+        match pts.iter().position(|c| *c == p) {
+            Some(c) => v[c],
+            None => ctx.value(p),
+        }
+    };
+    let iso = ctx.iso;
+    let mut vals: Vec<Vec<f32>> = Vec::with_capacity(polys.len());
+    for p in &polys {
+        let vs: Vec<f32> = p.iter().map(|&x| value(ctx, x)).collect();
+        if vs.iter().any(|x| !x.is_finite()) {
+            scratch.out.counts.cells_non_finite += 1;
+            return Ok(true);
+        }
+        vals.push(vs);
+    }
+    // Segments: from each exit crossing (inside → outside, walking counter-clockwise) to an
+    // entry crossing of the same polygon. Crossings are named by their segment's ends.
+    type Crossing = ([i64; 3], [i64; 3]);
+    type End = ([i64; 3], f32);
+    let name = |a: [i64; 3], b: [i64; 3]| -> Crossing { if a <= b { (a, b) } else { (b, a) } };
+    let mut succ: HashMap<Crossing, Crossing> = HashMap::new();
+    let mut ends: HashMap<Crossing, (End, End)> = HashMap::new();
+    for (p, vs) in polys.iter().zip(&vals) {
+        let k = p.len();
+        let ins: Vec<bool> = vs.iter().map(|&x| x >= iso).collect();
+        let exits: Vec<usize> = (0..k).filter(|&i| ins[i] && !ins[(i + 1) % k]).collect();
+        let entries: Vec<usize> = (0..k).filter(|&i| !ins[i] && ins[(i + 1) % k]).collect();
+        if exits.is_empty() {
+            continue;
+        }
+        let joined = exits.len() > 1 && face_joined_any(p, vs, pts, iso);
+        for &i in &exits {
+            // Joined: the next entry walking on (each outside run cut off); separated: the
+            // entry before (each inside run cut off).
+            let to = if joined {
+                (1..k).map(|s| (i + s) % k).find(|j| entries.contains(j))
+            } else {
+                (1..k)
+                    .map(|s| (i + k - s) % k)
+                    .find(|j| entries.contains(j))
+            }
+            .expect("an entry for every exit");
+            let a = name(p[i], p[(i + 1) % k]);
+            let b = name(p[to], p[(to + 1) % k]);
+            succ.insert(a, b);
+            ends.insert(a, ((p[i], vs[i]), (p[(i + 1) % k], vs[(i + 1) % k])));
+            ends.insert(b, ((p[to], vs[to]), (p[(to + 1) % k], vs[(to + 1) % k])));
+        }
+    }
+    if succ.is_empty() {
+        return Ok(true);
+    }
+    scratch.out.counts.cells_active += 1;
+    let mut keys: Vec<Crossing> = succ.keys().copied().collect();
+    keys.sort_unstable();
+    let mut seen: HashSet<Crossing> = HashSet::new();
+    for start in keys {
+        if seen.contains(&start) {
+            continue;
+        }
+        let mut l = Vec::new();
+        let mut x = start;
+        while seen.insert(x) {
+            l.push(x);
+            match succ.get(&x) {
+                Some(&y) => x = y,
+                None => break,
+            }
+        }
+        debug_assert_eq!(x, start, "a transition cell's loop closes");
+        // Two crossings on one split edge with only its midpoint between them inside: the loop
+        // runs there and back along the edge, where the cells on either side of its two faces
+        // already meet. It bounds nothing.
+        if l.len() < 3 {
+            continue;
+        }
+        // Inside on the left on the faces winds the polygon clockwise seen from outside.
+        l.reverse();
+        let ids: Vec<u32> = l
+            .iter()
+            .map(|c| {
+                let (a, b) = ends[c];
+                ctx.vertex(a, b, scratch)
+            })
+            .collect();
+        if ids.len() == 3 {
+            scratch.out.mesh.triangles.push([ids[0], ids[1], ids[2]]);
+            continue;
+        }
+        // A fan from the loop's centroid (its normal the mean of the loop's).
+        let base = scratch.out.blocks.last().map_or(0, |b| b.vertices.start);
+        let mut c = [0f64; 3];
+        let mut g = [0f64; 3];
+        for &id in &ids {
+            let w = scratch.out.mesh.positions[base + id as usize];
+            let n = scratch
+                .out
+                .mesh
+                .normals
+                .get(base + id as usize)
+                .copied()
+                .unwrap_or([0.0; 3]);
+            for a in 0..3 {
+                c[a] += (f64::from(w[a]) - ctx.grid.origin[a]) / ctx.grid.spacing[a];
+                g[a] -= f64::from(n[a]);
+            }
+        }
+        let c = c.map(|x| x / ids.len() as f64);
+        let centre = ctx.free_vertex(c, g, &mut scratch.out);
+        for i in 0..ids.len() {
+            scratch
+                .out
+                .mesh
+                .triangles
+                .push([centre, ids[i], ids[(i + 1) % ids.len()]]);
+        }
+    }
+    Ok(true)
+}
+
+/// The points from `a` to `b` (one axis apart) with the midpoint of spacing `half` when it is
+/// strictly between.
+fn chain(a: [i64; 3], b: [i64; 3], half: i64) -> Vec<[i64; 3]> {
+    let axis = (0..3).find(|&x| a[x] != b[x]).unwrap_or(0);
+    let (l, h) = (a[axis].min(b[axis]), a[axis].max(b[axis]));
+    let mut m = a;
+    m[axis] = l + half;
+    if m[axis] < h {
+        vec![a, m, b]
+    } else {
+        vec![a, b]
+    }
+}
+
+/// Whether the inside points of a face polygon with several inside runs are joined through it:
+/// the asymptotic decider on a square (as the finer leaf's cells decide it) and on the four
+/// corners of a polygon whose corners are ambiguous; otherwise whether the mean of its values is
+/// inside. Every rule reads the polygon's values without regard to where it starts or which way
+/// it runs, so the two cells that share it decide alike.
+fn face_joined_any(p: &[[i64; 3]], vs: &[f32], cell: &[[i64; 3]; 8], iso: f32) -> bool {
+    let a = |x: f32| f64::from(x) - f64::from(iso);
+    if p.len() == 4 {
+        return cell::face_joined([a(vs[0]), a(vs[1]), a(vs[2]), a(vs[3])]);
+    }
+    let corners: Vec<f64> = p
+        .iter()
+        .zip(vs)
+        .filter(|(x, _)| cell.contains(x))
+        .map(|(_, &v)| a(v))
+        .collect();
+    if corners.len() == 4 {
+        let ins: Vec<bool> = corners.iter().map(|&x| x >= 0.0).collect();
+        if ins[0] == ins[2] && ins[1] == ins[3] && ins[0] != ins[1] {
+            return cell::face_joined([corners[0], corners[1], corners[2], corners[3]]);
+        }
+    }
+    let mut sorted: Vec<f64> = vs.iter().map(|&x| f64::from(x)).collect();
+    sorted.sort_by(f64::total_cmp);
+    sorted.iter().sum::<f64>() / sorted.len() as f64 >= f64::from(iso)
+}
