@@ -37,7 +37,7 @@ use brickvol_volume::{Grid, Scalar, with_scalar};
 use rayon::prelude::*;
 
 use crate::cell::{self, EDGE_LO, FACE_CCW, Method, Tables, edge_hi};
-use crate::extract::{BlockMesh, BlockRange, MergeError, Merger, MeshSink};
+use crate::extract::{BlockMesh, BlockRange, Frame, MergeError, Merger, MeshSink, Scratch};
 use crate::surface::{IsoError, IsoOptions, IsoPhases, IsoStats};
 
 /// How [`lod_cut`] picks each brick's level.
@@ -232,9 +232,10 @@ pub fn lod_cut(store: &Store, iso: f32, select: LodSelect) -> LodCut {
     }
 }
 
-/// Edge keys: the level-0 linear index of a segment's lower end, its axis and its length, packed.
+/// Edge keys: the level-0 linear index of a segment's lower end, its axis and its length, packed
+/// (see [`LeafCtx::vertex`]).
 const KEY_LINEAR_BITS: u32 = 46;
-const KEY_MAX_LENGTH: i64 = 1 << 16;
+const KEY_MAX_LENGTH: i64 = 1 << 15;
 
 /// The mixed-level isosurface over `cut` (from [`lod_cut`]) into `sink`: see the module's
 /// documentation. `options.level` is ignored, and `options.method` must be [`Method::Mc33`].
@@ -282,6 +283,13 @@ pub fn isosurface_lod_into(
     let t_cut = t0.elapsed().as_secs_f64();
 
     let mut merger = Merger::new(grid.origin);
+    let frame = Frame {
+        iso: options.iso,
+        method: Method::Mc33,
+        level_dims: d0,
+        grid: &grid,
+        normals: options.normals,
+    };
     let batch = if sink.holds_everything() {
         work.len().max(1)
     } else {
@@ -303,7 +311,20 @@ pub fn isosurface_lod_into(
                     || Ok(LeafScratch::default()),
                     |scratch, (i, &key)| {
                         let mut scratch = scratch?;
-                        leaf_mesh::<T>(store, cut, key, base + i, options, &grid, &mut scratch)?;
+                        if key.level == 0 {
+                            // Level 0 touches nothing finer: its own voxels everywhere, every
+                            // cell an ordinary one, as the level-0 extractor makes them.
+                            crate::surface::brick_mesh::<T>(
+                                store,
+                                key,
+                                base + i,
+                                &frame,
+                                true,
+                                &mut scratch.fast,
+                            )?;
+                        } else {
+                            leaf_mesh::<T>(store, cut, key, base + i, options, &grid, &mut scratch)?;
+                        }
                         Ok(scratch)
                     },
                 )
@@ -311,7 +332,7 @@ pub fn isosurface_lod_into(
         });
         let parts: Vec<LeafScratch> = parts.into_iter().collect::<Result<_, _>>()?;
         extract_s += t1.elapsed().as_secs_f64();
-        let outs: Vec<&BlockMesh> = parts.iter().map(|s| &s.out).collect();
+        let outs: Vec<&BlockMesh> = parts.iter().map(|s| &s.fast.out).collect();
         triangles += outs.iter().map(|o| o.mesh.triangles.len()).sum::<usize>();
         merger.merge(&outs, sink).map_err(|e| match e {
             MergeError::Sink(e) => IsoError::Sink(e),
@@ -385,8 +406,10 @@ fn neighbour_leaves(store: &Store, cut: &LodCut, key: BrickKey) -> Vec<BrickKey>
 /// Per-thread buffers.
 #[derive(Default)]
 struct LeafScratch {
-    out: BlockMesh,
+    /// The level-0 extractor's buffers; its `out` holds every leaf's part.
+    fast: Scratch,
     values: Vec<f32>,
+    bits: Vec<u8>,
     ids: HashMap<u64, u32>,
     tube: Vec<[u8; 3]>,
 }
@@ -427,48 +450,14 @@ impl<T: Scalar> LeafCtx<'_, '_, T> {
         d0: [usize; 3],
         failed: &mut Option<StoreError>,
     ) -> f32 {
-        let p: [i64; 3] = std::array::from_fn(|a| p[a].clamp(0, d0[a] as i64 - 1));
-        let mut read = |v: [i64; 3]| -> f64 {
-            match acc.voxel(v) {
-                Ok(x) => f64::from(x.to_f32()),
-                Err(e) => {
-                    failed.get_or_insert(e);
-                    f64::NAN
-                }
+        let w: [(i64, f64); 3] = std::array::from_fn(|a| axis_weight(p[a], m, dims[a], d0[a]));
+        trilerp(w, |q| match acc.voxel(q) {
+            Ok(x) => f64::from(x.to_f32()),
+            Err(e) => {
+                failed.get_or_insert(e);
+                f64::NAN
             }
-        };
-        if m == 0 {
-            return read(p) as f32;
-        }
-        let s = 1i64 << m;
-        // Level-m coordinate (2p − s + 1) / 2s: its floor and fraction, exact.
-        let mut i0 = [0i64; 3];
-        let mut t = [0f64; 3];
-        for a in 0..3 {
-            let (num, den) = (2 * p[a] - s + 1, 2 * s);
-            let f = num.div_euclid(den);
-            if f < 0 {
-                (i0[a], t[a]) = (0, 0.0);
-            } else if f >= dims[a] as i64 - 1 {
-                (i0[a], t[a]) = (dims[a] as i64 - 1, 0.0);
-            } else {
-                (i0[a], t[a]) = (f, (num - f * den) as f64 / den as f64);
-            }
-        }
-        let mut v = [0f64; 8];
-        for (n, x) in v.iter_mut().enumerate() {
-            let q: [i64; 3] = std::array::from_fn(|a| i0[a] + (n >> a & 1) as i64);
-            // A zero weight reads nothing (a NaN beyond the border must not leak in).
-            *x = if (0..3).any(|a| n >> a & 1 == 1 && t[a] == 0.0) {
-                0.0
-            } else {
-                read(q)
-            };
-        }
-        let lerp = |a: f64, b: f64, t: f64| if t == 0.0 { a } else { (1.0 - t) * a + t * b };
-        let x: [f64; 4] = std::array::from_fn(|k| lerp(v[2 * k], v[2 * k + 1], t[0]));
-        let y = [lerp(x[0], x[1], t[1]), lerp(x[2], x[3], t[1])];
-        lerp(y[0], y[1], t[2]) as f32
+        })
     }
 
     /// Whether a finer leaf contains level-0 point `p` (on or in this leaf).
@@ -528,9 +517,31 @@ impl<T: Scalar> LeafCtx<'_, '_, T> {
         }
     }
 
-    /// Central-difference gradient (world units) of this level's interpolant at `p`.
-    fn gradient(&mut self, p: [i64; 3]) -> [f64; 3] {
+    /// Central-difference gradient (world units) of this level's interpolant at `p`: from the
+    /// lattice's values `values` where `p` and its neighbours are lattice points, else sampled.
+    fn gradient(&mut self, p: [i64; 3], values: &[f32]) -> [f64; 3] {
         let s = self.step;
+        let n: [usize; 3] = std::array::from_fn(|a| self.coords[a].len());
+        // The lattice index of p per axis, when p is an interior lattice point with neighbours a
+        // full step away on both sides.
+        let idx: [Option<usize>; 3] = std::array::from_fn(|a| {
+            let off = p[a] - self.lo[a];
+            let i = (off / s) as usize;
+            (off >= 0
+                && off % s == 0
+                && i >= 1
+                && i + 1 < n[a]
+                && self.coords[a][i + 1] == p[a] + s)
+                .then_some(i)
+        });
+        if let [Some(i), Some(j), Some(k)] = idx {
+            let at = (k * n[1] + j) * n[0] + i;
+            let st = [1, n[0], n[0] * n[1]];
+            return std::array::from_fn(|a| {
+                (f64::from(values[at + st[a]]) - f64::from(values[at - st[a]])) * 0.5
+                    / (s as f64 * self.grid.spacing[a])
+            });
+        }
         std::array::from_fn(|a| {
             let (mut lo, mut hi) = (p, p);
             lo[a] = (p[a] - s).max(0);
@@ -581,11 +592,17 @@ impl<T: Scalar> LeafCtx<'_, '_, T> {
         let lin = (p[2] as u64 * d[1] + p[1] as u64) * d[0] + p[0] as u64;
         let len = q[axis] - p[axis];
         debug_assert!(len > 0 && len <= KEY_MAX_LENGTH);
-        let key = lin << 18 | (axis as u64) << 16 | (len - 1) as u64;
+        // A unit segment has the level-0 extractor's key (level-0 leaves are polygonised by
+        // it); a longer one a key in a space of its own.
+        let key = if len == 1 {
+            lin << 3 | axis as u64
+        } else {
+            1 << 63 | lin << 17 | (axis as u64) << 15 | (len - 1) as u64
+        };
         if let Some(&id) = scratch.ids.get(&key) {
             return id;
         }
-        let out = &mut scratch.out;
+        let out = &mut scratch.fast.out;
         let t = cell::crossing(va, vb, self.iso);
         let mut at = p.map(|x| x as f64);
         at[axis] += t * len as f64;
@@ -595,7 +612,10 @@ impl<T: Scalar> LeafCtx<'_, '_, T> {
             .positions
             .push(self.grid.world(at).map(|x| x as f32));
         if self.normals {
-            let (ga, gb) = (self.gradient(p), self.gradient(q));
+            let (ga, gb) = (
+                self.gradient(p, &scratch.values),
+                self.gradient(q, &scratch.values),
+            );
             let g: [f64; 3] = std::array::from_fn(|a| ga[a] + t * (gb[a] - ga[a]));
             out.mesh.normals.push(unit_down(g));
         }
@@ -619,6 +639,45 @@ impl<T: Scalar> LeafCtx<'_, '_, T> {
         }
         id
     }
+}
+
+/// Where level-0 coordinate `p` (clamped into the volume) falls in level `m` (of `dim` voxels
+/// along the axis): the lower voxel and the weight of the upper one, `(2p − 2^m + 1) / 2^(m+1)`
+/// exactly; clamped to the level's first or last voxel (weight 0) beyond its centres.
+#[inline]
+fn axis_weight(p: i64, m: usize, dim: usize, d0: usize) -> (i64, f64) {
+    let p = p.clamp(0, d0 as i64 - 1);
+    if m == 0 {
+        return (p.min(dim as i64 - 1), 0.0);
+    }
+    let s = 1i64 << m;
+    let (num, den) = (2 * p - s + 1, 2 * s);
+    let f = num.div_euclid(den);
+    if f < 0 {
+        (0, 0.0)
+    } else if f >= dim as i64 - 1 {
+        (dim as i64 - 1, 0.0)
+    } else {
+        (f, (num - f * den) as f64 / den as f64)
+    }
+}
+
+/// The trilinear value from the lower voxels and weights of [`axis_weight`], reading voxels
+/// through `read`: the one formula every leaf uses, so a point shared by leaves has one value.
+/// A zero weight reads nothing (a NaN beyond the border must not leak in).
+#[inline]
+fn trilerp(w: [(i64, f64); 3], mut read: impl FnMut([i64; 3]) -> f64) -> f32 {
+    let mut v = [0f64; 8];
+    for (n, x) in v.iter_mut().enumerate() {
+        if (0..3).any(|a| n >> a & 1 == 1 && w[a].1 == 0.0) {
+            continue;
+        }
+        *x = read(std::array::from_fn(|a| w[a].0 + (n >> a & 1) as i64));
+    }
+    let lerp = |a: f64, b: f64, t: f64| if t == 0.0 { a } else { (1.0 - t) * a + t * b };
+    let x: [f64; 4] = std::array::from_fn(|k| lerp(v[2 * k], v[2 * k + 1], w[0].1));
+    let y = [lerp(x[0], x[1], w[1].1), lerp(x[2], x[3], w[1].1)];
+    lerp(y[0], y[1], w[2].1) as f32
 }
 
 /// The unit normal down the gradient `g`, or zero.
@@ -649,22 +708,22 @@ fn leaf_mesh<T: Scalar>(
     let lo: [i64; 3] = std::array::from_fn(|a| i64::from(key.coord[a]) * extent);
     let hi: [i64; 3] = std::array::from_fn(|a| (lo[a] + extent).min(d0[a] as i64 - 1));
     let out_start = (
-        scratch.out.mesh.positions.len(),
-        scratch.out.mesh.triangles.len(),
-        scratch.out.shared.len(),
+        scratch.fast.out.mesh.positions.len(),
+        scratch.fast.out.mesh.triangles.len(),
+        scratch.fast.out.shared.len(),
     );
     // Open the block's range first, so vertex ids are local to it.
-    scratch.out.blocks.push(BlockRange {
+    scratch.fast.out.blocks.push(BlockRange {
         index,
         vertices: out_start.0..out_start.0,
         triangles: out_start.1..out_start.1,
         shared: out_start.2..out_start.2,
     });
     let close = |scratch: &mut LeafScratch| {
-        let b = scratch.out.blocks.last_mut().expect("opened");
-        b.vertices = out_start.0..scratch.out.mesh.positions.len();
-        b.triangles = out_start.1..scratch.out.mesh.triangles.len();
-        b.shared = out_start.2..scratch.out.shared.len();
+        let b = scratch.fast.out.blocks.last_mut().expect("opened");
+        b.vertices = out_start.0..scratch.fast.out.mesh.positions.len();
+        b.triangles = out_start.1..scratch.fast.out.mesh.triangles.len();
+        b.shared = out_start.2..scratch.fast.out.shared.len();
     };
     if (0..3).any(|a| lo[a] >= hi[a]) {
         close(scratch);
@@ -719,43 +778,109 @@ fn leaf_mesh<T: Scalar>(
     };
     scratch.ids.clear();
     let n: [usize; 3] = std::array::from_fn(|a| ctx.coords[a].len());
+    // The lattice's values: from the brick's payload where the interpolant's voxels are in it
+    // (the same formula as through the accessor), else through the accessor or the finer level.
+    let brick = store.brick(key)?;
+    let view = brick.view::<T>().ok_or(StoreError::WrongType {
+        store: store.scalar(),
+        requested: T::TYPE,
+    })?;
+    let place = *view.place();
+    let edge = place.edge as i64;
+    let w: [Vec<((i64, f64), bool)>; 3] = std::array::from_fn(|a| {
+        ctx.coords[a]
+            .iter()
+            .map(|&p| {
+                let (i0, t) = axis_weight(p, level, ctx.dims[a], d0[a]);
+                let lo = i0 - place.origin[a];
+                let ok = lo >= 0 && lo + i64::from(t != 0.0) < edge;
+                ((lo, t), ok)
+            })
+            .collect()
+    });
     scratch.values.clear();
+    let e = place.edge;
+    let any_split = split.iter().any(|&s| s);
+    let any_split_at = |i: usize, j: usize, k: usize, n: [usize; 3]| {
+        any_split && (i == 0 || j == 0 || k == 0 || i + 1 == n[0] || j + 1 == n[1] || k + 1 == n[2])
+    };
+    let uniform = view.uniform_value().map_or(f32::NAN, |u| u.to_f32());
     for k in 0..n[2] {
         for j in 0..n[1] {
             for i in 0..n[0] {
-                let p = [ctx.coords[0][i], ctx.coords[1][j], ctx.coords[2][k]];
-                let v = ctx.value(p);
+                let (wx, wy, wz) = (w[0][i], w[1][j], w[2][k]);
+                let border = any_split_at(i, j, k, n);
+                let v = if wx.1
+                    && wy.1
+                    && wz.1
+                    && !(border && {
+                        let p = [ctx.coords[0][i], ctx.coords[1][j], ctx.coords[2][k]];
+                        ctx.fine_at(p)
+                    }) {
+                    match view.voxels() {
+                        // Level 0: the voxel itself (what the formula gives with zero weights).
+                        Some(vox) if level == 0 => vox
+                            [(wz.0.0 as usize * e + wy.0.0 as usize) * e + wx.0.0 as usize]
+                            .to_f32(),
+                        Some(vox) => trilerp([wx.0, wy.0, wz.0], |q| {
+                            f64::from(
+                                vox[(q[2] as usize * e + q[1] as usize) * e + q[0] as usize]
+                                    .to_f32(),
+                            )
+                        }),
+                        None => trilerp([wx.0, wy.0, wz.0], |_| f64::from(uniform)),
+                    }
+                } else {
+                    let p = [ctx.coords[0][i], ctx.coords[1][j], ctx.coords[2][k]];
+                    ctx.value(p)
+                };
                 scratch.values.push(v);
             }
         }
     }
-    let any_split = split.iter().any(|&s| s);
     let tables = Tables::get();
     let iso = options.iso;
+    // Per point: inside (bit 0), not finite (bit 1). A cell whose corners are all on one side
+    // and finite is passed at a glance, unless a finer leaf may split its faces.
+    scratch.bits.clear();
+    scratch.bits.extend(
+        scratch
+            .values
+            .iter()
+            .map(|&x| (x >= iso) as u8 | ((!x.is_finite()) as u8) << 1),
+    );
+    let (sx, sy) = (1, n[0]);
+    let sz = n[0] * n[1];
+    let offsets: [usize; 8] =
+        std::array::from_fn(|c| (c & 1) * sx + (c >> 1 & 1) * sy + (c >> 2 & 1) * sz);
     for k in 0..n[2] - 1 {
         for j in 0..n[1] - 1 {
             for i in 0..n[0] - 1 {
-                let idx = [i, j, k];
-                let corner = |c: usize| -> [i64; 3] {
-                    std::array::from_fn(|a| ctx.coords[a][idx[a] + (c >> a & 1)])
-                };
-                let v: [f32; 8] = std::array::from_fn(|c| {
-                    let q: [usize; 3] = std::array::from_fn(|a| idx[a] + (c >> a & 1));
-                    scratch.values[(q[2] * n[1] + q[1]) * n[0] + q[0]]
-                });
-                scratch.out.counts.cells_classified += 1;
-                if !v.iter().all(|x| x.is_finite()) {
-                    scratch.out.counts.cells_non_finite += 1;
-                    continue;
-                }
-                let boundary = (0..3).any(|a| idx[a] == 0 || idx[a] + 2 == n[a]);
-                let pts: [[i64; 3]; 8] = std::array::from_fn(corner);
-                if any_split && boundary && transition(&mut ctx, &pts, &v, scratch)? {
-                    continue;
-                }
+                let at = k * sz + j * sy + i;
                 let mut case = 0u8;
-                for (c, &x) in v.iter().enumerate() {
-                    case |= ((x >= iso) as u8) << c;
+                let mut bad = 0u8;
+                for (c, &o) in offsets.iter().enumerate() {
+                    let b = scratch.bits[at + o];
+                    case |= (b & 1) << c;
+                    bad |= b;
+                }
+                let idx = [i, j, k];
+                let boundary = any_split && (0..3).any(|a| idx[a] == 0 || idx[a] + 2 == n[a]);
+                scratch.fast.out.counts.cells_classified += 1;
+                if bad & 2 == 0 && (case == 0 || case == 255) && !boundary {
+                    continue;
+                }
+                let v: [f32; 8] = std::array::from_fn(|c| scratch.values[at + offsets[c]]);
+                if bad & 2 != 0 {
+                    scratch.fast.out.counts.cells_non_finite += 1;
+                    continue;
+                }
+                let pts: [[i64; 3]; 8] = std::array::from_fn(|c| {
+                    std::array::from_fn(|a| ctx.coords[a][idx[a] + (c >> a & 1)])
+                });
+                if boundary && is_transition(&ctx, &pts) && transition(&mut ctx, &pts, &v, scratch)?
+                {
+                    continue;
                 }
                 if case == 0 || case == 255 {
                     continue;
@@ -781,7 +906,7 @@ fn regular<T: Scalar>(
     scratch: &mut LeafScratch,
 ) {
     let iso = ctx.iso;
-    scratch.out.counts.cells_active += 1;
+    scratch.fast.out.counts.cells_active += 1;
     let joined = tables.joined(case, v, iso, Method::Mc33);
     let entry = tables.entry(case, joined);
     let tunnel = if entry.loops.len() >= 2 {
@@ -795,7 +920,7 @@ fn regular<T: Scalar>(
     let tris: &[[u8; 3]] = if let Some(t) = &tunnel {
         tube.clear();
         cell::tube(&entry.loops, t, v, iso, &mut tube, &mut ring);
-        scratch.out.counts.tunnels += 1;
+        scratch.fast.out.counts.tunnels += 1;
         &tube
     } else {
         &entry.tris
@@ -826,14 +951,49 @@ fn regular<T: Scalar>(
                     let g = cell::cell_gradient(v, r);
                     let g: [f64; 3] =
                         std::array::from_fn(|a| g[a] / (size[a] * ctx.grid.spacing[a]));
-                    ctx.free_vertex(local(r), g, &mut scratch.out)
+                    ctx.free_vertex(local(r), g, &mut scratch.fast.out)
                 };
             }
             ids[e]
         });
-        scratch.out.mesh.triangles.push(t);
+        scratch.fast.out.mesh.triangles.push(t);
     }
     scratch.tube = tube;
+}
+
+/// Whether face `f` of the cell with corners `pts` lies on the leaf's boundary with finer leaves
+/// across it (not at the volume's far end, where a slot beyond holds no cell).
+fn face_across<T>(ctx: &LeafCtx<'_, '_, T>, pts: &[[i64; 3]; 8], f: usize) -> bool {
+    let axis = f / 2;
+    let q0 = pts[FACE_CCW[f][0] as usize];
+    let on = if f.is_multiple_of(2) {
+        q0[axis] == ctx.lo[axis]
+    } else {
+        q0[axis] == ctx.hi[axis] && ctx.hi[axis] < ctx.d0[axis] as i64 - 1
+    };
+    let mut d = [1usize; 3];
+    d[axis] = if f.is_multiple_of(2) { 0 } else { 2 };
+    on && ctx.step > 1 && ctx.split[d[2] * 9 + d[1] * 3 + d[0]]
+}
+
+/// Whether the cell with corners `pts` is a transition cell: a face with finer leaves across it,
+/// or an edge on the leaf's boundary whose midpoint a finer leaf has. (No allocation: asked of
+/// every boundary cell.)
+fn is_transition<T: Scalar>(ctx: &LeafCtx<'_, '_, T>, pts: &[[i64; 3]; 8]) -> bool {
+    if ctx.step == 1 {
+        return false;
+    }
+    if (0..6).any(|f| face_across(ctx, pts, f)) {
+        return true;
+    }
+    let half = ctx.step / 2;
+    (0..12).any(|e| {
+        let (a, b) = (pts[EDGE_LO[e] as usize], pts[edge_hi(e) as usize]);
+        let axis = e / 4;
+        let mut m = a;
+        m[axis] += half;
+        m[axis] < b[axis] && ctx.on_border(a, b) && ctx.fine_at(m)
+    })
 }
 
 /// Polygonises the cell with corners `pts` as a transition cell when one of its faces or edges
@@ -858,20 +1018,7 @@ fn transition<T: Scalar>(
     let mut special = false;
     for f in 0..6 {
         let q = FACE_CCW[f].map(|c| pts[c as usize]);
-        let axis = f / 2;
-        // The face is on the leaf's boundary and the slot across holds finer leaves.
-        let across = {
-            let side = f % 2;
-            // (Not at the volume's far end, where a slot beyond holds no cell.)
-            let on = if side == 0 {
-                q[0][axis] == ctx.lo[axis]
-            } else {
-                q[0][axis] == ctx.hi[axis] && ctx.hi[axis] < ctx.d0[axis] as i64 - 1
-            };
-            let mut d = [0i32; 3];
-            d[axis] = if side == 0 { -1 } else { 1 };
-            on && ctx.split[((d[2] + 1) * 9 + (d[1] + 1) * 3 + d[0] + 1) as usize]
-        };
+        let across = face_across(ctx, pts, f);
         if across && half > 0 {
             special = true;
             // Split into the finer leaf's faces: the in-plane coordinates with the midpoints.
@@ -918,7 +1065,7 @@ fn transition<T: Scalar>(
     for p in &polys {
         let vs: Vec<f32> = p.iter().map(|&x| value(ctx, x)).collect();
         if vs.iter().any(|x| !x.is_finite()) {
-            scratch.out.counts.cells_non_finite += 1;
+            scratch.fast.out.counts.cells_non_finite += 1;
             return Ok(true);
         }
         vals.push(vs);
@@ -960,7 +1107,7 @@ fn transition<T: Scalar>(
     if succ.is_empty() {
         return Ok(true);
     }
-    scratch.out.counts.cells_active += 1;
+    scratch.fast.out.counts.cells_active += 1;
     let mut keys: Vec<Crossing> = succ.keys().copied().collect();
     keys.sort_unstable();
     let mut seen: HashSet<Crossing> = HashSet::new();
@@ -994,16 +1141,27 @@ fn transition<T: Scalar>(
             })
             .collect();
         if ids.len() == 3 {
-            scratch.out.mesh.triangles.push([ids[0], ids[1], ids[2]]);
+            scratch
+                .fast
+                .out
+                .mesh
+                .triangles
+                .push([ids[0], ids[1], ids[2]]);
             continue;
         }
         // A fan from the loop's centroid (its normal the mean of the loop's).
-        let base = scratch.out.blocks.last().map_or(0, |b| b.vertices.start);
+        let base = scratch
+            .fast
+            .out
+            .blocks
+            .last()
+            .map_or(0, |b| b.vertices.start);
         let mut c = [0f64; 3];
         let mut g = [0f64; 3];
         for &id in &ids {
-            let w = scratch.out.mesh.positions[base + id as usize];
+            let w = scratch.fast.out.mesh.positions[base + id as usize];
             let n = scratch
+                .fast
                 .out
                 .mesh
                 .normals
@@ -1016,9 +1174,10 @@ fn transition<T: Scalar>(
             }
         }
         let c = c.map(|x| x / ids.len() as f64);
-        let centre = ctx.free_vertex(c, g, &mut scratch.out);
+        let centre = ctx.free_vertex(c, g, &mut scratch.fast.out);
         for i in 0..ids.len() {
             scratch
+                .fast
                 .out
                 .mesh
                 .triangles

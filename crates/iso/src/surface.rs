@@ -368,7 +368,7 @@ fn extract_into(
 }
 
 /// One brick's part of the surface.
-fn brick_mesh<T: Scalar>(
+pub(crate) fn brick_mesh<T: Scalar>(
     store: &Store,
     key: BrickKey,
     index: usize,

@@ -265,9 +265,9 @@ fn torus_has_euler_characteristic_zero() {
 /// (area within the same 1 %; measured +0.2 % against mc33). Each level halves the voxels along
 /// an axis, so it has about a quarter of the triangles; the surface stays a closed sphere in
 /// world units, its area within 3 % at level 1 (cells of 2 units: four times the h² error, plus
-/// the box filter; measured −1.4 %). `--tolerance E` picks the coarsest level whose crossing
-/// bricks (min < iso ≤ max in the index) all have `error_max ≤ E`, computed here from the
-/// store's records; a tolerance beyond every bound picks the coarsest level.
+/// the box filter; measured −1.4 %). `--tolerance E --single-level` picks the coarsest level whose
+/// crossing bricks (min < iso ≤ max in the index) all have `error_max ≤ E`, computed here from
+/// the store's records; a tolerance beyond every bound picks the coarsest level.
 #[test]
 fn methods_levels_and_tolerance_change_the_mesh_as_documented() {
     let dir = tempfile::tempdir().unwrap();
@@ -334,7 +334,15 @@ fn methods_levels_and_tolerance_change_the_mesh_as_documented() {
         "coarser levels have larger bounds: {worst:?}"
     );
     let pick = |tol: f64| -> usize {
-        let j = iso_json(&[s(&store), "--iso", "0", "--tolerance", &tol.to_string()]);
+        let j = iso_json(&[
+            s(&store),
+            "--iso",
+            "0",
+            "--tolerance",
+            &tol.to_string(),
+            "--single-level",
+        ]);
+        assert_eq!(j["mixed"], false);
         count(&j, "level")
     };
     assert_eq!(pick(0.0), 0);
@@ -554,6 +562,56 @@ fn iso_errors_name_the_problem_and_leave_the_output_alone() {
             &["--tolerance", "≥ 0"],
         );
     }
+    // Mixed levels: mc33 only; a focus is three finite numbers and a radius a positive distance.
+    for method in ["tetra", "mc-classic"] {
+        fails(
+            &[
+                "iso",
+                st,
+                "--iso",
+                "50",
+                "--tolerance",
+                "1",
+                "--method",
+                method,
+                "-o",
+                o,
+            ],
+            &["--method", method, "mixed levels", "--single-level"],
+        );
+    }
+    for bad in ["1,2", "1,2,x", "1,2,3,4", "1,nan,3"] {
+        fails(
+            &["iso", st, "--iso", "50", &format!("--focus={bad}"), "-o", o],
+            &["--focus", "X,Y,Z"],
+        );
+    }
+    for bad in ["0", "-3", "nan"] {
+        fails(
+            &[
+                "iso",
+                st,
+                "--iso",
+                "50",
+                "--focus",
+                "1,2,3",
+                &format!("--focus-radius={bad}"),
+                "-o",
+                o,
+            ],
+            &["--focus-radius", "> 0"],
+        );
+    }
+    fails(
+        &["iso", st, "--iso", "50", "--single-level", "-o", o],
+        &["--single-level", "--tolerance"],
+    );
+    fails(
+        &[
+            "iso", st, "--iso", "50", "--level", "1", "--focus", "1,2,3", "-o", o,
+        ],
+        &["--level", "--focus", "cannot be used with"],
+    );
     fails(
         &["iso", st, "--iso", "50", "--repeat", "0", "-o", o],
         &["--repeat 0", "≥ 1"],
@@ -685,4 +743,76 @@ fn awkward_data_gives_finite_meshes() {
             );
         }
     }
+}
+
+/// Mixed levels from the command line. `--focus` refines near a point: the surface is one closed
+/// sphere (no crack where levels meet), with fewer triangles than level 0 and more than level 1,
+/// and the JSON says how many bricks of each level were polygonised. `--tolerance 0` is level 0
+/// exactly; a tolerance beyond every bound takes the coarsest bricks, still closed. (A sphere's
+/// distance field has the same bound in every brick of a level, so mixing by tolerance is tested
+/// on a rippled field in the iso crate.)
+#[test]
+fn mixed_levels_from_the_command_line_are_closed() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = synthetic_store(dir.path(), "sphere", "96,96,96", "8", "ball.bvol");
+    let area = Sphere::for_dims([96, 96, 96]).area();
+    let closed = |j: &serde_json::Value| {
+        assert_eq!(
+            (j["euler"].as_i64(), j["closed"].as_bool()),
+            (Some(2), Some(true)),
+            "{j}"
+        );
+    };
+    let per_level = |j: &serde_json::Value| -> Vec<u64> {
+        j["lod_leaves"]
+            .as_array()
+            .unwrap_or_else(|| panic!("lod_leaves: {j}"))
+            .iter()
+            .map(|x| x.as_u64().unwrap())
+            .collect()
+    };
+    let t0 = count(&iso_json(&[s(&store), "--iso", "0"]), "triangles");
+    let t1 = count(
+        &iso_json(&[s(&store), "--iso", "0", "--level", "1"]),
+        "triangles",
+    );
+
+    let ply = dir.path().join("mixed.ply");
+    let j = iso_json(&[
+        s(&store),
+        "--iso",
+        "0",
+        "--focus",
+        "0,0,0",
+        "--focus-radius",
+        "40",
+        "-o",
+        s(&ply),
+    ]);
+    assert_eq!(j["mixed"], true);
+    let per = per_level(&j);
+    assert!(
+        per[0] > 0 && per[1] > 0,
+        "levels 0 and 1 both used: {per:?}"
+    );
+    closed(&j);
+    let t = count(&j, "triangles");
+    assert!(t1 < t && t < t0, "{t1} < {t} < {t0}");
+    let mesh = read_back(&ply, MeshFormat::PlyBinary);
+    assert!(mesh.topology().is_closed_manifold());
+    assert!(
+        (mesh.area() - area).abs() / area < 0.03,
+        "area {} for {area}",
+        mesh.area()
+    );
+    assert_finite(&mesh, "mixed");
+
+    let j = iso_json(&[s(&store), "--iso", "0", "--tolerance", "0"]);
+    closed(&j);
+    assert_eq!(count(&j, "triangles"), t0, "tolerance 0 is level 0");
+    let j = iso_json(&[s(&store), "--iso", "0", "--tolerance", "1e30"]);
+    closed(&j);
+    let per = per_level(&j);
+    assert_eq!(per[0], 0, "{per:?}");
+    assert!(count(&j, "triangles") < t1);
 }

@@ -352,12 +352,24 @@ pub struct IsoArgs {
     #[arg(short, long)]
     pub output: Option<PathBuf>,
     /// Extract at this level (0 = finest).
-    #[arg(long, conflicts_with = "tolerance")]
+    #[arg(long, conflicts_with_all = ["tolerance", "focus"])]
     pub level: Option<usize>,
-    /// Extract at the coarsest level whose error bound (data units, from the index) is at most
-    /// E over every brick the surface crosses.
-    #[arg(long)]
+    /// Mixed levels: each part of the surface from the coarsest brick whose error bound (data
+    /// units, from the index) is at most E, the levels joined without cracks (mc33 only).
+    #[arg(long, conflicts_with = "focus")]
     pub tolerance: Option<f64>,
+    /// With --tolerance: one level for the whole surface instead, the coarsest whose bound is
+    /// at most E over every brick the surface crosses.
+    #[arg(long, requires = "tolerance")]
+    pub single_level: bool,
+    /// Mixed levels by distance from a point X,Y,Z (world units), as a viewer refines near the
+    /// eye: level 0 within --focus-radius, level l within 2^l times it (mc33 only).
+    #[arg(long, value_parser = parse_point, allow_negative_numbers = true)]
+    pub focus: Option<[f64; 3]>,
+    /// With --focus: the distance (world units) within which level 0 is used. Default: two
+    /// bricks of level 0 along x.
+    #[arg(long, requires = "focus")]
+    pub focus_radius: Option<f64>,
     /// mc33 (asymptotic decider and interior test: topologically correct), mc-classic (the 1987
     /// table, for comparison: may leave holes), tetra (marching tetrahedra).
     #[arg(long, value_enum, default_value = "mc33")]
@@ -401,6 +413,18 @@ pub enum RenderMode {
     Minip,
     Avg,
     Iso,
+}
+
+fn parse_point(s: &str) -> Result<[f64; 3], String> {
+    let bad = || format!("'{s}' is not X,Y,Z (three finite numbers, world units)");
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|x| x.trim().parse::<f64>().map_err(|_| bad()))
+        .collect::<Result<_, _>>()?;
+    match v[..] {
+        [x, y, z] if v.iter().all(|c| c.is_finite()) => Ok([x, y, z]),
+        _ => Err(bad()),
+    }
 }
 
 fn parse_size(s: &str) -> Result<(u32, u32), String> {

@@ -1,5 +1,5 @@
 //! `brickvol demo`: generate a CT phantom, build its store, print info, write slices, render,
-//! extract the bone surface, verify.
+//! extract the bone surface (level 0, and mixed levels joined without cracks), verify.
 
 use std::path::Path;
 use std::process::ExitCode;
@@ -62,7 +62,7 @@ pub fn run(out: &Path, dims: [usize; 3]) -> Result<ExitCode> {
         frames: 1,
         ..Default::default()
     })?;
-    eprintln!("6/6 isosurface");
+    eprintln!("6/6 isosurfaces: level 0, and mixed levels (level 0 at the top of the head)");
     super::iso::run(&crate::cli::IsoArgs {
         store: store.clone(),
         iso: 400.0,
@@ -77,6 +77,37 @@ pub fn run(out: &Path, dims: [usize; 3]) -> Result<ExitCode> {
         repeat: 1,
         threads: None,
         topology: false,
+        single_level: false,
+        focus: None,
+        focus_radius: None,
+    })?;
+    // Mixed levels, as a viewer would ask: level 0 near the top of the head, coarser bricks away
+    // from it, joined without cracks.
+    let focus = {
+        let g = *Store::open(&store)?.layout().grid();
+        g.world([
+            g.dims[0] as f64 / 2.0,
+            g.dims[1] as f64 / 2.0,
+            g.dims[2] as f64 - 1.0,
+        ])
+    };
+    super::iso::run(&crate::cli::IsoArgs {
+        store: store.clone(),
+        iso: 400.0,
+        output: Some(out.join("bone-mixed.ply")),
+        level: None,
+        tolerance: None,
+        method: crate::cli::IsoMethod::Mc33,
+        cache: 512,
+        ascii: false,
+        no_normals: false,
+        json: false,
+        repeat: 1,
+        threads: None,
+        topology: false,
+        single_level: false,
+        focus: Some(focus),
+        focus_radius: None,
     })?;
     let report = verify(&store, 1, &|_, _| {});
     outln!(

@@ -5,7 +5,9 @@
 use std::process::ExitCode;
 
 use anyhow::{Context, Result, bail};
-use brickvol_iso::{IsoOptions, IsoStats, Method, active_bricks};
+use brickvol_iso::{
+    IsoOptions, IsoStats, LodSelect, Method, active_bricks, isosurface_lod_into, lod_cut,
+};
 use brickvol_store::Store;
 
 use crate::cli::{IsoArgs, IsoMethod};
@@ -56,15 +58,44 @@ pub fn run(args: &IsoArgs) -> Result<ExitCode> {
             .build_global()
             .context("cannot start the worker threads")?;
     }
+    if let Some(r) = args.focus_radius
+        && !(r.is_finite() && r > 0.0)
+    {
+        bail!("--focus-radius {r}: give a distance in world units > 0");
+    }
+    let mixed = (args.tolerance.is_some() && !args.single_level) || args.focus.is_some();
+    if mixed && args.method != IsoMethod::Mc33 {
+        bail!(
+            "--method {}: mixed levels (--tolerance, --focus) are joined by mc33's transition \
+             cells; use --method mc33, or --level L / --tolerance E --single-level for one level",
+            match args.method {
+                IsoMethod::McClassic => "mc-classic",
+                _ => "tetra",
+            }
+        );
+    }
     let store = super::open_store(&args.store, cache_bytes)?;
     let level = match (args.level, args.tolerance) {
         (Some(l), _) => {
             super::check_level(&store, &args.store, l).context("--level")?;
             l
         }
-        (None, Some(t)) => level_for_tolerance(&store, args.iso, t),
-        (None, None) => 0,
+        (None, Some(t)) if args.single_level => level_for_tolerance(&store, args.iso, t),
+        _ => 0,
     };
+    let select = match (args.tolerance, args.focus) {
+        _ if !mixed => None,
+        (Some(t), _) => Some(LodSelect::Tolerance(t)),
+        (None, Some(point)) => {
+            let grid = store.layout().grid();
+            let radius = args
+                .focus_radius
+                .unwrap_or(2.0 * store.layout().brick() as f64 * grid.spacing[0]);
+            Some(LodSelect::Focus { point, radius })
+        }
+        (None, None) => None,
+    };
+    let cut = select.map(|s| lod_cut(&store, args.iso, s));
     let options = IsoOptions {
         iso: args.iso,
         method: match args.method {
@@ -83,10 +114,19 @@ pub fn run(args: &IsoArgs) -> Result<ExitCode> {
     let progress = |done: u64, total: u64| bar.set(done, total);
     let mut runs = Vec::with_capacity(args.repeat);
     let extractor = brickvol_iso::Extractor::default();
+    // One level through the extractor's pooled buffers, or the mixed-level cut.
+    let extract = |sink: &mut dyn brickvol_iso::MeshSink,
+                   progress: &(dyn Fn(u64, u64) + Sync)|
+     -> Result<IsoStats> {
+        match &cut {
+            Some(cut) => isosurface_lod_into(&store, cut, &options, sink, progress),
+            None => extractor.isosurface_into(&store, &options, sink, progress),
+        }
+        .with_context(|| extract_failed(args))
+    };
     for _ in 1..args.repeat {
-        let (_, stats) = extractor
-            .isosurface(&store, &options)
-            .with_context(|| extract_failed(args))?;
+        let mut m = brickvol_iso::Mesh::default();
+        let stats = extract(&mut m, &|_, _| {})?;
         runs.push(stats.seconds);
     }
     let mut mesh = None;
@@ -94,9 +134,7 @@ pub fn run(args: &IsoArgs) -> Result<ExitCode> {
     let stats = match &out {
         None => {
             let mut m = brickvol_iso::Mesh::default();
-            let stats = extractor
-                .isosurface_into(&store, &options, &mut m, &progress)
-                .with_context(|| extract_failed(args))?;
+            let stats = extract(&mut m, &progress)?;
             mesh = Some(m);
             stats
         }
@@ -104,9 +142,7 @@ pub fn run(args: &IsoArgs) -> Result<ExitCode> {
             let prefix = o.begin()?.with_extension("spool");
             let mut spool = brickvol_iso::Spool::create(&prefix)
                 .with_context(|| format!("cannot write beside {}", prefix.display()))?;
-            let stats = extractor
-                .isosurface_into(&store, &options, &mut spool, &progress)
-                .with_context(|| extract_failed(args))?;
+            let stats = extract(&mut spool, &progress)?;
             spooled = Some(spool.finish().context("cannot write the mesh")?);
             stats
         }
@@ -145,6 +181,8 @@ pub fn run(args: &IsoArgs) -> Result<ExitCode> {
     if args.json {
         let mut v = serde_json::to_value(&stats)?;
         let o = v.as_object_mut().expect("an object");
+        o.insert("mixed".into(), serde_json::json!(cut.is_some()));
+        o.insert("tolerance".into(), serde_json::json!(args.tolerance));
         o.insert("runs".into(), serde_json::json!(runs));
         o.insert("median_seconds".into(), serde_json::json!(median));
         o.insert(
@@ -230,11 +268,22 @@ fn print_summary(
     topo: Option<&brickvol_iso::Topology>,
     bytes: Option<u64>,
 ) {
+    let level = if s.lod_leaves.is_empty() {
+        format!("level {}", s.level)
+    } else {
+        let per: Vec<String> = s
+            .lod_leaves
+            .iter()
+            .enumerate()
+            .filter(|(_, n)| **n > 0)
+            .map(|(l, n)| format!("{n} at {l}"))
+            .collect();
+        format!("mixed levels, bricks {}", per.join(", "))
+    };
     println!(
-        "{} at {} (level {}, {}): {} triangles, {} vertices in {:.3} s{}",
+        "{} at {} ({level}, {}): {} triangles, {} vertices in {:.3} s{}",
         args.store.display(),
         s.iso,
-        s.level,
         s.method,
         s.triangles,
         s.vertices,
