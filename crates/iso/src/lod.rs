@@ -32,7 +32,7 @@
 use std::collections::{HashMap, HashSet};
 use std::time::Instant;
 
-use brickvol_store::{Accessor, BrickKey, Store, StoreError};
+use brickvol_store::{Accessor, BrickKey, MACRO_CELL, Store, StoreError};
 use brickvol_volume::{Grid, Scalar, with_scalar};
 use rayon::prelude::*;
 
@@ -299,6 +299,14 @@ pub fn isosurface_lod_into(
     for k in &work {
         per_level[k.level as usize] += 1;
     }
+    // Per-thread buffers kept from batch to batch (fresh ones fault their pages in).
+    let pool: std::sync::Mutex<Vec<LeafScratch>> = std::sync::Mutex::new(Vec::new());
+    let take = || {
+        let mut s = pool.lock().expect("not poisoned").pop().unwrap_or_default();
+        s.fast.out.clear();
+        s
+    };
+    let works: std::sync::Mutex<Vec<Work>> = std::sync::Mutex::new(Vec::new());
     let (mut extract_s, mut triangles) = (0.0, 0usize);
     for (n, chunk) in work.chunks(batch.max(1)).enumerate() {
         let t1 = Instant::now();
@@ -308,7 +316,7 @@ pub fn isosurface_lod_into(
                 .par_iter()
                 .enumerate()
                 .fold(
-                    || Ok(LeafScratch::default()),
+                    || Ok(take()),
                     |scratch, (i, &key)| {
                         let mut scratch = scratch?;
                         if key.level == 0 {
@@ -323,7 +331,14 @@ pub fn isosurface_lod_into(
                                 &mut scratch.fast,
                             )?;
                         } else {
-                            leaf_mesh::<T>(store, cut, key, base + i, options, &grid, &mut scratch)?;
+                            scratch.work = works.lock().expect("not poisoned").pop().unwrap_or_default();
+                            let made =
+                                leaf_mesh::<T>(store, cut, key, base + i, options, &grid, &mut scratch);
+                            works
+                                .lock()
+                                .expect("not poisoned")
+                                .push(std::mem::take(&mut scratch.work));
+                            made?;
                         }
                         Ok(scratch)
                     },
@@ -338,6 +353,7 @@ pub fn isosurface_lod_into(
             MergeError::Sink(e) => IsoError::Sink(e),
             MergeError::TooManyVertices(n) => IsoError::TooManyVertices(n as usize),
         })?;
+        pool.lock().expect("not poisoned").extend(parts);
         progress(((n + 1) * batch).min(work.len()) as u64, work.len() as u64);
     }
     let seconds = t0.elapsed().as_secs_f64();
@@ -408,9 +424,22 @@ fn neighbour_leaves(store: &Store, cut: &LodCut, key: BrickKey) -> Vec<BrickKey>
 struct LeafScratch {
     /// The level-0 extractor's buffers; its `out` holds every leaf's part.
     fast: Scratch,
+    /// A coarse leaf's buffers while it is made (from the pool, back after).
+    work: Work,
+}
+
+/// The buffers of one coarse leaf, pooled: at most one per thread is in use, where every
+/// piece of a parallel batch keeps its own output until the merge.
+#[derive(Default)]
+struct Work {
     values: Vec<f32>,
     bits: Vec<u8>,
-    ids: HashMap<u64, u32>,
+    /// Per cell: not trimmed.
+    active: Vec<bool>,
+    /// The separable passes of the lattice's values.
+    xs: Vec<f64>,
+    ys: Vec<f64>,
+    ids: HashMap<u64, u32, crate::extract::KeyHash>,
     tube: Vec<[u8; 3]>,
 }
 
@@ -534,15 +563,20 @@ impl<T: Scalar> LeafCtx<'_, '_, T> {
                 && self.coords[a][i + 1] == p[a] + s)
                 .then_some(i)
         });
-        if let [Some(i), Some(j), Some(k)] = idx {
-            let at = (k * n[1] + j) * n[0] + i;
-            let st = [1, n[0], n[0] * n[1]];
-            return std::array::from_fn(|a| {
-                (f64::from(values[at + st[a]]) - f64::from(values[at - st[a]])) * 0.5
-                    / (s as f64 * self.grid.spacing[a])
-            });
-        }
+        let at = match idx {
+            [Some(i), Some(j), Some(k)] => Some((k * n[1] + j) * n[0] + i),
+            _ => None,
+        };
+        let st = [1, n[0], n[0] * n[1]];
         std::array::from_fn(|a| {
+            // The lattice's neighbours when both were computed (trimmed points were not).
+            if let Some(at) = at {
+                let (vl, vh) = (values[at - st[a]], values[at + st[a]]);
+                if vl.is_finite() && vh.is_finite() {
+                    return (f64::from(vh) - f64::from(vl)) * 0.5
+                        / (s as f64 * self.grid.spacing[a]);
+                }
+            }
             let (mut lo, mut hi) = (p, p);
             lo[a] = (p[a] - s).max(0);
             hi[a] = (p[a] + s).min(self.d0[a] as i64 - 1);
@@ -599,7 +633,7 @@ impl<T: Scalar> LeafCtx<'_, '_, T> {
         } else {
             1 << 63 | lin << 17 | (axis as u64) << 15 | (len - 1) as u64
         };
-        if let Some(&id) = scratch.ids.get(&key) {
+        if let Some(&id) = scratch.work.ids.get(&key) {
             return id;
         }
         let out = &mut scratch.fast.out;
@@ -613,8 +647,8 @@ impl<T: Scalar> LeafCtx<'_, '_, T> {
             .push(self.grid.world(at).map(|x| x as f32));
         if self.normals {
             let (ga, gb) = (
-                self.gradient(p, &scratch.values),
-                self.gradient(q, &scratch.values),
+                self.gradient(p, &scratch.work.values),
+                self.gradient(q, &scratch.work.values),
             );
             let g: [f64; 3] = std::array::from_fn(|a| ga[a] + t * (gb[a] - ga[a]));
             out.mesh.normals.push(unit_down(g));
@@ -622,7 +656,7 @@ impl<T: Scalar> LeafCtx<'_, '_, T> {
         if self.on_border(p, q) {
             out.shared.push((id, key));
         }
-        scratch.ids.insert(key, id);
+        scratch.work.ids.insert(key, id);
         id
     }
 
@@ -776,7 +810,7 @@ fn leaf_mesh<T: Scalar>(
         },
         failed: None,
     };
-    scratch.ids.clear();
+    scratch.work.ids.clear();
     let n: [usize; 3] = std::array::from_fn(|a| ctx.coords[a].len());
     // The lattice's values: from the brick's payload where the interpolant's voxels are in it
     // (the same formula as through the accessor), else through the accessor or the finer level.
@@ -798,53 +832,143 @@ fn leaf_mesh<T: Scalar>(
             })
             .collect()
     });
-    scratch.values.clear();
+    scratch.work.values.clear();
     let e = place.edge;
+    let iso = options.iso;
     let any_split = split.iter().any(|&s| s);
     let any_split_at = |i: usize, j: usize, k: usize, n: [usize; 3]| {
         any_split && (i == 0 || j == 0 || k == 0 || i + 1 == n[0] || j + 1 == n[1] || k + 1 == n[2])
     };
     let uniform = view.uniform_value().map_or(f32::NAN, |u| u.to_f32());
+    // Trimming by the brick's macro-cells: a cell's values are convex combinations of the
+    // payload voxels from its first point's lower voxel to its last point's upper one, so a cell
+    // whose macro-cells there cannot cross is skipped and its points are not computed (unless
+    // another cell needs them). Cells reading beyond the payload are never trimmed.
+    let macros = brick.macro_cells();
+    let span: [Vec<Option<(usize, usize)>>; 3] = std::array::from_fn(|a| {
+        (0..n[a] - 1)
+            .map(|i| {
+                let v0 = w[a][i].0.0;
+                let v1 = w[a][i + 1].0.0 + i64::from(w[a][i + 1].0.1 != 0.0);
+                (v0 >= 0 && v1 < edge).then(|| {
+                    let c0 = (v0 as usize / MACRO_CELL).min(macros.cells[a] - 1);
+                    let c1 = ((v1.max(1) as usize - 1) / MACRO_CELL).clamp(c0, macros.cells[a] - 1);
+                    (c0, c1)
+                })
+            })
+            .collect()
+    });
+    let cells = [n[0] - 1, n[1] - 1, n[2] - 1];
+    scratch.work.active.clear();
+    scratch
+        .work
+        .active
+        .resize(cells[0] * cells[1] * cells[2], true);
+    let mc = macros.cells;
+    for k in 0..cells[2] {
+        for j in 0..cells[1] {
+            for i in 0..cells[0] {
+                let at = (k * cells[1] + j) * cells[0] + i;
+                let may = match (span[0][i], span[1][j], span[2][k]) {
+                    (Some(x), Some(y), Some(z)) => {
+                        let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+                        for cz in z.0..=z.1 {
+                            for cy in y.0..=y.1 {
+                                for cx in x.0..=x.1 {
+                                    let m = (cz * mc[1] + cy) * mc[0] + cx;
+                                    lo = lo.min(macros.min[m]);
+                                    hi = hi.max(macros.max[m]);
+                                }
+                            }
+                        }
+                        lo < iso && iso <= hi
+                    }
+                    _ => true,
+                };
+                scratch.work.active[at] = may;
+            }
+        }
+    }
+    // The lattice from the payload, separably: lerps along x for every payload row, then y,
+    // then z. Operation for operation this is `trilerp` (the x lerps of the four corner rows,
+    // then y, then z, a zero weight reading nothing), so every value equals the accessor's.
+    let lerp = |a: f64, b: f64, t: f64| if t == 0.0 { a } else { (1.0 - t) * a + t * b };
+    match view.voxels() {
+        Some(vox) => {
+            let (nx, ny) = (n[0], n[1]);
+            scratch.work.xs.clear();
+            scratch.work.xs.resize(e * e * nx, f64::NAN);
+            for vz in 0..e {
+                for vy in 0..e {
+                    let row = &vox[(vz * e + vy) * e..(vz * e + vy + 1) * e];
+                    let out = &mut scratch.work.xs[(vz * e + vy) * nx..(vz * e + vy + 1) * nx];
+                    for (i, o) in out.iter_mut().enumerate() {
+                        let ((lo, t), ok) = w[0][i];
+                        if ok {
+                            let a = f64::from(row[lo as usize].to_f32());
+                            *o = if t == 0.0 {
+                                a
+                            } else {
+                                lerp(a, f64::from(row[lo as usize + 1].to_f32()), t)
+                            };
+                        }
+                    }
+                }
+            }
+            scratch.work.ys.clear();
+            scratch.work.ys.resize(e * ny * nx, f64::NAN);
+            for vz in 0..e {
+                for j in 0..ny {
+                    let ((lo, t), ok) = w[1][j];
+                    if !ok {
+                        continue;
+                    }
+                    let r0 = (vz * e + lo as usize) * nx;
+                    let r1 = r0 + if t == 0.0 { 0 } else { nx };
+                    for i in 0..nx {
+                        scratch.work.ys[(vz * ny + j) * nx + i] =
+                            lerp(scratch.work.xs[r0 + i], scratch.work.xs[r1 + i], t);
+                    }
+                }
+            }
+            for k in 0..n[2] {
+                let ((lo, t), ok) = w[2][k];
+                for j in 0..ny {
+                    for i in 0..nx {
+                        let v = if ok && w[0][i].1 && w[1][j].1 {
+                            let r0 = (lo as usize * ny + j) * nx + i;
+                            let r1 = r0 + if t == 0.0 { 0 } else { ny * nx };
+                            lerp(scratch.work.ys[r0], scratch.work.ys[r1], t) as f32
+                        } else {
+                            f32::NAN
+                        };
+                        scratch.work.values.push(v);
+                    }
+                }
+            }
+        }
+        // A uniform brick: the formula gives its value exactly.
+        None => scratch.work.values.resize(n[0] * n[1] * n[2], uniform),
+    }
+    // Points the payload cannot serve, and points finer leaves value.
     for k in 0..n[2] {
         for j in 0..n[1] {
             for i in 0..n[0] {
-                let (wx, wy, wz) = (w[0][i], w[1][j], w[2][k]);
-                let border = any_split_at(i, j, k, n);
-                let v = if wx.1
-                    && wy.1
-                    && wz.1
-                    && !(border && {
-                        let p = [ctx.coords[0][i], ctx.coords[1][j], ctx.coords[2][k]];
-                        ctx.fine_at(p)
-                    }) {
-                    match view.voxels() {
-                        // Level 0: the voxel itself (what the formula gives with zero weights).
-                        Some(vox) if level == 0 => vox
-                            [(wz.0.0 as usize * e + wy.0.0 as usize) * e + wx.0.0 as usize]
-                            .to_f32(),
-                        Some(vox) => trilerp([wx.0, wy.0, wz.0], |q| {
-                            f64::from(
-                                vox[(q[2] as usize * e + q[1] as usize) * e + q[0] as usize]
-                                    .to_f32(),
-                            )
-                        }),
-                        None => trilerp([wx.0, wy.0, wz.0], |_| f64::from(uniform)),
-                    }
-                } else {
-                    let p = [ctx.coords[0][i], ctx.coords[1][j], ctx.coords[2][k]];
-                    ctx.value(p)
-                };
-                scratch.values.push(v);
+                let inside = w[0][i].1 && w[1][j].1 && w[2][k].1;
+                let p = [ctx.coords[0][i], ctx.coords[1][j], ctx.coords[2][k]];
+                if !inside || (any_split_at(i, j, k, n) && ctx.fine_at(p)) {
+                    scratch.work.values[(k * n[1] + j) * n[0] + i] = ctx.value(p);
+                }
             }
         }
     }
     let tables = Tables::get();
-    let iso = options.iso;
     // Per point: inside (bit 0), not finite (bit 1). A cell whose corners are all on one side
     // and finite is passed at a glance, unless a finer leaf may split its faces.
-    scratch.bits.clear();
-    scratch.bits.extend(
+    scratch.work.bits.clear();
+    scratch.work.bits.extend(
         scratch
+            .work
             .values
             .iter()
             .map(|&x| (x >= iso) as u8 | ((!x.is_finite()) as u8) << 1),
@@ -860,17 +984,21 @@ fn leaf_mesh<T: Scalar>(
                 let mut case = 0u8;
                 let mut bad = 0u8;
                 for (c, &o) in offsets.iter().enumerate() {
-                    let b = scratch.bits[at + o];
+                    let b = scratch.work.bits[at + o];
                     case |= (b & 1) << c;
                     bad |= b;
                 }
                 let idx = [i, j, k];
                 let boundary = any_split && (0..3).any(|a| idx[a] == 0 || idx[a] + 2 == n[a]);
+                if !boundary && !scratch.work.active[(k * cells[1] + j) * cells[0] + i] {
+                    scratch.fast.out.counts.cells_trimmed += 1;
+                    continue;
+                }
                 scratch.fast.out.counts.cells_classified += 1;
                 if bad & 2 == 0 && (case == 0 || case == 255) && !boundary {
                     continue;
                 }
-                let v: [f32; 8] = std::array::from_fn(|c| scratch.values[at + offsets[c]]);
+                let v: [f32; 8] = std::array::from_fn(|c| scratch.work.values[at + offsets[c]]);
                 if bad & 2 != 0 {
                     scratch.fast.out.counts.cells_non_finite += 1;
                     continue;
@@ -915,7 +1043,7 @@ fn regular<T: Scalar>(
     } else {
         None
     };
-    let mut tube = std::mem::take(&mut scratch.tube);
+    let mut tube = std::mem::take(&mut scratch.work.tube);
     let mut ring = Vec::new();
     let tris: &[[u8; 3]] = if let Some(t) = &tunnel {
         tube.clear();
@@ -958,7 +1086,7 @@ fn regular<T: Scalar>(
         });
         scratch.fast.out.mesh.triangles.push(t);
     }
-    scratch.tube = tube;
+    scratch.work.tube = tube;
 }
 
 /// Whether face `f` of the cell with corners `pts` lies on the leaf's boundary with finer leaves

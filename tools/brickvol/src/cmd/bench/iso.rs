@@ -9,7 +9,9 @@ use std::process::ExitCode;
 
 use anyhow::Result;
 use brickvol_benches::report::{Align, Header, Point, Report, Scatter, Table};
-use brickvol_iso::{IsoOptions, IsoStats, Mesh, Method, hausdorff};
+use brickvol_iso::{
+    IsoOptions, IsoStats, LodSelect, Mesh, Method, hausdorff, isosurface_lod_into, lod_cut,
+};
 use brickvol_store::Store;
 
 use super::{median, min_max};
@@ -30,19 +32,62 @@ fn ensure_store(b: &IsoBench) -> Result<PathBuf> {
     super::ensure_store(b.store.as_deref(), &b.dataset, b.dims, &b.out, "iso")
 }
 
-/// A warm run (the first, which decodes, is left out) and `runs` timed ones.
-fn timed(store: &Store, o: &IsoOptions, runs: usize) -> Result<(Vec<f64>, Mesh, IsoStats)> {
+/// A warm run (the first, which decodes, is left out) and `runs` timed ones: of one level, or
+/// (with `select`) of mixed levels, the cut's selection and balancing timed with it.
+fn timed(
+    store: &Store,
+    o: &IsoOptions,
+    select: Option<LodSelect>,
+    runs: usize,
+) -> Result<(Vec<f64>, Mesh, IsoStats)> {
     let extractor = brickvol_iso::Extractor::default();
-    extractor.isosurface(store, o)?;
+    let once = || -> Result<(Mesh, IsoStats, f64)> {
+        match select {
+            None => {
+                let (m, s) = extractor.isosurface(store, o)?;
+                let t = s.seconds;
+                Ok((m, s, t))
+            }
+            Some(sel) => {
+                let t0 = std::time::Instant::now();
+                let cut = lod_cut(store, o.iso, sel);
+                let mut m = Mesh::default();
+                let s = isosurface_lod_into(store, &cut, o, &mut m, &|_, _| {})?;
+                Ok((m, s, t0.elapsed().as_secs_f64()))
+            }
+        }
+    };
+    once()?;
     let mut secs = Vec::with_capacity(runs);
     let mut last = None;
     for _ in 0..runs {
-        let (m, s) = extractor.isosurface(store, o)?;
-        secs.push(s.seconds);
+        let (m, s, t) = once()?;
+        secs.push(t);
         last = Some((m, s));
     }
     let (m, s) = last.expect("runs ≥ 1");
     Ok((secs, m, s))
+}
+
+/// Tolerances that mix levels on this store at `iso`: per level ≥ 1, the median bound of the
+/// bricks the surface crosses there.
+fn tolerances(store: &Store, iso: f32) -> Vec<f64> {
+    let mut t: Vec<f64> = (1..store.level_count())
+        .filter_map(|l| {
+            let (bricks, _) = brickvol_iso::active_bricks(store, l, iso);
+            let mut e: Vec<f64> = bricks
+                .iter()
+                .filter_map(|&k| store.record(k))
+                .map(|r| f64::from(r.error_max))
+                .filter(|e| e.is_finite())
+                .collect();
+            e.sort_by(f64::total_cmp);
+            e.get(e.len() / 2).copied()
+        })
+        .collect();
+    t.sort_by(f64::total_cmp);
+    t.dedup();
+    t
 }
 
 pub fn run(b: &IsoBench) -> Result<ExitCode> {
@@ -130,18 +175,44 @@ pub fn run(b: &IsoBench) -> Result<ExitCode> {
                 IsoOptions { level: l, ..base },
             ));
         }
+        let mut configs: Vec<(String, IsoOptions, Option<LodSelect>)> =
+            configs.into_iter().map(|(l, o)| (l, o, None)).collect();
+        // Mixed levels, joined without cracks: by tolerance, and refined near a point (the top
+        // centre of the volume, level 0 within one level-0 brick).
+        for t in tolerances(&store, iso) {
+            configs.push((
+                format!("mixed, tolerance {t:.4}"),
+                base,
+                Some(LodSelect::Tolerance(t)),
+            ));
+        }
+        let g = *store.layout().grid();
+        let focus = g.world([
+            g.dims[0] as f64 / 2.0,
+            g.dims[1] as f64 / 2.0,
+            g.dims[2] as f64 - 1.0,
+        ]);
+        configs.push((
+            "mixed, focus at the top centre".into(),
+            base,
+            Some(LodSelect::Focus {
+                point: focus,
+                radius: store.layout().brick() as f64 * g.spacing[0],
+            }),
+        ));
         let mut reference: Option<Mesh> = None;
         let mut full_median = None;
-        for (label, o) in &configs {
+        for (label, o, select) in &configs {
             eprintln!("iso {iso}: {label} …");
-            let (mut secs, mesh, stats) = timed(&store, o, b.runs)?;
+            let (mut secs, mesh, stats) = timed(&store, o, *select, b.runs)?;
+            let mixed = select.is_some();
             let (lo, hi) = min_max(&secs);
             let med = median(&mut secs);
             if label.starts_with("full scan") {
                 full_median = Some(med);
             }
             let (hd, mean, area_err) = match (&reference, o.level) {
-                (Some(r), l) if l > 0 => {
+                (Some(r), l) if l > 0 || mixed => {
                     let h = hausdorff(&mesh, r);
                     (
                         Some(h.max / voxel),
@@ -151,17 +222,37 @@ pub fn run(b: &IsoBench) -> Result<ExitCode> {
                 }
                 _ => (None, None, None),
             };
-            let bound = (o.level > 0).then(|| {
-                let (bricks, _) = brickvol_iso::active_bricks(&store, o.level, iso);
-                bricks
+            let bound = if let Some(LodSelect::Tolerance(t)) = select {
+                Some(*t as f32)
+            } else {
+                (o.level > 0 && !mixed).then(|| {
+                    let (bricks, _) = brickvol_iso::active_bricks(&store, o.level, iso);
+                    bricks
+                        .iter()
+                        .filter_map(|&k| store.record(k))
+                        .map(|r| r.error_max)
+                        .fold(0.0f32, f32::max)
+                })
+            };
+            let label = if mixed {
+                let per: Vec<String> = stats
+                    .lod_leaves
                     .iter()
-                    .filter_map(|&k| store.record(k))
-                    .map(|r| r.error_max)
-                    .fold(0.0f32, f32::max)
-            });
-            if let (Some(h), true) = (hd, o.level > 0) {
-                plot.points
-                    .push(Point::new(format!("{iso}: level {}", o.level), med, h));
+                    .enumerate()
+                    .filter(|(_, n)| **n > 0)
+                    .map(|(l, n)| format!("{n}@{l}"))
+                    .collect();
+                format!("{label} (bricks {})", per.join(" "))
+            } else {
+                label.clone()
+            };
+            if let (Some(h), true) = (hd, o.level > 0 || mixed) {
+                let name = match select {
+                    Some(LodSelect::Tolerance(t)) => format!("{iso}: tolerance {t:.3}"),
+                    Some(_) => format!("{iso}: focus"),
+                    None => format!("{iso}: level {}", o.level),
+                };
+                plot.points.push(Point::new(name, med, h));
             } else if label == "culled, mc33" {
                 plot.points
                     .push(Point::new(format!("{iso}: level 0"), med, 0.0));
@@ -181,7 +272,7 @@ pub fn run(b: &IsoBench) -> Result<ExitCode> {
                 area_err.map_or("—".into(), |e| format!("{:+.3}%", e * 100.0)),
                 bound.map_or("—".into(), |v| format!("{v:.4}")),
             ]);
-            if o.level == 0 && o.method == Method::Mc33 && o.normals && o.cull {
+            if o.level == 0 && o.method == Method::Mc33 && o.normals && o.cull && !mixed {
                 if let Some(f) = full_median {
                     notes.push_str(&format!(
                         "- iso {iso}: culling is {:.1}× the full scan ({} of {} bricks visited, {:.1}% of the cells classified).\n",
@@ -245,7 +336,7 @@ fn sweep(b: &IsoBench, store: &Store, name: &str, range: [f64; 2]) -> Result<()>
             iso,
             ..Default::default()
         };
-        let (mut secs, _, s) = timed(store, &o, b.runs)?;
+        let (mut secs, _, s) = timed(store, &o, None, b.runs)?;
         let med = median(&mut secs);
         let frac = s.bricks_visited as f64 / s.bricks_total.max(1) as f64;
         plot.points.push(Point::new(format!("{iso}"), frac, med));
