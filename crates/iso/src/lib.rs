@@ -8,6 +8,9 @@
 //!   that cannot cross, and the bricks' border vertices are shared by global lattice-edge keys,
 //!   so the [`Mesh`] has no duplicate vertex and no crack. [`isosurface_grid`] does the same on
 //!   an unbricked volume (the reference the store is tested against).
+//! - [`lod`] joins mixed levels into one surface without cracks: [`lod_cut`] picks each brick's
+//!   level (by error tolerance, by distance from a focus point) and balances the cut, and
+//!   [`isosurface_lod_into`] polygonises it with transition cells where levels meet.
 //! - [`cell`] holds the polygonisation ([`Method`]): marching cubes with the asymptotic decider
 //!   on faces and MC33's interior test (tunnels through body saddles, found in closed form), the
 //!   1987 table for comparison, and marching tetrahedra.

@@ -32,7 +32,7 @@
 use std::collections::{HashMap, HashSet};
 use std::time::Instant;
 
-use brickvol_store::{Accessor, BrickKey, MACRO_CELL, Store, StoreError};
+use brickvol_store::{Accessor, BrickKey, Store, StoreError};
 use brickvol_volume::{Grid, Scalar, with_scalar};
 use rayon::prelude::*;
 
@@ -325,7 +325,7 @@ pub fn isosurface_lod_into(
                             crate::surface::brick_mesh::<T>(
                                 store,
                                 key,
-                                base + i,
+                                2 * (base + i),
                                 &frame,
                                 true,
                                 &mut scratch.fast,
@@ -333,7 +333,7 @@ pub fn isosurface_lod_into(
                         } else {
                             scratch.work = works.lock().expect("not poisoned").pop().unwrap_or_default();
                             let made =
-                                leaf_mesh::<T>(store, cut, key, base + i, options, &grid, &mut scratch);
+                                leaf_mesh::<T>(store, cut, key, 2 * (base + i), options, &grid, &mut scratch);
                             works
                                 .lock()
                                 .expect("not poisoned")
@@ -434,12 +434,12 @@ struct LeafScratch {
 struct Work {
     values: Vec<f32>,
     bits: Vec<u8>,
-    /// Per cell: not trimmed.
-    active: Vec<bool>,
     /// The separable passes of the lattice's values.
     xs: Vec<f64>,
     ys: Vec<f64>,
     ids: HashMap<u64, u32, crate::extract::KeyHash>,
+    /// Values of finer points on the leaf's boundary, by level-0 linear index.
+    fine: HashMap<u64, f32, crate::extract::KeyHash>,
     tube: Vec<[u8; 3]>,
 }
 
@@ -467,6 +467,9 @@ struct LeafCtx<'s, 'g, T> {
     dims: [usize; 3],
     fine_dims: [usize; 3],
     failed: Option<StoreError>,
+    /// The planes (level-0 coordinates, low and high) bounding the interior cells when the
+    /// level-0 extractor made them.
+    inner: Option<([i64; 3], [i64; 3])>,
 }
 
 impl<T: Scalar> LeafCtx<'_, '_, T> {
@@ -608,6 +611,16 @@ impl<T: Scalar> LeafCtx<'_, '_, T> {
         (0..3).any(|a| p[a] == q[a] && (p[a] == self.lo[a] || p[a] == self.hi[a]))
     }
 
+    /// Whether the vertex of the segment from `p` to `q` is shared beyond this leaf's own cells:
+    /// on the leaf's boundary, or on the planes where its interior cells (made by the level-0
+    /// extractor on the lattice) meet its boundary layer.
+    fn is_shared(&self, p: [i64; 3], q: [i64; 3]) -> bool {
+        self.on_border(p, q)
+            || self.inner.is_some_and(|(lo, hi)| {
+                (0..3).any(|a| p[a] == q[a] && (p[a] == lo[a] || p[a] == hi[a]))
+            })
+    }
+
     /// The vertex on the elementary segment from `p` to `q` (one axis apart, either order) with
     /// values `va`, `vb`: made once per leaf, named by the segment.
     fn vertex(
@@ -622,17 +635,8 @@ impl<T: Scalar> LeafCtx<'_, '_, T> {
             ((q, vb), (p, va))
         };
         let axis = (0..3).find(|&a| p[a] != q[a]).expect("a segment");
-        let d = self.d0.map(|x| x as u64);
-        let lin = (p[2] as u64 * d[1] + p[1] as u64) * d[0] + p[0] as u64;
         let len = q[axis] - p[axis];
-        debug_assert!(len > 0 && len <= KEY_MAX_LENGTH);
-        // A unit segment has the level-0 extractor's key (level-0 leaves are polygonised by
-        // it); a longer one a key in a space of its own.
-        let key = if len == 1 {
-            lin << 3 | axis as u64
-        } else {
-            1 << 63 | lin << 17 | (axis as u64) << 15 | (len - 1) as u64
-        };
+        let key = segment_key(p, axis, len, self.d0);
         if let Some(&id) = scratch.work.ids.get(&key) {
             return id;
         }
@@ -653,7 +657,7 @@ impl<T: Scalar> LeafCtx<'_, '_, T> {
             let g: [f64; 3] = std::array::from_fn(|a| ga[a] + t * (gb[a] - ga[a]));
             out.mesh.normals.push(unit_down(g));
         }
-        if self.on_border(p, q) {
+        if self.is_shared(p, q) {
             out.shared.push((id, key));
         }
         scratch.work.ids.insert(key, id);
@@ -714,6 +718,21 @@ fn trilerp(w: [(i64, f64); 3], mut read: impl FnMut([i64; 3]) -> f64) -> f32 {
     lerp(y[0], y[1], w[2].1) as f32
 }
 
+/// The global key of the lattice segment from level-0 point `p` along `axis` over `len` voxels.
+/// A unit segment has the level-0 extractor's key (level-0 leaves are polygonised by it); a
+/// longer one a key in a space of its own (top bit set).
+#[inline]
+fn segment_key(p: [i64; 3], axis: usize, len: i64, d0: [usize; 3]) -> u64 {
+    debug_assert!(len > 0 && len <= KEY_MAX_LENGTH);
+    let d = d0.map(|x| x as u64);
+    let lin = (p[2] as u64 * d[1] + p[1] as u64) * d[0] + p[0] as u64;
+    if len == 1 {
+        lin << 3 | axis as u64
+    } else {
+        1 << 63 | lin << 17 | (axis as u64) << 15 | (len - 1) as u64
+    }
+}
+
 /// The unit normal down the gradient `g`, or zero.
 fn unit_down(g: [f64; 3]) -> [f32; 3] {
     let n = crate::mesh::norm(g);
@@ -741,26 +760,7 @@ fn leaf_mesh<T: Scalar>(
     let d0 = grid.dims;
     let lo: [i64; 3] = std::array::from_fn(|a| i64::from(key.coord[a]) * extent);
     let hi: [i64; 3] = std::array::from_fn(|a| (lo[a] + extent).min(d0[a] as i64 - 1));
-    let out_start = (
-        scratch.fast.out.mesh.positions.len(),
-        scratch.fast.out.mesh.triangles.len(),
-        scratch.fast.out.shared.len(),
-    );
-    // Open the block's range first, so vertex ids are local to it.
-    scratch.fast.out.blocks.push(BlockRange {
-        index,
-        vertices: out_start.0..out_start.0,
-        triangles: out_start.1..out_start.1,
-        shared: out_start.2..out_start.2,
-    });
-    let close = |scratch: &mut LeafScratch| {
-        let b = scratch.fast.out.blocks.last_mut().expect("opened");
-        b.vertices = out_start.0..scratch.fast.out.mesh.positions.len();
-        b.triangles = out_start.1..scratch.fast.out.mesh.triangles.len();
-        b.shared = out_start.2..scratch.fast.out.shared.len();
-    };
     if (0..3).any(|a| lo[a] >= hi[a]) {
-        close(scratch);
         return Ok(());
     }
     let mut split = [false; 27];
@@ -809,8 +809,10 @@ fn leaf_mesh<T: Scalar>(
             [0; 3]
         },
         failed: None,
+        inner: None,
     };
     scratch.work.ids.clear();
+    scratch.work.fine.clear();
     let n: [usize; 3] = std::array::from_fn(|a| ctx.coords[a].len());
     // The lattice's values: from the brick's payload where the interpolant's voxels are in it
     // (the same formula as through the accessor), else through the accessor or the finer level.
@@ -836,59 +838,7 @@ fn leaf_mesh<T: Scalar>(
     let e = place.edge;
     let iso = options.iso;
     let any_split = split.iter().any(|&s| s);
-    let any_split_at = |i: usize, j: usize, k: usize, n: [usize; 3]| {
-        any_split && (i == 0 || j == 0 || k == 0 || i + 1 == n[0] || j + 1 == n[1] || k + 1 == n[2])
-    };
     let uniform = view.uniform_value().map_or(f32::NAN, |u| u.to_f32());
-    // Trimming by the brick's macro-cells: a cell's values are convex combinations of the
-    // payload voxels from its first point's lower voxel to its last point's upper one, so a cell
-    // whose macro-cells there cannot cross is skipped and its points are not computed (unless
-    // another cell needs them). Cells reading beyond the payload are never trimmed.
-    let macros = brick.macro_cells();
-    let span: [Vec<Option<(usize, usize)>>; 3] = std::array::from_fn(|a| {
-        (0..n[a] - 1)
-            .map(|i| {
-                let v0 = w[a][i].0.0;
-                let v1 = w[a][i + 1].0.0 + i64::from(w[a][i + 1].0.1 != 0.0);
-                (v0 >= 0 && v1 < edge).then(|| {
-                    let c0 = (v0 as usize / MACRO_CELL).min(macros.cells[a] - 1);
-                    let c1 = ((v1.max(1) as usize - 1) / MACRO_CELL).clamp(c0, macros.cells[a] - 1);
-                    (c0, c1)
-                })
-            })
-            .collect()
-    });
-    let cells = [n[0] - 1, n[1] - 1, n[2] - 1];
-    scratch.work.active.clear();
-    scratch
-        .work
-        .active
-        .resize(cells[0] * cells[1] * cells[2], true);
-    let mc = macros.cells;
-    for k in 0..cells[2] {
-        for j in 0..cells[1] {
-            for i in 0..cells[0] {
-                let at = (k * cells[1] + j) * cells[0] + i;
-                let may = match (span[0][i], span[1][j], span[2][k]) {
-                    (Some(x), Some(y), Some(z)) => {
-                        let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
-                        for cz in z.0..=z.1 {
-                            for cy in y.0..=y.1 {
-                                for cx in x.0..=x.1 {
-                                    let m = (cz * mc[1] + cy) * mc[0] + cx;
-                                    lo = lo.min(macros.min[m]);
-                                    hi = hi.max(macros.max[m]);
-                                }
-                            }
-                        }
-                        lo < iso && iso <= hi
-                    }
-                    _ => true,
-                };
-                scratch.work.active[at] = may;
-            }
-        }
-    }
     // The lattice from the payload, separably: lerps along x for every payload row, then y,
     // then z. Operation for operation this is `trilerp` (the x lerps of the four corner rows,
     // then y, then z, a zero weight reading nothing), so every value equals the accessor's.
@@ -951,12 +901,23 @@ fn leaf_mesh<T: Scalar>(
         None => scratch.work.values.resize(n[0] * n[1] * n[2], uniform),
     }
     // Points the payload cannot serve, and points finer leaves value.
+    let all_x = w[0].iter().all(|x| x.1);
     for k in 0..n[2] {
         for j in 0..n[1] {
+            // Rows inside the payload and off the boundary have nothing to change.
+            let row_ok = w[1][j].1 && w[2][k].1 && all_x;
+            let row_border = any_split && (j == 0 || k == 0 || j + 1 == n[1] || k + 1 == n[2]);
+            if row_ok && !row_border && !any_split {
+                continue;
+            }
             for i in 0..n[0] {
-                let inside = w[0][i].1 && w[1][j].1 && w[2][k].1;
+                let inside = row_ok || (w[0][i].1 && w[1][j].1 && w[2][k].1);
+                let border = row_border || (any_split && (i == 0 || i + 1 == n[0]));
+                if inside && !border {
+                    continue;
+                }
                 let p = [ctx.coords[0][i], ctx.coords[1][j], ctx.coords[2][k]];
-                if !inside || (any_split_at(i, j, k, n) && ctx.fine_at(p)) {
+                if !inside || ctx.fine_at(p) {
                     scratch.work.values[(k * n[1] + j) * n[0] + i] = ctx.value(p);
                 }
             }
@@ -973,13 +934,102 @@ fn leaf_mesh<T: Scalar>(
             .iter()
             .map(|&x| (x >= iso) as u8 | ((!x.is_finite()) as u8) << 1),
     );
+    // The interior cells through the level-0 extractor, run on the lattice as if it were a
+    // level of its own (the same MC33 cells, far faster than one cell at a time): all of them
+    // when no finer leaf touches, else all but the boundary layer. Its border vertices' keys are
+    // made global. (A shorter last cell, at the volume's far end, is not on the uniform lattice
+    // and is left to the general path, as is the boundary layer next to finer leaves.)
+    let full: [usize; 3] = std::array::from_fn(|a| {
+        // Cells a whole step long (a shorter last one at the volume's far end is not).
+        if (ctx.hi[a] - ctx.lo[a]) % step == 0 {
+            n[a] - 1
+        } else {
+            n[a] - 2
+        }
+    });
+    let (clo, chi): ([usize; 3], [usize; 3]) = if any_split {
+        (
+            [1; 3],
+            std::array::from_fn(|a| full[a].min(n[a].saturating_sub(2))),
+        )
+    } else {
+        ([0; 3], full)
+    };
+    let fast = (0..3).all(|a| clo[a] < chi[a]);
+    let everything = fast && !any_split && (0..3).all(|a| chi[a] == n[a] - 1);
+    if fast {
+        let lattice = Grid {
+            dims: n,
+            spacing: grid.spacing.map(|x| x * step as f64),
+            origin: grid.world(lo.map(|x| x as f64)),
+        };
+        let frame = Frame {
+            iso,
+            method: Method::Mc33,
+            level_dims: n,
+            grid: &lattice,
+            normals: options.normals,
+        };
+        let block = crate::extract::Block {
+            voxels: Some(&scratch.work.values[..]),
+            uniform: 0.0,
+            dims: n,
+            origin: [0; 3],
+            lo: clo,
+            hi: chi,
+            macro_cells: None,
+        };
+        let from = scratch.fast.out.shared.len();
+        crate::extract::extract_block(&block, index, &frame, &mut |_| f32::NAN, &mut scratch.fast);
+        for (_, key) in &mut scratch.fast.out.shared[from..] {
+            let (kind, lin) = ((*key & 7) as usize, (*key >> 3) as usize);
+            let idx = [lin % n[0], lin / n[0] % n[1], lin / (n[0] * n[1])];
+            let p: [i64; 3] = std::array::from_fn(|a| ctx.coords[a][idx[a]]);
+            *key = segment_key(p, kind, step, d0);
+        }
+        if !everything {
+            ctx.inner = Some((
+                std::array::from_fn(|a| ctx.coords[a][clo[a]]),
+                std::array::from_fn(|a| ctx.coords[a][chi[a]]),
+            ));
+        }
+    }
+    // The rest, one cell at a time, in a range of its own (vertex ids are local to it).
+    let out_start = (
+        scratch.fast.out.mesh.positions.len(),
+        scratch.fast.out.mesh.triangles.len(),
+        scratch.fast.out.shared.len(),
+    );
+    scratch.fast.out.blocks.push(BlockRange {
+        index: index + 1,
+        vertices: out_start.0..out_start.0,
+        triangles: out_start.1..out_start.1,
+        shared: out_start.2..out_start.2,
+    });
+    let close = |scratch: &mut LeafScratch| {
+        let b = scratch.fast.out.blocks.last_mut().expect("opened");
+        b.vertices = out_start.0..scratch.fast.out.mesh.positions.len();
+        b.triangles = out_start.1..scratch.fast.out.mesh.triangles.len();
+        b.shared = out_start.2..scratch.fast.out.shared.len();
+    };
+    if everything {
+        close(scratch);
+        return match ctx.failed {
+            Some(e) => Err(e),
+            None => Ok(()),
+        };
+    }
     let (sx, sy) = (1, n[0]);
     let sz = n[0] * n[1];
     let offsets: [usize; 8] =
         std::array::from_fn(|c| (c & 1) * sx + (c >> 1 & 1) * sy + (c >> 2 & 1) * sz);
     for k in 0..n[2] - 1 {
         for j in 0..n[1] - 1 {
-            for i in 0..n[0] - 1 {
+            // The cells of this row the interior pass did not make: all of them, or those
+            // before and after its range.
+            let row_inside = fast && (clo[1]..chi[1]).contains(&j) && (clo[2]..chi[2]).contains(&k);
+            let (skip_lo, skip_hi) = if row_inside { (clo[0], chi[0]) } else { (0, 0) };
+            for i in (0..skip_lo).chain(skip_hi.max(skip_lo)..n[0] - 1) {
                 let at = k * sz + j * sy + i;
                 let mut case = 0u8;
                 let mut bad = 0u8;
@@ -990,10 +1040,6 @@ fn leaf_mesh<T: Scalar>(
                 }
                 let idx = [i, j, k];
                 let boundary = any_split && (0..3).any(|a| idx[a] == 0 || idx[a] + 2 == n[a]);
-                if !boundary && !scratch.work.active[(k * cells[1] + j) * cells[0] + i] {
-                    scratch.fast.out.counts.cells_trimmed += 1;
-                    continue;
-                }
                 scratch.fast.out.counts.cells_classified += 1;
                 if bad & 2 == 0 && (case == 0 || case == 255) && !boundary {
                     continue;
@@ -1141,8 +1187,12 @@ fn transition<T: Scalar>(
         m[axis] = l + half;
         (half > 0 && m[axis] < h && ctx.on_border(a, b) && ctx.fine_at(m)).then_some(m)
     };
-    // Face polygons, counter-clockwise seen from outside the cell.
-    let mut polys: Vec<Vec<[i64; 3]>> = Vec::with_capacity(24);
+    // Face polygons, counter-clockwise seen from outside the cell: at most 24 (four faces of
+    // the finer leaf on each face) of at most 8 points, on the stack (asked of every cell of
+    // the boundary layer).
+    let mut polys = [[[0i64; 3]; 8]; 24];
+    let mut plen = [0usize; 24];
+    let mut np = 0;
     let mut special = false;
     for f in 0..6 {
         let q = FACE_CCW[f].map(|c| pts[c as usize]);
@@ -1150,53 +1200,86 @@ fn transition<T: Scalar>(
         if across && half > 0 {
             special = true;
             // Split into the finer leaf's faces: the in-plane coordinates with the midpoints.
-            let u: Vec<[i64; 3]> = chain(q[0], q[1], half);
-            let w: Vec<[i64; 3]> = chain(q[0], q[3], half);
-            for bi in 0..w.len() - 1 {
-                for ai in 0..u.len() - 1 {
+            let (u, nu) = chain(q[0], q[1], half);
+            let (w, nw) = chain(q[0], q[3], half);
+            for bi in 0..nw - 1 {
+                for ai in 0..nu - 1 {
                     let at = |x: usize, y: usize| -> [i64; 3] {
                         std::array::from_fn(|c| u[x][c] + w[y][c] - q[0][c])
                     };
-                    polys.push(vec![
+                    polys[np][..4].copy_from_slice(&[
                         at(ai, bi),
                         at(ai + 1, bi),
                         at(ai + 1, bi + 1),
                         at(ai, bi + 1),
                     ]);
+                    plen[np] = 4;
+                    np += 1;
                 }
             }
         } else {
-            let mut p = Vec::with_capacity(8);
+            let mut k = 0;
             for e in 0..4 {
                 let (a, b) = (q[e], q[(e + 1) % 4]);
-                p.push(a);
+                polys[np][k] = a;
+                k += 1;
                 if let Some(m) = mid(ctx, a, b) {
-                    p.push(m);
+                    polys[np][k] = m;
+                    k += 1;
                     special = true;
                 }
             }
-            polys.push(p);
+            plen[np] = k;
+            np += 1;
         }
     }
     if !special {
         return Ok(false);
     }
-    // Values: corners from the cell, the rest (finer points) from the finer level.
-    let value = |ctx: &mut LeafCtx<'_, '_, T>, p: [i64; 3]| -> f32 {
-        match pts.iter().position(|c| *c == p) {
-            Some(c) => v[c],
-            None => ctx.value(p),
-        }
-    };
+    // Values: corners from the cell, the rest (finer points, each sampled once) from the finer
+    // level.
+    let mut known: [([i64; 3], f32); 32] = [([0; 3], 0.0); 32];
+    known[..8].copy_from_slice(&std::array::from_fn::<_, 8, _>(|c| (pts[c], v[c])));
+    let mut n_known = 8;
     let iso = ctx.iso;
-    let mut vals: Vec<Vec<f32>> = Vec::with_capacity(polys.len());
-    for p in &polys {
-        let vs: Vec<f32> = p.iter().map(|&x| value(ctx, x)).collect();
-        if vs.iter().any(|x| !x.is_finite()) {
-            scratch.fast.out.counts.cells_non_finite += 1;
-            return Ok(true);
+    let (mut any_in, mut any_out) = (false, false);
+    let mut vals = [[0f32; 8]; 24];
+    for pi in 0..np {
+        for (xi, &x) in polys[pi][..plen[pi]].iter().enumerate() {
+            let y = match known[..n_known].iter().find(|k| k.0 == x) {
+                Some(k) => k.1,
+                None => {
+                    // Finer points are shared by several cells of the boundary layer: sampled
+                    // once per leaf.
+                    let d = ctx.d0.map(|c| c as u64);
+                    let lin = (x[2] as u64 * d[1] + x[1] as u64) * d[0] + x[0] as u64;
+                    let y = match scratch.work.fine.get(&lin) {
+                        Some(&y) => y,
+                        None => {
+                            let y = ctx.value(x);
+                            scratch.work.fine.insert(lin, y);
+                            y
+                        }
+                    };
+                    if n_known < known.len() {
+                        known[n_known] = (x, y);
+                        n_known += 1;
+                    }
+                    y
+                }
+            };
+            if !y.is_finite() {
+                scratch.fast.out.counts.cells_non_finite += 1;
+                return Ok(true);
+            }
+            any_in |= y >= iso;
+            any_out |= y < iso;
+            vals[pi][xi] = y;
         }
-        vals.push(vs);
+    }
+    if !(any_in && any_out) {
+        // Every point on one side: no surface here.
+        return Ok(true);
     }
     // Segments: from each exit crossing (inside → outside, walking counter-clockwise) to an
     // entry crossing of the same polygon. Crossings are named by their segment's ends.
@@ -1205,7 +1288,8 @@ fn transition<T: Scalar>(
     let name = |a: [i64; 3], b: [i64; 3]| -> Crossing { if a <= b { (a, b) } else { (b, a) } };
     let mut succ: HashMap<Crossing, Crossing> = HashMap::new();
     let mut ends: HashMap<Crossing, (End, End)> = HashMap::new();
-    for (p, vs) in polys.iter().zip(&vals) {
+    for pi in 0..np {
+        let (p, vs) = (&polys[pi][..plen[pi]], &vals[pi][..plen[pi]]);
         let k = p.len();
         let ins: Vec<bool> = vs.iter().map(|&x| x >= iso).collect();
         let exits: Vec<usize> = (0..k).filter(|&i| ins[i] && !ins[(i + 1) % k]).collect();
@@ -1317,15 +1401,15 @@ fn transition<T: Scalar>(
 
 /// The points from `a` to `b` (one axis apart) with the midpoint of spacing `half` when it is
 /// strictly between.
-fn chain(a: [i64; 3], b: [i64; 3], half: i64) -> Vec<[i64; 3]> {
+fn chain(a: [i64; 3], b: [i64; 3], half: i64) -> ([[i64; 3]; 3], usize) {
     let axis = (0..3).find(|&x| a[x] != b[x]).unwrap_or(0);
     let (l, h) = (a[axis].min(b[axis]), a[axis].max(b[axis]));
     let mut m = a;
     m[axis] = l + half;
     if m[axis] < h {
-        vec![a, m, b]
+        ([a, m, b], 3)
     } else {
-        vec![a, b]
+        ([a, b, b], 2)
     }
 }
 

@@ -177,8 +177,8 @@ pub fn run(b: &IsoBench) -> Result<ExitCode> {
         }
         let mut configs: Vec<(String, IsoOptions, Option<LodSelect>)> =
             configs.into_iter().map(|(l, o)| (l, o, None)).collect();
-        // Mixed levels, joined without cracks: by tolerance, and refined near a point (the top
-        // centre of the volume, level 0 within one level-0 brick).
+        // Mixed levels, joined without cracks: by tolerance, and refined near a point on the
+        // surface (the centre of its first level-0 brick; level 0 within one brick of it).
         for t in tolerances(&store, iso) {
             configs.push((
                 format!("mixed, tolerance {t:.4}"),
@@ -186,20 +186,20 @@ pub fn run(b: &IsoBench) -> Result<ExitCode> {
                 Some(LodSelect::Tolerance(t)),
             ));
         }
-        let g = *store.layout().grid();
-        let focus = g.world([
-            g.dims[0] as f64 / 2.0,
-            g.dims[1] as f64 / 2.0,
-            g.dims[2] as f64 - 1.0,
-        ]);
-        configs.push((
-            "mixed, focus at the top centre".into(),
-            base,
-            Some(LodSelect::Focus {
-                point: focus,
-                radius: store.layout().brick() as f64 * g.spacing[0],
-            }),
-        ));
+        let layout = store.layout();
+        if let Some(&first) = brickvol_iso::active_bricks(&store, 0, iso).0.first() {
+            let b = layout.brick() as f64;
+            let g = *layout.grid();
+            let centre = g.world(first.coord.map(|c| (f64::from(c) + 0.5) * b));
+            configs.push((
+                "mixed, focus on the surface".into(),
+                base,
+                Some(LodSelect::Focus {
+                    point: centre,
+                    radius: b * g.spacing[0],
+                }),
+            ));
+        }
         let mut reference: Option<Mesh> = None;
         let mut full_median = None;
         for (label, o, select) in &configs {
