@@ -20,6 +20,7 @@ use brickvol_store::StoreOptions;
 use image::RgbImage;
 
 use crate::cli::HistogramArgs;
+use crate::outln;
 use crate::output::Output;
 use crate::plot::{self, BLACK, Canvas, WHITE};
 
@@ -110,7 +111,7 @@ pub fn run(args: &HistogramArgs) -> Result<ExitCode> {
             "bins": bins,
             "voxels": voxels,
         });
-        println!("{}", serde_json::to_string_pretty(&j)?);
+        outln!("{}", serde_json::to_string_pretty(&j)?);
     } else {
         eprintln!(
             "wrote {} ({} bins over [{lo}, {hi}], {voxels:.0} finite voxels)",
@@ -203,7 +204,7 @@ fn run_2d(args: &HistogramArgs) -> Result<ExitCode> {
             "seconds": seconds,
             "counts": rows,
         });
-        println!("{}", serde_json::to_string_pretty(&j)?);
+        outln!("{}", serde_json::to_string_pretty(&j)?);
     } else {
         let [vlo, vhi] = h.value_range;
         eprintln!(

@@ -11,6 +11,7 @@ use brickvol_iso::{
 use brickvol_store::Store;
 
 use crate::cli::{IsoArgs, IsoMethod};
+use crate::outln;
 use crate::output::Output;
 
 pub fn run(args: &IsoArgs) -> Result<ExitCode> {
@@ -226,7 +227,7 @@ pub fn run(args: &IsoArgs) -> Result<ExitCode> {
             "output".into(),
             serde_json::json!(args.output.as_ref().map(|p| p.display().to_string())),
         );
-        println!("{}", serde_json::to_string(&v)?);
+        outln!("{}", serde_json::to_string(&v)?);
     } else {
         print_summary(args, &stats, median, topo.as_ref(), bytes_written);
     }
@@ -280,7 +281,7 @@ fn print_summary(
             .collect();
         format!("mixed levels, bricks {}", per.join(", "))
     };
-    println!(
+    outln!(
         "{} at {} ({level}, {}): {} triangles, {} vertices in {:.3} s{}",
         args.store.display(),
         s.iso,
@@ -294,7 +295,7 @@ fn print_summary(
             ""
         }
     );
-    println!(
+    outln!(
         "  bricks: {} visited, {} skipped from the index, {} empty, of {}; cells: {} classified, {} trimmed, {} with triangles, {} tunnels",
         s.bricks_visited,
         s.bricks_skipped,
@@ -305,9 +306,11 @@ fn print_summary(
         s.cells.cells_active,
         s.cells.tunnels
     );
-    println!(
+    outln!(
         "  phases: cut {:.3} s, extract {:.3} s, merge {:.3} s",
-        s.phases.cut, s.phases.extract, s.phases.merge
+        s.phases.cut,
+        s.phases.extract,
+        s.phases.merge
     );
     let shape = match topo {
         Some(t) if t.is_closed_manifold() => format!("closed, Euler characteristic {}", t.euler),
@@ -319,11 +322,12 @@ fn print_summary(
             "topology not checked above {TOPOLOGY_MAX} triangles written to a file (--topology checks it)"
         ),
     };
-    println!(
+    outln!(
         "  surface: {shape}; area {:.6e}, enclosed volume {:.6e} (world units)",
-        s.area, s.volume
+        s.area,
+        s.volume
     );
     if let (Some(p), Some(b)) = (&args.output, bytes) {
-        println!("  wrote {} ({:.1} MB)", p.display(), b as f64 / 1e6);
+        outln!("  wrote {} ({:.1} MB)", p.display(), b as f64 / 1e6);
     }
 }

@@ -15,6 +15,7 @@ use brickvol_render::{
 use brickvol_render::{Scene, SceneCamera};
 
 use crate::cli::{RenderArgs, RenderMode};
+use crate::outln;
 use crate::output::Output;
 
 pub fn run(args: &RenderArgs) -> Result<ExitCode> {
@@ -229,7 +230,7 @@ pub fn run(args: &RenderArgs) -> Result<ExitCode> {
             "step": step,
             "ert_epsilon": ert,
         });
-        println!("{}", serde_json::to_string_pretty(&j)?);
+        outln!("{}", serde_json::to_string_pretty(&j)?);
     } else {
         eprintln!(
             "wrote {} ({}×{}, step {} voxel, ERT ε {}, tolerance {} px): {} bricks drawn ({} \

@@ -16,6 +16,7 @@ use brickvol_render::{
 use brickvol_store::Store;
 
 use super::{median, min_max};
+use crate::outln;
 
 /// What `bench render` is asked.
 pub struct RenderBench {
@@ -242,7 +243,7 @@ fn report(
     rep.plot = Some(plot);
     let stem = format!("render-{}-{}x{}", b.dataset, b.size.0, b.size.1);
     let written = rep.write(&b.out, &stem)?;
-    println!("{}", rep.markdown());
+    outln!("{}", rep.markdown());
     eprintln!(
         "wrote {}, {}{}",
         written.md.display(),
