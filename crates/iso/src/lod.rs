@@ -239,7 +239,9 @@ const KEY_MAX_LENGTH: i64 = 1 << 15;
 
 /// The mixed-level isosurface over `cut` (from [`lod_cut`]) into `sink`: see the module's
 /// documentation. `options.level` is ignored, and `options.method` must be [`Method::Mc33`].
-/// Leaves that neither cross the isovalue nor touch one that does are never read.
+/// A leaf that cannot cross the isovalue is read only when a finer leaf that can touches it:
+/// every other value of its cells is its own level's, inside its footprint range (the apron's
+/// voxels are in the footprint; without an apron the neighbours' ranges count), so on one side.
 pub fn isosurface_lod_into(
     store: &Store,
     cut: &LodCut,
@@ -261,8 +263,8 @@ pub fn isosurface_lod_into(
     if points.is_none_or(|p| p >= 1 << KEY_LINEAR_BITS) || layout.level_count() > 16 {
         return Err(IsoError::TooLarge { level: 0, dims: d0 });
     }
-    // The leaves to polygonise: those that can cross, and those that touch one that can (their
-    // boundary takes values from it).
+    // The leaves to polygonise: those that can cross, and those a finer one that can touches
+    // (their boundary takes values from it).
     let is_active: HashMap<BrickKey, bool> = cut
         .leaves
         .par_iter()
@@ -272,7 +274,7 @@ pub fn isosurface_lod_into(
         is_active[&k]
             || neighbour_leaves(store, cut, k)
                 .iter()
-                .any(|n| is_active.get(n).copied().unwrap_or(false))
+                .any(|n| n.level < k.level && is_active.get(n).copied().unwrap_or(false))
     };
     let work: Vec<BrickKey> = cut
         .leaves
