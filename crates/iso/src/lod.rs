@@ -24,7 +24,13 @@
 //! decide them, and the segments close into loops around the cell, each a polygon of the surface.
 //! Every face is cut the same way by the two cells that share it, so the surface has no crack
 //! between levels (the method of Transvoxel, Lengyel 2010, derived for any face split rather than
-//! tabulated). Cells that are not transition cells are ordinary MC33 cells.
+//! tabulated). Cells that are not transition cells are ordinary MC33 cells; a leaf's interior
+//! ones are made by the level-0 extractor run on its lattice.
+//!
+//! **Limits.** Without an apron, the samples of a leaf's first half voxel lie in the cell that
+//! starts in the brick before it, whose bound is that brick's, not this one's: the tolerance
+//! then holds for every cell but those. A NaN drops a whole transition cell, so next to NaN
+//! voxels on a seam between levels the surface's open edge sits a coarse cell away from them.
 
 // Axes and faces are numbered: loops over their indices read as the geometry does.
 #![allow(clippy::needless_range_loop)]
@@ -62,7 +68,7 @@ pub enum LodSelect {
 #[derive(Clone, Debug)]
 pub struct LodCut {
     /// The leaves, in a fixed order (depth first from the coarsest level).
-    pub leaves: Vec<BrickKey>,
+    leaves: Vec<BrickKey>,
     set: HashSet<BrickKey>,
     /// Index records the selection read.
     pub records_read: u64,
@@ -71,6 +77,12 @@ pub struct LodCut {
 }
 
 impl LodCut {
+    /// The leaves, in a fixed order (depth first from the coarsest level); they cover the
+    /// volume, and touching ones differ by one level at most.
+    pub fn leaves(&self) -> &[BrickKey] {
+        &self.leaves
+    }
+
     /// Whether `key` is a leaf.
     pub fn contains(&self, key: BrickKey) -> bool {
         self.set.contains(&key)
@@ -239,9 +251,8 @@ const KEY_MAX_LENGTH: i64 = 1 << 15;
 
 /// The mixed-level isosurface over `cut` (from [`lod_cut`]) into `sink`: see the module's
 /// documentation. `options.level` is ignored, and `options.method` must be [`Method::Mc33`].
-/// A leaf that cannot cross the isovalue is read only when a finer leaf that can touches it:
-/// every other value of its cells is its own level's, inside its footprint range (the apron's
-/// voxels are in the footprint; without an apron the neighbours' ranges count), so on one side.
+/// Leaves that cannot cross the isovalue are never read. Culling is always on
+/// (`options.cull` is not looked at).
 pub fn isosurface_lod_into(
     store: &Store,
     cut: &LodCut,
@@ -263,24 +274,15 @@ pub fn isosurface_lod_into(
     if points.is_none_or(|p| p >= 1 << KEY_LINEAR_BITS) || layout.level_count() > 16 {
         return Err(IsoError::TooLarge { level: 0, dims: d0 });
     }
-    // The leaves to polygonise: those that can cross, and those a finer one that can touches
-    // (their boundary takes values from it).
-    let is_active: HashMap<BrickKey, bool> = cut
-        .leaves
-        .par_iter()
-        .map(|&k| (k, active(store, k, options.iso)))
-        .collect();
-    let touching = |k: BrickKey| -> bool {
-        is_active[&k]
-            || neighbour_leaves(store, cut, k)
-                .iter()
-                .any(|n| n.level < k.level && is_active.get(n).copied().unwrap_or(false))
-    };
+    // The leaves to polygonise: those that can cross. Any other leaf has no surface: its own
+    // level's values are inside its footprint range, and so are a finer neighbour's values on
+    // its boundary (they interpolate voxels within the apron's footprint; without an apron,
+    // `active` takes the neighbours' ranges too), all on one side of the isovalue.
     let work: Vec<BrickKey> = cut
         .leaves
         .par_iter()
         .copied()
-        .filter(|&k| touching(k))
+        .filter(|&k| active(store, k, options.iso))
         .collect();
     let t_cut = t0.elapsed().as_secs_f64();
 
@@ -309,7 +311,7 @@ pub fn isosurface_lod_into(
         s
     };
     let works: std::sync::Mutex<Vec<Work>> = std::sync::Mutex::new(Vec::new());
-    let (mut extract_s, mut triangles) = (0.0, 0usize);
+    let (mut extract_s, mut triangles, mut empty) = (0.0, 0usize, 0u64);
     for (n, chunk) in work.chunks(batch.max(1)).enumerate() {
         let t1 = Instant::now();
         let base = n * batch;
@@ -351,6 +353,12 @@ pub fn isosurface_lod_into(
         extract_s += t1.elapsed().as_secs_f64();
         let outs: Vec<&BlockMesh> = parts.iter().map(|s| &s.fast.out).collect();
         triangles += outs.iter().map(|o| o.mesh.triangles.len()).sum::<usize>();
+        // A coarse leaf is two blocks of the merge (its interior and the rest): count leaves.
+        let mut made = vec![false; chunk.len()];
+        for r in outs.iter().flat_map(|o| &o.blocks) {
+            made[r.index / 2 - base] |= !r.triangles.is_empty();
+        }
+        empty += made.iter().filter(|&&m| !m).count() as u64;
         merger.merge(&outs, sink).map_err(|e| match e {
             MergeError::Sink(e) => IsoError::Sink(e),
             MergeError::TooManyVertices(n) => IsoError::TooManyVertices(n as usize),
@@ -379,7 +387,7 @@ pub fn isosurface_lod_into(
         bricks_total: cut.leaves.len() as u64,
         bricks_visited: work.len() as u64,
         bricks_skipped: (cut.leaves.len() - work.len()) as u64,
-        bricks_empty: merger.empty_blocks,
+        bricks_empty: empty,
         records_read: cut.records_read,
         cells: merger.counts,
         level_voxels: d0.iter().map(|&d| d as u64).product(),
@@ -389,36 +397,6 @@ pub fn isosurface_lod_into(
         border_keys: merger.keys() as u64,
         lod_leaves: per_level,
     })
-}
-
-/// The leaves that touch `key` (a leaf): same-level neighbours, coarser ones containing a
-/// neighbour slot, and the children of split slots that touch it.
-fn neighbour_leaves(store: &Store, cut: &LodCut, key: BrickKey) -> Vec<BrickKey> {
-    let layout = store.layout();
-    let top = layout.level_count() - 1;
-    let mut out = Vec::new();
-    for d in NEIGHBOURS {
-        let Some(n) = offset(key, d).filter(|&n| layout.contains(n)) else {
-            continue;
-        };
-        let up = (key.level as usize..=top)
-            .map(|m| BrickKey::new(m as u32, n.coord.map(|c| c >> (m as u32 - key.level))))
-            .find(|k| cut.contains(*k));
-        match up {
-            Some(k) => out.push(k),
-            None => out.extend(layout.children(n).filter(|&c| {
-                cut.contains(c)
-                    && (0..3).all(|a| {
-                        // The child's side that faces `key` along each offset axis.
-                        let side = c.coord[a] & 1;
-                        d[a] == 0 || (d[a] < 0) == (side == 1)
-                    })
-            })),
-        }
-    }
-    out.sort_unstable_by_key(|k| (k.level, k.coord));
-    out.dedup();
-    out
 }
 
 /// Per-thread buffers.
@@ -996,6 +974,12 @@ fn leaf_mesh<T: Scalar>(
             ));
         }
     }
+    if everything {
+        return match ctx.failed {
+            Some(e) => Err(e),
+            None => Ok(()),
+        };
+    }
     // The rest, one cell at a time, in a range of its own (vertex ids are local to it).
     let out_start = (
         scratch.fast.out.mesh.positions.len(),
@@ -1014,13 +998,6 @@ fn leaf_mesh<T: Scalar>(
         b.triangles = out_start.1..scratch.fast.out.mesh.triangles.len();
         b.shared = out_start.2..scratch.fast.out.shared.len();
     };
-    if everything {
-        close(scratch);
-        return match ctx.failed {
-            Some(e) => Err(e),
-            None => Ok(()),
-        };
-    }
     let (sx, sy) = (1, n[0]);
     let sz = n[0] * n[1];
     let offsets: [usize; 8] =

@@ -324,3 +324,59 @@ fn random_fields_across_levels_are_closed() {
     }
     assert!(checked >= 20, "only {checked} mixed cuts");
 }
+
+/// A surface through the volume's far end, where a coarse leaf's last cell is shorter than its
+/// step (dims 70: at level 2 the lattice ends 64, 68, 69), has no crack under focus, level and
+/// tolerance cuts: the short cells, the sharing planes beside them and the segments shorter
+/// than a step all join. (Coarse levels smooth the sphere out through the far faces, so the
+/// surface may end there: an open edge is allowed on the volume's faces and nowhere else.)
+#[test]
+fn surfaces_through_the_short_last_cells_have_no_crack() {
+    let dims = [70, 66, 70];
+    // The sphere reaches x = 68.5 (between the last two lattice points of every level) and
+    // z = 68.7.
+    let c = [40.0, 33.1, 40.2];
+    let v = ball(dims, c, 28.5);
+    let on_face = |p: [f32; 3]| (0..3).any(|a| p[a] == 0.0 || p[a] == (dims[a] - 1) as f32);
+    for apron in [0, 1] {
+        let (_d, store) = store_of(Grid::new(dims), &v, 8, apron);
+        let selects = [
+            LodSelect::Focus {
+                point: [0.0, 0.0, 0.0],
+                radius: 10.0,
+            },
+            LodSelect::Focus {
+                point: [69.0, 33.0, 40.0],
+                radius: 6.0,
+            },
+            LodSelect::Level(2),
+            LodSelect::Tolerance(1.0),
+            LodSelect::Tolerance(5.0),
+        ];
+        for select in selects {
+            let (mesh, stats) = lod(&store, 0.0, select, true);
+            let what = format!(
+                "apron {apron} {select:?}, bricks per level {:?}",
+                stats.lod_leaves
+            );
+            let mut count = std::collections::HashMap::new();
+            for t in &mesh.triangles {
+                for k in 0..3 {
+                    let (a, b) = (t[k].min(t[(k + 1) % 3]), t[k].max(t[(k + 1) % 3]));
+                    *count.entry((a, b)).or_insert(0u32) += 1;
+                }
+            }
+            for ((a, b), n) in count {
+                let (p, q) = (mesh.positions[a as usize], mesh.positions[b as usize]);
+                assert!(n <= 2, "{what}: edge {p:?}-{q:?} in {n} triangles");
+                assert!(
+                    n == 2 || (on_face(p) && on_face(q)),
+                    "{what}: a crack at {p:?}-{q:?}"
+                );
+            }
+            assert_eq!(mesh.topology().misoriented_edges, 0, "{what}");
+            let far = mesh.positions.iter().map(|p| p[0]).fold(0.0f32, f32::max);
+            assert!(far > 68.0, "{what}: the surface reaches x = {far}");
+        }
+    }
+}
