@@ -43,7 +43,7 @@ use brickvol_volume::{Grid, Scalar, with_scalar};
 use rayon::prelude::*;
 
 use crate::cell::{self, EDGE_LO, FACE_CCW, Method, Tables, edge_hi};
-use crate::extract::{BlockMesh, BlockRange, Frame, MergeError, Merger, MeshSink, Scratch};
+use crate::extract::{BlockMesh, BlockRange, Frame, Merger, MeshSink, Scratch};
 use crate::surface::{IsoError, IsoOptions, IsoPhases, IsoStats};
 
 /// How [`lod_cut`] picks each brick's level.
@@ -359,10 +359,7 @@ pub fn isosurface_lod_into(
             made[r.index / 2 - base] |= !r.triangles.is_empty();
         }
         empty += made.iter().filter(|&&m| !m).count() as u64;
-        merger.merge(&outs, sink).map_err(|e| match e {
-            MergeError::Sink(e) => IsoError::Sink(e),
-            MergeError::TooManyVertices(n) => IsoError::TooManyVertices(n as usize),
-        })?;
+        merger.merge(&outs, sink)?;
         pool.lock().expect("not poisoned").extend(parts);
         progress(((n + 1) * batch).min(work.len()) as u64, work.len() as u64);
     }

@@ -141,6 +141,15 @@ pub struct IsoStats {
     pub lod_leaves: Vec<u64>,
 }
 
+impl From<MergeError> for IsoError {
+    fn from(e: MergeError) -> Self {
+        match e {
+            MergeError::Sink(e) => IsoError::Sink(e),
+            MergeError::TooManyVertices(n) => IsoError::TooManyVertices(n as usize),
+        }
+    }
+}
+
 fn check_iso(iso: f32) -> Result<(), IsoError> {
     if iso.is_finite() {
         Ok(())
@@ -321,10 +330,7 @@ fn extract_into(
         extract_s += (t2 - t1).as_secs_f64();
         let outs: Vec<&BlockMesh> = parts.iter().map(|s| &s.out).collect();
         triangles += outs.iter().map(|o| o.mesh.triangles.len()).sum::<usize>();
-        merger.merge(&outs, sink).map_err(|e| match e {
-            MergeError::Sink(e) => IsoError::Sink(e),
-            MergeError::TooManyVertices(n) => IsoError::TooManyVertices(n as usize),
-        })?;
+        merger.merge(&outs, sink)?;
         pool.lock().expect("not poisoned").extend(parts);
         progress(
             ((n + 1) * batch).min(bricks.len()) as u64,
@@ -463,11 +469,6 @@ pub fn isosurface_grid<T: Scalar>(
     extract_block(&block, 0, &frame, &mut |_| f32::NAN, &mut scratch);
     let mut mesh = Mesh::default();
     let mut merger = Merger::new(grid.origin);
-    merger
-        .merge(&[&scratch.out], &mut mesh)
-        .map_err(|e| match e {
-            MergeError::Sink(e) => IsoError::Sink(e),
-            MergeError::TooManyVertices(n) => IsoError::TooManyVertices(n as usize),
-        })?;
+    merger.merge(&[&scratch.out], &mut mesh)?;
     Ok((mesh, merger.counts))
 }

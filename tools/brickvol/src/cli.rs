@@ -341,7 +341,7 @@ fn parse_bins(s: &str) -> Result<(usize, usize), String> {
     Ok((v, g))
 }
 
-#[derive(Args)]
+#[derive(Args, Clone)]
 pub struct IsoArgs {
     pub store: PathBuf,
     /// The isovalue in data units; inside is value ≥ ISO.

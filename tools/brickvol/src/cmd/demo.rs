@@ -63,7 +63,7 @@ pub fn run(out: &Path, dims: [usize; 3]) -> Result<ExitCode> {
         ..Default::default()
     })?;
     eprintln!("6/6 isosurfaces: level 0, and mixed levels (level 0 at the top of the head)");
-    super::iso::run(&crate::cli::IsoArgs {
+    let bone = crate::cli::IsoArgs {
         store: store.clone(),
         iso: 400.0,
         output: Some(out.join("bone.ply")),
@@ -80,34 +80,19 @@ pub fn run(out: &Path, dims: [usize; 3]) -> Result<ExitCode> {
         single_level: false,
         focus: None,
         focus_radius: None,
-    })?;
+    };
+    super::iso::run(&bone)?;
     // Mixed levels, as a viewer would ask: level 0 near the top of the head, coarser bricks away
     // from it, joined without cracks.
     let focus = {
         let g = *Store::open(&store)?.layout().grid();
-        g.world([
-            g.dims[0] as f64 / 2.0,
-            g.dims[1] as f64 / 2.0,
-            g.dims[2] as f64 - 1.0,
-        ])
+        // Slice 0 is above the head.
+        g.world([g.dims[0] as f64 / 2.0, g.dims[1] as f64 / 2.0, 0.0])
     };
     super::iso::run(&crate::cli::IsoArgs {
-        store: store.clone(),
-        iso: 400.0,
         output: Some(out.join("bone-mixed.ply")),
-        level: None,
-        tolerance: None,
-        method: crate::cli::IsoMethod::Mc33,
-        cache: 512,
-        ascii: false,
-        no_normals: false,
-        json: false,
-        repeat: 1,
-        threads: None,
-        topology: false,
-        single_level: false,
         focus: Some(focus),
-        focus_radius: None,
+        ..bone
     })?;
     let report = verify(&store, 1, &|_, _| {});
     outln!(
