@@ -380,3 +380,64 @@ fn surfaces_through_the_short_last_cells_have_no_crack() {
         }
     }
 }
+
+/// Odd stores never panic, and their surfaces stay edge-manifold and consistently oriented with
+/// finite vertices (NaN voxels and the volume's faces may leave them open): tiny and
+/// one-voxel-thick volumes, a single brick, dims one past a brick multiple (a degenerate last
+/// brick), NaN voxels, a flat slab, and a store cut short of one top brick (several bricks at the
+/// top level).
+#[test]
+fn odd_stores_never_panic_and_stay_manifold() {
+    let cases: [([usize; 3], usize, Option<usize>); 7] = [
+        ([1, 1, 1], 8, None),
+        ([2, 2, 2], 8, None),
+        ([9, 9, 1], 8, None),
+        ([8, 8, 8], 8, None),
+        ([17, 33, 9], 8, None),
+        ([65, 40, 40], 16, None),
+        ([70, 60, 50], 8, Some(2)),
+    ];
+    for (dims, brick, max_levels) in cases {
+        let c = dims.map(|d| (d as f64 - 1.0) / 2.0);
+        let r = dims.iter().copied().max().unwrap() as f64 * 0.3;
+        let mut v = ball(dims, c, r);
+        // A NaN column, and a flat slab (uniform bricks when large enough).
+        for (i, x) in v.iter_mut().enumerate() {
+            if i % dims[0] == 3 && (i / dims[0]) % 7 == 2 {
+                *x = f32::NAN;
+            }
+            if i / (dims[0] * dims[1]) == 0 && dims[2] > 4 {
+                *x = -5.0;
+            }
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("v.bvol");
+        let mut reader = MemoryReader::new(Grid::new(dims), &v);
+        let options = BuildOptions {
+            brick,
+            max_levels,
+            ..Default::default()
+        };
+        build(&mut reader, &out, &options, &NoProgress).unwrap();
+        let store = Store::open(&out).unwrap();
+        for select in [
+            LodSelect::Level(0),
+            LodSelect::Level(5),
+            LodSelect::Tolerance(0.5),
+            LodSelect::Focus {
+                point: [0.0; 3],
+                radius: 4.0,
+            },
+        ] {
+            let (mesh, _) = lod(&store, 0.0, select, true);
+            let topo = mesh.topology();
+            let what = format!("dims {dims:?} brick {brick} levels {max_levels:?} {select:?}");
+            assert_eq!(topo.non_manifold_edges, 0, "{what}: {topo:?}");
+            assert_eq!(topo.misoriented_edges, 0, "{what}: {topo:?}");
+            assert!(
+                mesh.positions.iter().flatten().all(|x| x.is_finite()),
+                "{what}: a vertex not finite"
+            );
+        }
+    }
+}
