@@ -339,12 +339,7 @@ impl<T: Scalar> Ctx<'_, '_, T> {
         if self.f.normals {
             let g = cell::cell_gradient(v, r);
             let g: [f64; 3] = std::array::from_fn(|a| g[a] / self.f.grid.spacing[a]);
-            let n = crate::mesh::norm(g);
-            out.mesh.normals.push(if n > 0.0 && n.is_finite() {
-                g.map(|x| (-x / n) as f32)
-            } else {
-                [0.0; 3]
-            });
+            out.mesh.normals.push(crate::mesh::unit_down(g));
         }
         id
     }

@@ -36,6 +36,7 @@
 #![allow(clippy::needless_range_loop)]
 
 use std::collections::{HashMap, HashSet};
+use std::sync::Mutex;
 use std::time::Instant;
 
 use brickvol_store::{Accessor, BrickKey, Store, StoreError};
@@ -72,8 +73,6 @@ pub struct LodCut {
     set: HashSet<BrickKey>,
     /// Index records the selection read.
     pub records_read: u64,
-    /// Leaves split to balance the cut.
-    pub splits: u64,
 }
 
 impl LodCut {
@@ -86,15 +85,6 @@ impl LodCut {
     /// Whether `key` is a leaf.
     pub fn contains(&self, key: BrickKey) -> bool {
         self.set.contains(&key)
-    }
-
-    /// Leaves per level (index = level).
-    pub fn per_level(&self, levels: usize) -> Vec<u64> {
-        let mut n = vec![0; levels];
-        for k in &self.leaves {
-            n[k.level as usize] += 1;
-        }
-        n
     }
 }
 
@@ -193,7 +183,6 @@ pub fn lod_cut(store: &Store, iso: f32, select: LodSelect) -> LodCut {
     // Balance: no leaf may touch one two or more levels finer. Splitting a leaf can unbalance
     // its own neighbours, so the children go back on the work list.
     let mut work = leaves.clone();
-    let mut splits = 0u64;
     let containing = |set: &HashSet<BrickKey>, key: BrickKey| -> Option<BrickKey> {
         (key.level as usize..=top)
             .map(|m| {
@@ -215,7 +204,6 @@ pub fn lod_cut(store: &Store, iso: f32, select: LodSelect) -> LodCut {
                     break;
                 }
                 set.remove(&a);
-                splits += 1;
                 for k in layout.children(a) {
                     set.insert(k);
                     work.push(k);
@@ -240,7 +228,6 @@ pub fn lod_cut(store: &Store, iso: f32, select: LodSelect) -> LodCut {
         leaves: ordered,
         set,
         records_read,
-        splits,
     }
 }
 
@@ -294,75 +281,48 @@ pub fn isosurface_lod_into(
         grid: &grid,
         normals: options.normals,
     };
-    let batch = if sink.holds_everything() {
-        work.len().max(1)
-    } else {
-        16 * rayon::current_num_threads()
-    };
     let mut per_level = vec![0u64; layout.level_count()];
     for k in &work {
         per_level[k.level as usize] += 1;
     }
-    // Per-thread buffers kept from batch to batch (fresh ones fault their pages in).
-    let pool: std::sync::Mutex<Vec<LeafScratch>> = std::sync::Mutex::new(Vec::new());
-    let take = || {
-        let mut s = pool.lock().expect("not poisoned").pop().unwrap_or_default();
-        s.fast.out.clear();
-        s
-    };
-    let works: std::sync::Mutex<Vec<Work>> = std::sync::Mutex::new(Vec::new());
-    let (mut extract_s, mut triangles, mut empty) = (0.0, 0usize, 0u64);
-    for (n, chunk) in work.chunks(batch.max(1)).enumerate() {
-        let t1 = Instant::now();
-        let base = n * batch;
-        let parts: Vec<Result<LeafScratch, StoreError>> = with_scalar!(store.scalar(), T => {
-            chunk
-                .par_iter()
-                .enumerate()
-                .fold(
-                    || Ok(take()),
-                    |scratch, (i, &key)| {
-                        let mut scratch = scratch?;
-                        if key.level == 0 {
-                            // Level 0 touches nothing finer: its own voxels everywhere, every
-                            // cell an ordinary one, as the level-0 extractor makes them.
-                            crate::surface::brick_mesh::<T>(
-                                store,
-                                key,
-                                2 * (base + i),
-                                &frame,
-                                true,
-                                &mut scratch.fast,
-                            )?;
-                        } else {
-                            scratch.work = works.lock().expect("not poisoned").pop().unwrap_or_default();
-                            let made =
-                                leaf_mesh::<T>(store, cut, key, 2 * (base + i), options, &grid, &mut scratch);
-                            works
-                                .lock()
-                                .expect("not poisoned")
-                                .push(std::mem::take(&mut scratch.work));
-                            made?;
-                        }
-                        Ok(scratch)
-                    },
-                )
-                .collect()
-        });
-        let parts: Vec<LeafScratch> = parts.into_iter().collect::<Result<_, _>>()?;
-        extract_s += t1.elapsed().as_secs_f64();
-        let outs: Vec<&BlockMesh> = parts.iter().map(|s| &s.fast.out).collect();
-        triangles += outs.iter().map(|o| o.mesh.triangles.len()).sum::<usize>();
+    // Per-thread buffers kept from batch to batch (fresh ones fault their pages in); a coarse
+    // leaf's work buffers per leaf, so at most one per thread is in use.
+    let pool: Mutex<Vec<LeafScratch>> = Mutex::new(Vec::new());
+    let works: Mutex<Vec<Work>> = Mutex::new(Vec::new());
+    let mut empty = 0u64;
+    let made = crate::surface::in_batches(
+        &work,
+        sink,
+        &mut merger,
+        &pool,
+        &|scratch: &mut LeafScratch, i, key| {
+            with_scalar!(store.scalar(), T => {
+                if key.level == 0 {
+                    // Level 0 touches nothing finer: its own voxels everywhere, every cell an
+                    // ordinary one, as the level-0 extractor makes them.
+                    crate::surface::brick_mesh::<T>(store, key, 2 * i, &frame, true, &mut scratch.fast)
+                } else {
+                    scratch.work = works.lock().expect("not poisoned").pop().unwrap_or_default();
+                    let made = leaf_mesh::<T>(store, cut, key, 2 * i, options, &grid, scratch);
+                    works
+                        .lock()
+                        .expect("not poisoned")
+                        .push(std::mem::take(&mut scratch.work));
+                    made
+                }
+            })
+        },
         // A coarse leaf is two blocks of the merge (its interior and the rest): count leaves.
-        let mut made = vec![false; chunk.len()];
-        for r in outs.iter().flat_map(|o| &o.blocks) {
-            made[r.index / 2 - base] |= !r.triangles.is_empty();
-        }
-        empty += made.iter().filter(|&&m| !m).count() as u64;
-        merger.merge(&outs, sink)?;
-        pool.lock().expect("not poisoned").extend(parts);
-        progress(((n + 1) * batch).min(work.len()) as u64, work.len() as u64);
-    }
+        &mut |outs, batch| {
+            let mut made = vec![false; batch.len()];
+            for r in outs.iter().flat_map(|o| &o.blocks) {
+                made[r.index / 2 - batch.start] |= !r.triangles.is_empty();
+            }
+            empty += made.iter().filter(|&&m| !m).count() as u64;
+        },
+        progress,
+    )?;
+    let (extract_s, triangles) = (made.extract, made.triangles);
     let seconds = t0.elapsed().as_secs_f64();
     let bytes_stored = work
         .iter()
@@ -403,6 +363,15 @@ struct LeafScratch {
     fast: Scratch,
     /// A coarse leaf's buffers while it is made (from the pool, back after).
     work: Work,
+}
+
+impl crate::surface::Part for LeafScratch {
+    fn out(&self) -> &BlockMesh {
+        &self.fast.out
+    }
+    fn out_mut(&mut self) -> &mut BlockMesh {
+        &mut self.fast.out
+    }
 }
 
 /// The buffers of one coarse leaf, pooled: at most one per thread is in use, where every
@@ -617,23 +586,20 @@ impl<T: Scalar> LeafCtx<'_, '_, T> {
         if let Some(&id) = scratch.work.ids.get(&key) {
             return id;
         }
-        let out = &mut scratch.fast.out;
         let t = cell::crossing(va, vb, self.iso);
         let mut at = p.map(|x| x as f64);
         at[axis] += t * len as f64;
-        let base = out.blocks.last().map_or(0, |b| b.vertices.start);
-        let id = (out.mesh.positions.len() - base) as u32;
-        out.mesh
-            .positions
-            .push(self.grid.world(at).map(|x| x as f32));
-        if self.normals {
+        let g = if self.normals {
             let (ga, gb) = (
                 self.gradient(p, &scratch.work.values),
                 self.gradient(q, &scratch.work.values),
             );
-            let g: [f64; 3] = std::array::from_fn(|a| ga[a] + t * (gb[a] - ga[a]));
-            out.mesh.normals.push(unit_down(g));
-        }
+            std::array::from_fn(|a| ga[a] + t * (gb[a] - ga[a]))
+        } else {
+            [0.0; 3]
+        };
+        let out = &mut scratch.fast.out;
+        let id = self.free_vertex(at, g, out);
         if self.is_shared(p, q) {
             out.shared.push((id, key));
         }
@@ -641,8 +607,8 @@ impl<T: Scalar> LeafCtx<'_, '_, T> {
         id
     }
 
-    /// A vertex of this cell alone (loop centres, tube rings) at level-0 coordinates `at`, with
-    /// normal `g` (world-unit gradient).
+    /// A new vertex at level-0 coordinates `at` with the normal down `g` (world-unit gradient):
+    /// one of this cell alone (loop centres, tube rings), or the body of [`LeafCtx::vertex`].
     fn free_vertex(&self, at: [f64; 3], g: [f64; 3], out: &mut BlockMesh) -> u32 {
         let base = out.blocks.last().map_or(0, |b| b.vertices.start);
         let id = (out.mesh.positions.len() - base) as u32;
@@ -650,7 +616,7 @@ impl<T: Scalar> LeafCtx<'_, '_, T> {
             .positions
             .push(self.grid.world(at).map(|x| x as f32));
         if self.normals {
-            out.mesh.normals.push(unit_down(g));
+            out.mesh.normals.push(crate::mesh::unit_down(g));
         }
         id
     }
@@ -707,16 +673,6 @@ fn segment_key(p: [i64; 3], axis: usize, len: i64, d0: [usize; 3]) -> u64 {
         lin << 3 | axis as u64
     } else {
         1 << 63 | lin << 17 | (axis as u64) << 15 | (len - 1) as u64
-    }
-}
-
-/// The unit normal down the gradient `g`, or zero.
-fn unit_down(g: [f64; 3]) -> [f32; 3] {
-    let n = crate::mesh::norm(g);
-    if n > 0.0 && n.is_finite() {
-        g.map(|x| (-x / n) as f32)
-    } else {
-        [0.0; 3]
     }
 }
 

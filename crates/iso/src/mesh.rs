@@ -194,6 +194,17 @@ pub(crate) fn norm(a: [f64; 3]) -> f64 {
     dot(a, a).sqrt()
 }
 
+/// The unit normal down the gradient `g` (out of `value ≥ iso`), or zero where `g` is zero or not
+/// finite.
+pub(crate) fn unit_down(g: [f64; 3]) -> [f32; 3] {
+    let n = norm(g);
+    if n > 0.0 && n.is_finite() {
+        g.map(|x| (-x / n) as f32)
+    } else {
+        [0.0; 3]
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -150,6 +150,17 @@ impl From<MergeError> for IsoError {
     }
 }
 
+impl IsoStats {
+    /// Mixed-level surfaces: (level, bricks polygonised) for every level used.
+    pub fn bricks_by_level(&self) -> impl Iterator<Item = (usize, u64)> + '_ {
+        self.lod_leaves
+            .iter()
+            .enumerate()
+            .filter(|(_, n)| **n > 0)
+            .map(|(l, &n)| (l, n))
+    }
+}
+
 fn check_iso(iso: f32) -> Result<(), IsoError> {
     if iso.is_finite() {
         Ok(())
@@ -253,6 +264,84 @@ impl Extractor {
 /// surface beside the cache (each batch's triangles are in memory until they go to the sink).
 const BATCH_PER_THREAD: usize = 16;
 
+/// What one piece of a parallel batch keeps: its output, and buffers reused from batch to batch.
+pub(crate) trait Part: Default + Send {
+    fn out(&self) -> &BlockMesh;
+    fn out_mut(&mut self) -> &mut BlockMesh;
+}
+
+impl Part for Scratch {
+    fn out(&self) -> &BlockMesh {
+        &self.out
+    }
+    fn out_mut(&mut self) -> &mut BlockMesh {
+        &mut self.out
+    }
+}
+
+/// What [`in_batches`] measured.
+pub(crate) struct Batched {
+    /// Wall time of the parallel extraction, seconds.
+    pub extract: f64,
+    /// Triangles made.
+    pub triangles: usize,
+}
+
+/// Extracts `keys` in batches in their order (one batch when the sink holds everything): each
+/// batch in parallel on rayon, `make(part, index, key)` appending key number `index`'s blocks to
+/// a part taken from `pool`, then `seen(outputs, the batch's indices)` and the merge into `sink`; the
+/// parts go back to the pool. `progress(done, total)` after each batch.
+pub(crate) fn in_batches<P: Part>(
+    keys: &[BrickKey],
+    sink: &mut dyn MeshSink,
+    merger: &mut Merger,
+    pool: &std::sync::Mutex<Vec<P>>,
+    make: &(dyn Fn(&mut P, usize, BrickKey) -> Result<(), StoreError> + Sync),
+    seen: &mut dyn FnMut(&[&BlockMesh], std::ops::Range<usize>),
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<Batched, IsoError> {
+    // Per-thread buffers kept from batch to batch (no allocation once they have grown).
+    let take = || {
+        let mut s = pool.lock().expect("not poisoned").pop().unwrap_or_default();
+        s.out_mut().clear();
+        s
+    };
+    let batch = if sink.holds_everything() {
+        keys.len().max(1)
+    } else {
+        BATCH_PER_THREAD * rayon::current_num_threads()
+    };
+    let mut made = Batched {
+        extract: 0.0,
+        triangles: 0,
+    };
+    for (n, chunk) in keys.chunks(batch.max(1)).enumerate() {
+        let t1 = Instant::now();
+        let base = n * batch;
+        let parts: Vec<Result<P, StoreError>> = chunk
+            .par_iter()
+            .enumerate()
+            .fold(
+                || Ok(take()),
+                |part, (i, &key)| {
+                    let mut part = part?;
+                    make(&mut part, base + i, key)?;
+                    Ok(part)
+                },
+            )
+            .collect();
+        let parts: Vec<P> = parts.into_iter().collect::<Result<_, _>>()?;
+        made.extract += t1.elapsed().as_secs_f64();
+        let outs: Vec<&BlockMesh> = parts.iter().map(|s| s.out()).collect();
+        made.triangles += outs.iter().map(|o| o.mesh.triangles.len()).sum::<usize>();
+        seen(&outs, base..base + chunk.len());
+        merger.merge(&outs, sink)?;
+        pool.lock().expect("not poisoned").extend(parts);
+        progress(((n + 1) * batch).min(keys.len()) as u64, keys.len() as u64);
+    }
+    Ok(made)
+}
+
 /// [`isosurface`] into any [`MeshSink`], batch after batch of bricks in cut order: a surface
 /// written to files as it is made is never held whole. `progress(done, total)` is called after
 /// each batch with the bricks done. The sink receives the same vertices and triangles, in the
@@ -296,47 +385,20 @@ fn extract_into(
         normals: options.normals,
     };
     let mut merger = Merger::new(grid.origin);
-    // Per-thread buffers kept from batch to batch (no allocation once they have grown).
-    let take = || {
-        let mut s = pool.lock().expect("not poisoned").pop().unwrap_or_default();
-        s.out.clear();
-        s
-    };
-    let batch = if sink.holds_everything() {
-        bricks.len().max(1)
-    } else {
-        BATCH_PER_THREAD * rayon::current_num_threads()
-    };
-    let (mut extract_s, mut triangles) = (0.0, 0usize);
-    for (n, chunk) in bricks.chunks(batch.max(1)).enumerate() {
-        let t1 = Instant::now();
-        let base = n * batch;
-        let parts: Vec<Result<Scratch, StoreError>> = with_scalar!(store.scalar(), T => {
-            chunk
-                .par_iter()
-                .enumerate()
-                .fold(
-                    || Ok(take()),
-                    |scratch, (i, &key)| {
-                        let mut scratch = scratch?;
-                        brick_mesh::<T>(store, key, base + i, &frame, options.cull, &mut scratch)?;
-                        Ok(scratch)
-                    },
-                )
-                .collect()
-        });
-        let parts: Vec<Scratch> = parts.into_iter().collect::<Result<_, _>>()?;
-        let t2 = Instant::now();
-        extract_s += (t2 - t1).as_secs_f64();
-        let outs: Vec<&BlockMesh> = parts.iter().map(|s| &s.out).collect();
-        triangles += outs.iter().map(|o| o.mesh.triangles.len()).sum::<usize>();
-        merger.merge(&outs, sink)?;
-        pool.lock().expect("not poisoned").extend(parts);
-        progress(
-            ((n + 1) * batch).min(bricks.len()) as u64,
-            bricks.len() as u64,
-        );
-    }
+    let made = in_batches(
+        &bricks,
+        sink,
+        &mut merger,
+        pool,
+        &|scratch: &mut Scratch, index, key| {
+            with_scalar!(store.scalar(), T => {
+                brick_mesh::<T>(store, key, index, &frame, options.cull, scratch)
+            })
+        },
+        &mut |_, _| {},
+        progress,
+    )?;
+    let (extract_s, triangles) = (made.extract, made.triangles);
     let seconds = t0.elapsed().as_secs_f64();
     let shape = layout.level(level).expect("the level exists");
     let bytes_stored = bricks

@@ -273,10 +273,7 @@ fn print_summary(
         format!("level {}", s.level)
     } else {
         let per: Vec<String> = s
-            .lod_leaves
-            .iter()
-            .enumerate()
-            .filter(|(_, n)| **n > 0)
+            .bricks_by_level()
             .map(|(l, n)| format!("{n} at {l}"))
             .collect();
         format!("mixed levels, bricks {}", per.join(", "))

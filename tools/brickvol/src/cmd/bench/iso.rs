@@ -236,10 +236,7 @@ pub fn run(b: &IsoBench) -> Result<ExitCode> {
             };
             let label = if mixed {
                 let per: Vec<String> = stats
-                    .lod_leaves
-                    .iter()
-                    .enumerate()
-                    .filter(|(_, n)| **n > 0)
+                    .bricks_by_level()
                     .map(|(l, n)| format!("{n}@{l}"))
                     .collect();
                 format!("{label} (bricks {})", per.join(" "))
