@@ -9,30 +9,8 @@ use brickvol_iso::{
 use brickvol_store::{BuildOptions, NoProgress, Store, build};
 use brickvol_volume::{Grid, MemoryReader};
 
-fn field(dims: [usize; 3], mut f: impl FnMut([f64; 3]) -> f32) -> Vec<f32> {
-    let mut v = Vec::with_capacity(dims.iter().product());
-    for z in 0..dims[2] {
-        for y in 0..dims[1] {
-            for x in 0..dims[0] {
-                v.push(f([x as f64, y as f64, z as f64]));
-            }
-        }
-    }
-    v
-}
-
-fn store_of(grid: Grid, values: &[f32], brick: usize, apron: usize) -> (tempfile::TempDir, Store) {
-    let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("v.bvol");
-    let mut reader = MemoryReader::new(grid, values);
-    let options = BuildOptions {
-        brick,
-        apron,
-        ..Default::default()
-    };
-    build(&mut reader, &out, &options, &NoProgress).unwrap();
-    (dir, Store::open(&out).unwrap())
-}
+mod common;
+use common::{field, store_of};
 
 fn lod(store: &Store, iso: f32, select: LodSelect, normals: bool) -> (Mesh, IsoStats) {
     let cut = lod_cut(store, iso, select);

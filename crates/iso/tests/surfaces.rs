@@ -3,22 +3,12 @@
 use std::collections::BTreeSet;
 
 use brickvol_iso::{IsoOptions, Mesh, Method, isosurface, isosurface_grid};
-use brickvol_store::{BuildOptions, NoProgress, Store, build};
-use brickvol_volume::{Grid, MemoryReader, Scalar};
+mod common;
+use common::{field, store_of};
+
+use brickvol_volume::Grid;
 
 const METHODS: [Method; 3] = [Method::Mc33, Method::McClassic, Method::Tetra];
-
-fn field<T>(dims: [usize; 3], f: impl Fn([f64; 3]) -> T) -> Vec<T> {
-    let mut v = Vec::with_capacity(dims.iter().product());
-    for z in 0..dims[2] {
-        for y in 0..dims[1] {
-            for x in 0..dims[0] {
-                v.push(f([x as f64, y as f64, z as f64]));
-            }
-        }
-    }
-    v
-}
 
 fn opts(iso: f32, method: Method) -> IsoOptions {
     IsoOptions {
@@ -26,25 +16,6 @@ fn opts(iso: f32, method: Method) -> IsoOptions {
         method,
         ..Default::default()
     }
-}
-
-fn store_of<T: Scalar>(
-    grid: Grid,
-    values: &[T],
-    brick: usize,
-    apron: usize,
-) -> (tempfile::TempDir, Store) {
-    let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("v.bvol");
-    let mut reader = MemoryReader::new(grid, values);
-    let options = BuildOptions {
-        brick,
-        apron,
-        ..Default::default()
-    };
-    build(&mut reader, &out, &options, &NoProgress).unwrap();
-    let store = Store::open(&out).unwrap();
-    (dir, store)
 }
 
 /// Every triangle as its three corner positions (bits), rotated to start at the smallest, with
