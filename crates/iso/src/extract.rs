@@ -286,6 +286,8 @@ struct Ctx<'a, 'f, T> {
     lo: [usize; 3],
     /// The block's first vertex in the output: ids are local to the block.
     base: usize,
+    /// 1 / the grid's spacing, for normals.
+    inv_spacing: [f32; 3],
 }
 
 impl<T: Scalar> Ctx<'_, '_, T> {
@@ -314,8 +316,8 @@ impl<T: Scalar> Ctx<'_, '_, T> {
     }
 
     /// Central-difference gradient per level voxel at block-local lattice point `p`, with the
-    /// level's edges clamped.
-    fn gradient(&mut self, p: [i64; 3]) -> [f64; 3] {
+    /// level's edges clamped (in f32, as the fast path of [`Ctx::make_vertex`]).
+    fn gradient(&mut self, p: [i64; 3]) -> [f32; 3] {
         let o = self.b.origin;
         let dims = self.f.level_dims;
         std::array::from_fn(|a| {
@@ -323,7 +325,7 @@ impl<T: Scalar> Ctx<'_, '_, T> {
             // Clamp in level coordinates, as the unbricked level does.
             lo[a] = (p[a] + o[a] - 1).max(0) - o[a];
             hi[a] = (p[a] + o[a] + 1).min(dims[a] as i64 - 1) - o[a];
-            (f64::from(self.value(hi)) - f64::from(self.value(lo))) * 0.5
+            (self.value(hi) - self.value(lo)) * 0.5
         })
     }
 
@@ -402,8 +404,8 @@ impl<T: Scalar> Ctx<'_, '_, T> {
                 let base = (p[2] as usize * d[1] + p[1] as usize) * d[0] + p[0] as usize;
                 let qb = base + (0..3).map(|a| step[a] as usize * s[a]).sum::<usize>();
                 let v = |i: usize| vox[i].to_f32();
-                let g = |c: usize| -> [f64; 3] {
-                    std::array::from_fn(|a| (f64::from(v(c + s[a])) - f64::from(v(c - s[a]))) * 0.5)
+                let g = |c: usize| -> [f32; 3] {
+                    std::array::from_fn(|a| (v(c + s[a]) - v(c - s[a])) * 0.5)
                 };
                 let grads = self.f.normals.then(|| (g(base), g(qb)));
                 (v(base), v(qb), grads)
@@ -421,10 +423,11 @@ impl<T: Scalar> Ctx<'_, '_, T> {
         let id = (out.mesh.positions.len() - self.base) as u32;
         out.mesh.positions.push(w.map(|v| v as f32));
         if let Some((ga, gb)) = grads {
-            let g: [f64; 3] =
-                std::array::from_fn(|a| (ga[a] + t * (gb[a] - ga[a])) / self.f.grid.spacing[a]);
-            // Normalised in f32 (a unit normal needs no more), one reciprocal square root.
-            let g = g.map(|v| v as f32);
+            // In f32 throughout (a unit normal needs no more; measured 8% of a thread's time
+            // against f64), one reciprocal square root.
+            let tf = t as f32;
+            let g: [f32; 3] =
+                std::array::from_fn(|a| (ga[a] + tf * (gb[a] - ga[a])) * self.inv_spacing[a]);
             let n2 = g[0] * g[0] + g[1] * g[1] + g[2] * g[2];
             out.mesh.normals.push(if n2 > 0.0 && n2.is_finite() {
                 let r = -1.0 / n2.sqrt();
@@ -507,6 +510,7 @@ fn extract_cells<T: Scalar>(
         ny: hi[1] - lo[1] + 1,
         lo,
         base: scratch.out.mesh.positions.len(),
+        inv_spacing: frame.grid.spacing.map(|s| (1.0 / s) as f32),
     };
     let points = ctx.nx * ctx.ny;
     let Scratch {
@@ -727,22 +731,26 @@ fn extract_cells<T: Scalar>(
                         // The run's cases from the rows' codes; a run of all-inside or
                         // all-outside cells is left at one comparison.
                         let n = run_end - x;
-                        let mut cases = [0u8; 8];
-                        for (t, c) in cases.iter_mut().enumerate().take(n) {
-                            let i = x + t;
-                            *c = c00[i] | c10[i] << 2 | c01[i] << 4 | c11[i] << 6;
-                        }
-                        let word = u64::from_le_bytes(cases);
+                        // Eight codes at a time as one word (a code is 2 bits, so the shifted
+                        // rows never carry between bytes): built in a register, since eight
+                        // byte stores read back as a word stall on store forwarding.
+                        let word8 = |c: &[u8]| match c.get(x..x + 8) {
+                            Some(b) => u64::from_le_bytes(b.try_into().expect("8 bytes")),
+                            None => (0..n).fold(0, |w, t| w | u64::from(c[x + t]) << (8 * t)),
+                        };
+                        let word = word8(c00) | word8(c10) << 2 | word8(c01) << 4 | word8(c11) << 6;
                         let full = if n == 8 {
                             u64::MAX
                         } else {
                             (1u64 << (8 * n)) - 1
                         };
-                        if word & full == 0 || word & full == full {
+                        let word = word & full;
+                        if word == 0 || word == full {
                             x = run_end;
                             continue;
                         }
-                        for (t, &case) in cases.iter().enumerate().take(n) {
+                        for t in 0..n {
+                            let case = (word >> (8 * t)) as u8;
                             let i = x + t;
                             if case == 0 || case == 255 {
                                 continue;
@@ -857,10 +865,11 @@ impl MeshSink for Mesh {
             self.normals.len(),
             self.triangles.len(),
         );
-        // Into an empty mesh: zeroed allocations (pages the parallel fill touches first).
+        // Into an empty mesh: zeroed allocations (pages the parallel fill touches first, huge
+        // where the kernel has them).
         fn grow<T: Copy>(x: &mut Vec<T>, by: usize, zero: T) {
             if x.is_empty() {
-                *x = vec![zero; by];
+                *x = crate::zeroed::zeroed_vec(by, zero);
             } else {
                 x.resize(x.len() + by, zero);
             }
@@ -1070,8 +1079,10 @@ impl Merger {
                 // Area and volume (about the reference) in f32 per triangle from its edges,
                 // summed in f64: edges are short, so f32 keeps them to a few ulps.
                 let reference = reference.map(|x| x as f32);
-                let (mut area, mut volume) = (0.0f64, 0.0f64);
-                for src in b.tris {
+                // Four running sums each, so that consecutive triangles' additions do not wait
+                // on one another.
+                let (mut area, mut volume) = ([0.0f64; 4], [0.0f64; 4]);
+                for (n, src) in b.tris.iter().enumerate() {
                     let [p, q, s] = src.map(|i| b.pos[i as usize]);
                     let e1 = [q[0] - p[0], q[1] - p[1], q[2] - p[2]];
                     let e2 = [s[0] - p[0], s[1] - p[1], s[2] - p[2]];
@@ -1085,10 +1096,11 @@ impl Merger {
                         p[1] - reference[1],
                         p[2] - reference[2],
                     ];
-                    area += f64::from((c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt());
-                    volume += f64::from(rel[0] * c[0] + rel[1] * c[1] + rel[2] * c[2]);
+                    area[n & 3] += f64::from((c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt());
+                    volume[n & 3] += f64::from(rel[0] * c[0] + rel[1] * c[1] + rel[2] * c[2]);
                 }
-                let (area, volume) = (area * 0.5, volume / 6.0);
+                let sum = |x: [f64; 4]| (x[0] + x[1]) + (x[2] + x[3]);
+                let (area, volume) = (sum(area) * 0.5, sum(volume) / 6.0);
                 (area, volume)
             })
             .reduce(|| (0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));

@@ -55,6 +55,7 @@ pub mod mesh;
 pub mod squares;
 mod surface;
 pub mod write;
+mod zeroed;
 
 pub use cell::Method;
 pub use distance::{Hausdorff, MeshDistance, hausdorff};
