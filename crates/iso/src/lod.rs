@@ -384,9 +384,73 @@ struct Work {
     xs: Vec<f64>,
     ys: Vec<f64>,
     ids: HashMap<u64, u32, crate::extract::KeyHash>,
-    /// Values of finer points on the leaf's boundary, by level-0 linear index.
-    fine: HashMap<u64, f32, crate::extract::KeyHash>,
+    /// Gradients made, by level-0 linear index.
+    grads: HashMap<u64, [f64; 3], crate::extract::KeyHash>,
+    /// The finer level's values on the leaf's sides next to finer leaves (moved into the
+    /// leaf's context while it is made).
+    planes: Vec<FinePlane>,
     tube: Vec<[u8; 3]>,
+}
+
+/// The finer level's values over one side of a leaf (a plane of its boundary a finer leaf
+/// touches), at half the leaf's step: sampled in one tight pass before the cells are made.
+/// (Sampled one at a time between the work of transition cells, each read waited on memory:
+/// 450 ns a point, most of a coarse leaf's time.)
+#[derive(Default)]
+struct FinePlane {
+    axis: usize,
+    /// The leaf's high side (else its low side) along `axis`.
+    high: bool,
+    /// The plane's level-0 coordinate along `axis`.
+    at: i64,
+    /// Level-0 coordinates of the grid along the other two axes (`axis + 1`, `axis + 2`, mod 3):
+    /// the leaf's range at half its step, and its far end.
+    coords: [Vec<i64>; 2],
+    /// Per grid point (the first of `coords` fastest): the finer leaf's value, NaN where no finer
+    /// leaf has the point.
+    values: Vec<f32>,
+    fine: Vec<bool>,
+    /// Per lattice cell of the face (the first other axis fastest): whether a finer leaf has
+    /// the midpoint of one of its edges, making the leaf's cell there a transition cell.
+    cells: Vec<bool>,
+}
+
+impl FinePlane {
+    /// The index of level-0 coordinate `c` in `coords[i]`, when it is one of them.
+    /// (`half` is a power of two.)
+    #[inline]
+    fn index(&self, i: usize, c: i64, half: i64) -> Option<usize> {
+        let cs = &self.coords[i];
+        let (lo, hi) = (cs[0], *cs.last().expect("a point"));
+        if c == hi {
+            Some(cs.len() - 1)
+        } else if c >= lo && c < hi && (c - lo) & (half - 1) == 0 {
+            Some(((c - lo) >> half.trailing_zeros()) as usize)
+        } else {
+            None
+        }
+    }
+
+    /// The value at grid point `(u, w)` when a finer leaf has it.
+    #[inline]
+    fn fine_at(&self, u: usize, w: usize) -> Option<f32> {
+        let at = w * self.coords[0].len() + u;
+        self.fine[at].then(|| self.values[at])
+    }
+
+    /// Whether this plane is the face of the leaf's cell `idx` (lattice indices; `n` lattice
+    /// points per axis), and the face's cell index then.
+    #[inline]
+    fn face_of(&self, idx: [usize; 3], n: [usize; 3]) -> Option<usize> {
+        let a = self.axis;
+        let on = if self.high {
+            idx[a] + 2 == n[a]
+        } else {
+            idx[a] == 0
+        };
+        let (u, w) = ((a + 1) % 3, (a + 2) % 3);
+        on.then(|| idx[w] * (n[u] - 1) + idx[u])
+    }
 }
 
 /// What a leaf needs to value points and name edges.
@@ -416,6 +480,8 @@ struct LeafCtx<'s, 'g, T> {
     /// The planes (level-0 coordinates, low and high) bounding the interior cells when the
     /// level-0 extractor made them.
     inner: Option<([i64; 3], [i64; 3])>,
+    /// The finer level's values on the sides finer leaves touch ([`LeafCtx::fine_planes`]).
+    planes: Vec<FinePlane>,
 }
 
 impl<T: Scalar> LeafCtx<'_, '_, T> {
@@ -471,27 +537,156 @@ impl<T: Scalar> LeafCtx<'_, '_, T> {
         false
     }
 
+    /// Samples the finer level on the planes of the sides in `fine_side` (per axis, low and
+    /// high) at half the leaf's step, where a finer leaf has the point ([`LeafCtx::fine_at`]).
+    fn fine_planes(&mut self, fine_side: [[bool; 2]; 3], pool: &mut Vec<FinePlane>) {
+        let half = (self.step / 2).max(1);
+        let mut planes = std::mem::take(&mut self.planes);
+        planes.clear();
+        for (axis, sides) in fine_side.iter().enumerate() {
+            for side in (0..2).filter(|&s| sides[s]) {
+                let mut plane = pool.pop().unwrap_or_default();
+                plane.axis = axis;
+                plane.high = side == 1;
+                plane.at = if side == 0 {
+                    self.lo[axis]
+                } else {
+                    self.hi[axis]
+                };
+                for (i, c) in plane.coords.iter_mut().enumerate() {
+                    let b = (axis + 1 + i) % 3;
+                    c.clear();
+                    c.extend((self.lo[b]..self.hi[b]).step_by(half as usize));
+                    c.push(self.hi[b]);
+                }
+                let [nu, nw] = plane.coords.each_ref().map(|c| c.len());
+                plane.values.clear();
+                plane.fine.clear();
+                // Inside the face only the face's neighbour can hold a point: one answer for all.
+                let mut interior: Option<bool> = None;
+                for iw in 0..nw {
+                    for iu in 0..nu {
+                        let mut p = [0i64; 3];
+                        p[axis] = plane.at;
+                        p[(axis + 1) % 3] = plane.coords[0][iu];
+                        p[(axis + 2) % 3] = plane.coords[1][iw];
+                        let edge = iu == 0 || iw == 0 || iu + 1 == nu || iw + 1 == nw;
+                        let fine = if edge {
+                            self.fine_at(p)
+                        } else {
+                            *interior.get_or_insert_with(|| self.fine_at(p))
+                        };
+                        plane.fine.push(fine);
+                        plane.values.push(if fine {
+                            let acc = self.fine.as_mut().expect("a finer level exists");
+                            Self::sample(
+                                acc,
+                                self.level - 1,
+                                self.fine_dims,
+                                p,
+                                self.d0,
+                                &mut self.failed,
+                            )
+                        } else {
+                            f32::NAN
+                        });
+                    }
+                }
+                // The face's lattice cells with a finer midpoint on an edge (as `is_transition`
+                // asks: such an edge lies in a plane a finer leaf touches).
+                // Finer leaves across the whole face (`face_across`): its every cell is one.
+                let mut slot = [1usize; 3];
+                slot[axis] = 2 * side;
+                let across = self.step > 1
+                    && self.split[slot[2] * 9 + slot[1] * 3 + slot[0]]
+                    && (side == 0 || plane.at < self.d0[axis] as i64 - 1);
+                let mut cells = std::mem::take(&mut plane.cells);
+                let (lu, lw) = (&self.coords[(axis + 1) % 3], &self.coords[(axis + 2) % 3]);
+                let fine = |u: i64, w: i64| {
+                    let at = (plane.index(0, u, half), plane.index(1, w, half));
+                    matches!(at, (Some(u), Some(w)) if plane.fine_at(u, w).is_some())
+                };
+                cells.clear();
+                for ws in lw.windows(2) {
+                    for us in lu.windows(2) {
+                        let ([u0, u1], [w0, w1]) = ([us[0], us[1]], [ws[0], ws[1]]);
+                        let along_u =
+                            u0 + half < u1 && (fine(u0 + half, w0) || fine(u0 + half, w1));
+                        let along_w =
+                            w0 + half < w1 && (fine(u0, w0 + half) || fine(u1, w0 + half));
+                        cells.push(across || (self.step > 1 && (along_u || along_w)));
+                    }
+                }
+                plane.cells = cells;
+                planes.push(plane);
+            }
+        }
+        self.planes = planes;
+    }
+
+    /// Whether the leaf's cell `idx` (lattice indices; `n` lattice points per axis) is a
+    /// transition cell ([`is_transition`], from the planes).
+    fn is_transition_cell(&self, idx: [usize; 3], n: [usize; 3]) -> bool {
+        self.planes
+            .iter()
+            .any(|p| p.face_of(idx, n).is_some_and(|c| p.cells[c]))
+    }
+
+    /// Whether every point a finer leaf has on the faces of cell `idx` is finite and inside
+    /// (`inside`) or outside: a cell whose corners are too has no surface (what [`transition`]
+    /// finds after making its polygons).
+    fn fine_points_on(&self, idx: [usize; 3], n: [usize; 3], inside: bool) -> bool {
+        let half = (self.step / 2).max(1);
+        self.planes.iter().all(|p| {
+            if p.face_of(idx, n).is_none() {
+                return true;
+            }
+            let range = |i: usize| {
+                let b = (p.axis + 1 + i) % 3;
+                let (c0, c1) = (self.coords[b][idx[b]], self.coords[b][idx[b] + 1]);
+                p.index(i, c0, half).expect("a lattice point")
+                    ..=p.index(i, c1, half).expect("a lattice point")
+            };
+            range(1).all(|w| {
+                range(0).all(|u| {
+                    p.fine_at(u, w)
+                        .is_none_or(|v| v.is_finite() && (v >= self.iso) == inside)
+                })
+            })
+        })
+    }
+
+    /// The finer leaf's value at level-0 point `p` (on the leaf's boundary, at half its step)
+    /// when a finer leaf has it: [`LeafCtx::fine_at`] and its value, from the planes.
+    #[inline]
+    fn fine_value(&self, p: [i64; 3]) -> Option<f32> {
+        let half = (self.step / 2).max(1);
+        for plane in &self.planes {
+            if p[plane.axis] != plane.at {
+                continue;
+            }
+            let u = plane.index(0, p[(plane.axis + 1) % 3], half);
+            let w = plane.index(1, p[(plane.axis + 2) % 3], half);
+            if let (Some(u), Some(w)) = (u, w) {
+                let at = w * plane.coords[0].len() + u;
+                return plane.fine[at].then(|| plane.values[at]);
+            }
+        }
+        None
+    }
+
     /// The value at a level-0 point of this leaf: the finest leaf's interpolant there.
     fn value(&mut self, p: [i64; 3]) -> f32 {
-        if self.fine_at(p) {
-            let fine = self.fine.as_mut().expect("a finer level exists");
-            Self::sample(
-                fine,
-                self.level - 1,
-                self.fine_dims,
-                p,
-                self.d0,
-                &mut self.failed,
-            )
-        } else {
-            Self::sample(
+        match self.fine_value(p) {
+            Some(v) => v,
+            None => Self::sample(
                 &mut self.acc,
                 self.level,
                 self.dims,
                 p,
                 self.d0,
                 &mut self.failed,
-            )
+            ),
         }
     }
 
@@ -500,26 +695,25 @@ impl<T: Scalar> LeafCtx<'_, '_, T> {
     fn gradient(&mut self, p: [i64; 3], values: &[f32]) -> [f64; 3] {
         let s = self.step;
         let n: [usize; 3] = std::array::from_fn(|a| self.coords[a].len());
-        // The lattice index of p per axis, when p is an interior lattice point with neighbours a
-        // full step away on both sides.
-        let idx: [Option<usize>; 3] = std::array::from_fn(|a| {
+        // The lattice index of p per axis, when p is a lattice point; whether it has lattice
+        // neighbours a full step away on both sides along the axis.
+        let idx: [Option<(usize, bool)>; 3] = std::array::from_fn(|a| {
             let off = p[a] - self.lo[a];
             let i = (off / s) as usize;
-            (off >= 0
-                && off % s == 0
-                && i >= 1
-                && i + 1 < n[a]
-                && self.coords[a][i + 1] == p[a] + s)
-                .then_some(i)
+            (off >= 0 && off % s == 0 && i < n[a]).then(|| {
+                let inner = i >= 1 && i + 1 < n[a] && self.coords[a][i + 1] == p[a] + s;
+                (i, inner)
+            })
         });
         let at = match idx {
-            [Some(i), Some(j), Some(k)] => Some((k * n[1] + j) * n[0] + i),
+            [Some(i), Some(j), Some(k)] => Some((k.0 * n[1] + j.0) * n[0] + i.0),
             _ => None,
         };
         let st = [1, n[0], n[0] * n[1]];
         std::array::from_fn(|a| {
-            // The lattice's neighbours when both were computed (trimmed points were not).
-            if let Some(at) = at {
+            // The lattice's neighbours along the axis when both were computed (trimmed points
+            // were not): on a face of the leaf, the two axes along it.
+            if let Some(at) = at.filter(|_| idx[a].is_some_and(|(_, inner)| inner)) {
                 let (vl, vh) = (values[at - st[a]], values[at + st[a]]);
                 if vl.is_finite() && vh.is_finite() {
                     return (f64::from(vh) - f64::from(vl)) * 0.5
@@ -590,10 +784,21 @@ impl<T: Scalar> LeafCtx<'_, '_, T> {
         let mut at = p.map(|x| x as f64);
         at[axis] += t * len as f64;
         let g = if self.normals {
-            let (ga, gb) = (
-                self.gradient(p, &scratch.work.values),
-                self.gradient(q, &scratch.work.values),
-            );
+            // Each point's gradient once per leaf (most are the ends of several crossed edges,
+            // and on the leaf's sides a gradient is sampled off the lattice).
+            let mut grad = |p: [i64; 3]| {
+                let d = self.d0.map(|c| c as u64);
+                let lin = (p[2] as u64 * d[1] + p[1] as u64) * d[0] + p[0] as u64;
+                match scratch.work.grads.get(&lin) {
+                    Some(&g) => g,
+                    None => {
+                        let g = self.gradient(p, &scratch.work.values);
+                        scratch.work.grads.insert(lin, g);
+                        g
+                    }
+                }
+            };
+            let (ga, gb) = (grad(p), grad(q));
             std::array::from_fn(|a| ga[a] + t * (gb[a] - ga[a]))
         } else {
             [0.0; 3]
@@ -743,9 +948,10 @@ fn leaf_mesh<T: Scalar>(
         },
         failed: None,
         inner: None,
+        planes: Vec::new(),
     };
     scratch.work.ids.clear();
-    scratch.work.fine.clear();
+    scratch.work.grads.clear();
     let n: [usize; 3] = std::array::from_fn(|a| ctx.coords[a].len());
     // The lattice's values: from the brick's payload where the interpolant's voxels are in it
     // (the same formula as through the accessor), else through the accessor or the finer level.
@@ -770,7 +976,20 @@ fn leaf_mesh<T: Scalar>(
     scratch.work.values.clear();
     let e = place.edge;
     let iso = options.iso;
-    let any_split = split.iter().any(|&s| s);
+    // The sides (per axis, low and high) a finer leaf touches, on a face, an edge or a corner:
+    // only their points may be valued by it, only their layer of cells needs transition cells (a leaf next to finer ones on one face
+    // makes the other five through the fast pass).
+    let mut fine_side = [[false; 2]; 3];
+    for (i, _) in split.iter().enumerate().filter(|(_, s)| **s) {
+        let d = [i as i32 % 3 - 1, i as i32 / 3 % 3 - 1, i as i32 / 9 - 1];
+        for a in 0..3 {
+            match d[a] {
+                -1 => fine_side[a][0] = true,
+                1 => fine_side[a][1] = true,
+                _ => {}
+            }
+        }
+    }
     let uniform = view.uniform_value().map_or(f32::NAN, |u| u.to_f32());
     // The lattice from the payload, separably: lerps along x for every payload row, then y,
     // then z. Operation for operation this is `trilerp` (the x lerps of the four corner rows,
@@ -835,23 +1054,36 @@ fn leaf_mesh<T: Scalar>(
     }
     // Points the payload cannot serve, and points finer leaves value.
     let all_x = w[0].iter().all(|x| x.1);
+    ctx.fine_planes(fine_side, &mut scratch.work.planes);
+    let fine_x = |i: usize| (fine_side[0][0] && i == 0) || (fine_side[0][1] && i + 1 == n[0]);
     for k in 0..n[2] {
         for j in 0..n[1] {
-            // Rows inside the payload and off the boundary have nothing to change.
             let row_ok = w[1][j].1 && w[2][k].1 && all_x;
-            let row_border = any_split && (j == 0 || k == 0 || j + 1 == n[1] || k + 1 == n[2]);
-            if row_ok && !row_border && !any_split {
-                continue;
-            }
-            for i in 0..n[0] {
+            let row_fine = (fine_side[1][0] && j == 0)
+                || (fine_side[1][1] && j + 1 == n[1])
+                || (fine_side[2][0] && k == 0)
+                || (fine_side[2][1] && k + 1 == n[2]);
+            // A row inside the payload and off the fine sides: at most its two ends change.
+            let ends = [0, n[0] - 1];
+            let mut all = 0..n[0];
+            let mut few = ends.iter().copied().take(if n[0] > 1 { 2 } else { 1 });
+            let points: &mut dyn Iterator<Item = usize> = if row_ok && !row_fine {
+                &mut few
+            } else {
+                &mut all
+            };
+            for i in points {
                 let inside = row_ok || (w[0][i].1 && w[1][j].1 && w[2][k].1);
-                let border = row_border || (any_split && (i == 0 || i + 1 == n[0]));
+                let border = row_fine || fine_x(i);
                 if inside && !border {
                     continue;
                 }
                 let p = [ctx.coords[0][i], ctx.coords[1][j], ctx.coords[2][k]];
-                if !inside || ctx.fine_at(p) {
-                    scratch.work.values[(k * n[1] + j) * n[0] + i] = ctx.value(p);
+                let at = (k * n[1] + j) * n[0] + i;
+                match ctx.fine_value(p) {
+                    Some(v) => scratch.work.values[at] = v,
+                    None if !inside => scratch.work.values[at] = ctx.value(p),
+                    None => {}
                 }
             }
         }
@@ -880,16 +1112,16 @@ fn leaf_mesh<T: Scalar>(
             n[a] - 2
         }
     });
-    let (clo, chi): ([usize; 3], [usize; 3]) = if any_split {
-        (
-            [1; 3],
-            std::array::from_fn(|a| full[a].min(n[a].saturating_sub(2))),
-        )
-    } else {
-        ([0; 3], full)
-    };
+    let clo: [usize; 3] = fine_side.map(|s| usize::from(s[0]));
+    let chi: [usize; 3] = std::array::from_fn(|a| {
+        if fine_side[a][1] {
+            full[a].min(n[a].saturating_sub(2))
+        } else {
+            full[a]
+        }
+    });
     let fast = (0..3).all(|a| clo[a] < chi[a]);
-    let everything = fast && !any_split && (0..3).all(|a| chi[a] == n[a] - 1);
+    let everything = fast && (0..3).all(|a| clo[a] == 0 && chi[a] == n[a] - 1);
     if fast {
         let lattice = Grid {
             dims: n,
@@ -928,6 +1160,7 @@ fn leaf_mesh<T: Scalar>(
         }
     }
     if everything {
+        scratch.work.planes.append(&mut ctx.planes);
         return match ctx.failed {
             Some(e) => Err(e),
             None => Ok(()),
@@ -971,9 +1204,26 @@ fn leaf_mesh<T: Scalar>(
                     bad |= b;
                 }
                 let idx = [i, j, k];
-                let boundary = any_split && (0..3).any(|a| idx[a] == 0 || idx[a] + 2 == n[a]);
+                let pts: [[i64; 3]; 8] = std::array::from_fn(|c| {
+                    std::array::from_fn(|a| ctx.coords[a][idx[a] + (c >> a & 1)])
+                });
+                let is_transition = ctx.is_transition_cell(idx, n);
+                debug_assert_eq!(is_transition, self::is_transition(&ctx, &pts));
                 scratch.fast.out.counts.cells_classified += 1;
-                if bad & 2 == 0 && (case == 0 || case == 255) && !boundary {
+                // Corners on one side (and finite), and so are the finer points if any.
+                if bad & 2 == 0
+                    && (case == 0 || case == 255)
+                    && (!is_transition || ctx.fine_points_on(idx, n, case == 255))
+                {
+                    #[cfg(debug_assertions)]
+                    if is_transition {
+                        // What the shortcut skips, the transition cell makes nothing of.
+                        let v: [f32; 8] =
+                            std::array::from_fn(|c| scratch.work.values[at + offsets[c]]);
+                        let made = scratch.fast.out.mesh.positions.len();
+                        assert!(transition(&mut ctx, &pts, &v, scratch)?);
+                        assert_eq!(scratch.fast.out.mesh.positions.len(), made);
+                    }
                     continue;
                 }
                 let v: [f32; 8] = std::array::from_fn(|c| scratch.work.values[at + offsets[c]]);
@@ -981,11 +1231,7 @@ fn leaf_mesh<T: Scalar>(
                     scratch.fast.out.counts.cells_non_finite += 1;
                     continue;
                 }
-                let pts: [[i64; 3]; 8] = std::array::from_fn(|c| {
-                    std::array::from_fn(|a| ctx.coords[a][idx[a] + (c >> a & 1)])
-                });
-                if boundary && is_transition(&ctx, &pts) && transition(&mut ctx, &pts, &v, scratch)?
-                {
+                if is_transition && transition(&mut ctx, &pts, &v, scratch)? {
                     continue;
                 }
                 if case == 0 || case == 255 {
@@ -996,6 +1242,7 @@ fn leaf_mesh<T: Scalar>(
         }
     }
     close(scratch);
+    scratch.work.planes.append(&mut ctx.planes);
     match ctx.failed {
         Some(e) => Err(e),
         None => Ok(()),
@@ -1098,7 +1345,7 @@ fn is_transition<T: Scalar>(ctx: &LeafCtx<'_, '_, T>, pts: &[[i64; 3]; 8]) -> bo
         let axis = e / 4;
         let mut m = a;
         m[axis] += half;
-        m[axis] < b[axis] && ctx.on_border(a, b) && ctx.fine_at(m)
+        m[axis] < b[axis] && ctx.on_border(a, b) && ctx.fine_value(m).is_some()
     })
 }
 
@@ -1117,7 +1364,7 @@ fn transition<T: Scalar>(
         let (l, h) = (a[axis].min(b[axis]), a[axis].max(b[axis]));
         let mut m = a;
         m[axis] = l + half;
-        (half > 0 && m[axis] < h && ctx.on_border(a, b) && ctx.fine_at(m)).then_some(m)
+        (half > 0 && m[axis] < h && ctx.on_border(a, b) && ctx.fine_value(m).is_some()).then_some(m)
     };
     // Face polygons, counter-clockwise seen from outside the cell: at most 24 (four faces of
     // the finer leaf on each face) of at most 8 points, on the stack (asked of every cell of
@@ -1168,37 +1415,19 @@ fn transition<T: Scalar>(
     if !special {
         return Ok(false);
     }
-    // Values: corners from the cell, the rest (finer points, each sampled once) from the finer
-    // level.
-    let mut known: [([i64; 3], f32); 32] = [([0; 3], 0.0); 32];
-    known[..8].copy_from_slice(&std::array::from_fn::<_, 8, _>(|c| (pts[c], v[c])));
-    let mut n_known = 8;
+    // Values: corners from the cell, the rest (finer points) from the finer level's planes.
     let iso = ctx.iso;
     let (mut any_in, mut any_out) = (false, false);
     let mut vals = [[0f32; 8]; 24];
     for pi in 0..np {
         for (xi, &x) in polys[pi][..plen[pi]].iter().enumerate() {
-            let y = match known[..n_known].iter().find(|k| k.0 == x) {
-                Some(k) => k.1,
-                None => {
-                    // Finer points are shared by several cells of the boundary layer: sampled
-                    // once per leaf.
-                    let d = ctx.d0.map(|c| c as u64);
-                    let lin = (x[2] as u64 * d[1] + x[1] as u64) * d[0] + x[0] as u64;
-                    let y = match scratch.work.fine.get(&lin) {
-                        Some(&y) => y,
-                        None => {
-                            let y = ctx.value(x);
-                            scratch.work.fine.insert(lin, y);
-                            y
-                        }
-                    };
-                    if n_known < known.len() {
-                        known[n_known] = (x, y);
-                        n_known += 1;
-                    }
-                    y
-                }
+            let corner = (0..3).all(|a| x[a] == pts[0][a] || x[a] == pts[7][a]);
+            let y = if corner {
+                v[(0..3)
+                    .map(|a| usize::from(x[a] == pts[7][a]) << a)
+                    .sum::<usize>()]
+            } else {
+                ctx.value(x)
             };
             if !y.is_finite() {
                 scratch.fast.out.counts.cells_non_finite += 1;
