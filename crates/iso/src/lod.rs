@@ -380,9 +380,10 @@ impl crate::surface::Part for LeafScratch {
 struct Work {
     values: Vec<f32>,
     bits: Vec<u8>,
-    /// The separable passes of the lattice's values.
-    xs: Vec<f64>,
-    ys: Vec<f64>,
+    /// The separable passes of the lattice's values: one payload plane's x lerps, two planes'
+    /// y lerps.
+    xs: Vec<f32>,
+    ys: Vec<f32>,
     ids: HashMap<u64, u32, crate::extract::KeyHash>,
     /// Gradients made, by level-0 linear index.
     grads: HashMap<u64, [f64; 3], crate::extract::KeyHash>,
@@ -494,12 +495,12 @@ impl<T: Scalar> LeafCtx<'_, '_, T> {
         d0: [usize; 3],
         failed: &mut Option<StoreError>,
     ) -> f32 {
-        let w: [(i64, f64); 3] = std::array::from_fn(|a| axis_weight(p[a], m, dims[a], d0[a]));
+        let w: [(i64, f32); 3] = std::array::from_fn(|a| axis_weight(p[a], m, dims[a], d0[a]));
         trilerp(w, |q| match acc.voxel(q) {
-            Ok(x) => f64::from(x.to_f32()),
+            Ok(x) => x.to_f32(),
             Err(e) => {
                 failed.get_or_insert(e);
-                f64::NAN
+                f32::NAN
             }
         })
     }
@@ -831,7 +832,7 @@ impl<T: Scalar> LeafCtx<'_, '_, T> {
 /// along the axis): the lower voxel and the weight of the upper one, `(2p − 2^m + 1) / 2^(m+1)`
 /// exactly; clamped to the level's first or last voxel (weight 0) beyond its centres.
 #[inline]
-fn axis_weight(p: i64, m: usize, dim: usize, d0: usize) -> (i64, f64) {
+fn axis_weight(p: i64, m: usize, dim: usize, d0: usize) -> (i64, f32) {
     let p = p.clamp(0, d0 as i64 - 1);
     if m == 0 {
         return (p.min(dim as i64 - 1), 0.0);
@@ -844,7 +845,8 @@ fn axis_weight(p: i64, m: usize, dim: usize, d0: usize) -> (i64, f64) {
     } else if f >= dim as i64 - 1 {
         (dim as i64 - 1, 0.0)
     } else {
-        (f, (num - f * den) as f64 / den as f64)
+        // Exact: a small integer over a power of two.
+        (f, (num - f * den) as f32 / den as f32)
     }
 }
 
@@ -852,18 +854,24 @@ fn axis_weight(p: i64, m: usize, dim: usize, d0: usize) -> (i64, f64) {
 /// through `read`: the one formula every leaf uses, so a point shared by leaves has one value.
 /// A zero weight reads nothing (a NaN beyond the border must not leak in).
 #[inline]
-fn trilerp(w: [(i64, f64); 3], mut read: impl FnMut([i64; 3]) -> f64) -> f32 {
-    let mut v = [0f64; 8];
+fn trilerp(w: [(i64, f32); 3], mut read: impl FnMut([i64; 3]) -> f32) -> f32 {
+    let mut v = [0f32; 8];
     for (n, x) in v.iter_mut().enumerate() {
         if (0..3).any(|a| n >> a & 1 == 1 && w[a].1 == 0.0) {
             continue;
         }
         *x = read(std::array::from_fn(|a| w[a].0 + (n >> a & 1) as i64));
     }
-    let lerp = |a: f64, b: f64, t: f64| if t == 0.0 { a } else { (1.0 - t) * a + t * b };
-    let x: [f64; 4] = std::array::from_fn(|k| lerp(v[2 * k], v[2 * k + 1], w[0].1));
+    let x: [f32; 4] = std::array::from_fn(|k| lerp(v[2 * k], v[2 * k + 1], w[0].1));
     let y = [lerp(x[0], x[1], w[1].1), lerp(x[2], x[3], w[1].1)];
-    lerp(y[0], y[1], w[2].1) as f32
+    lerp(y[0], y[1], w[2].1)
+}
+
+/// The one linear interpolation of the lattice's values (in f32: the voxels' precision; the
+/// weights are exact), `a` itself at a zero weight.
+#[inline]
+fn lerp(a: f32, b: f32, t: f32) -> f32 {
+    if t == 0.0 { a } else { (1.0 - t) * a + t * b }
 }
 
 /// The global key of the lattice segment from level-0 point `p` along `axis` over `len` voxels.
@@ -962,7 +970,7 @@ fn leaf_mesh<T: Scalar>(
     })?;
     let place = *view.place();
     let edge = place.edge as i64;
-    let w: [Vec<((i64, f64), bool)>; 3] = std::array::from_fn(|a| {
+    let w: [Vec<((i64, f32), bool)>; 3] = std::array::from_fn(|a| {
         ctx.coords[a]
             .iter()
             .map(|&p| {
@@ -991,60 +999,68 @@ fn leaf_mesh<T: Scalar>(
         }
     }
     let uniform = view.uniform_value().map_or(f32::NAN, |u| u.to_f32());
-    // The lattice from the payload, separably: lerps along x for every payload row, then y,
-    // then z. Operation for operation this is `trilerp` (the x lerps of the four corner rows,
-    // then y, then z, a zero weight reading nothing), so every value equals the accessor's.
-    let lerp = |a: f64, b: f64, t: f64| if t == 0.0 { a } else { (1.0 - t) * a + t * b };
+    // The lattice from the payload, separably: lerps along x for the rows of a payload plane,
+    // then along y into one of two planes kept (the two a z lerp reads; lattice z steps one
+    // voxel of the level at a time, so each plane is made once), then z. Operation for
+    // operation this is `trilerp` (the x lerps of the four corner rows, then y, then z, a zero
+    // weight reading nothing), so every value equals the accessor's.
     match view.voxels() {
         Some(vox) => {
             let (nx, ny) = (n[0], n[1]);
-            scratch.work.xs.clear();
-            scratch.work.xs.resize(e * e * nx, f64::NAN);
-            for vz in 0..e {
+            let Work { xs, ys, values, .. } = &mut scratch.work;
+            xs.clear();
+            xs.resize(e * nx, f32::NAN);
+            ys.clear();
+            ys.resize(2 * ny * nx, f32::NAN);
+            let mut held = [usize::MAX; 2];
+            let mut plane = |vz: usize, xs: &mut [f32], ys: &mut [f32]| {
+                let slot = vz & 1;
+                if held[slot] == vz {
+                    return;
+                }
+                held[slot] = vz;
                 for vy in 0..e {
                     let row = &vox[(vz * e + vy) * e..(vz * e + vy + 1) * e];
-                    let out = &mut scratch.work.xs[(vz * e + vy) * nx..(vz * e + vy + 1) * nx];
-                    for (i, o) in out.iter_mut().enumerate() {
-                        let ((lo, t), ok) = w[0][i];
-                        if ok {
-                            let a = f64::from(row[lo as usize].to_f32());
-                            *o = if t == 0.0 {
-                                a
-                            } else {
-                                lerp(a, f64::from(row[lo as usize + 1].to_f32()), t)
-                            };
-                        }
+                    for (o, &((lo, t), ok)) in xs[vy * nx..(vy + 1) * nx].iter_mut().zip(&w[0]) {
+                        *o = if !ok {
+                            f32::NAN
+                        } else if t == 0.0 {
+                            row[lo as usize].to_f32()
+                        } else {
+                            lerp(row[lo as usize].to_f32(), row[lo as usize + 1].to_f32(), t)
+                        };
                     }
                 }
-            }
-            scratch.work.ys.clear();
-            scratch.work.ys.resize(e * ny * nx, f64::NAN);
-            for vz in 0..e {
-                for j in 0..ny {
-                    let ((lo, t), ok) = w[1][j];
+                for (j, &((lo, t), ok)) in w[1].iter().enumerate() {
+                    let out = &mut ys[(slot * ny + j) * nx..(slot * ny + j + 1) * nx];
                     if !ok {
+                        out.fill(f32::NAN);
                         continue;
                     }
-                    let r0 = (vz * e + lo as usize) * nx;
+                    let r0 = lo as usize * nx;
                     let r1 = r0 + if t == 0.0 { 0 } else { nx };
-                    for i in 0..nx {
-                        scratch.work.ys[(vz * ny + j) * nx + i] =
-                            lerp(scratch.work.xs[r0 + i], scratch.work.xs[r1 + i], t);
+                    for (i, o) in out.iter_mut().enumerate() {
+                        *o = lerp(xs[r0 + i], xs[r1 + i], t);
                     }
                 }
-            }
-            for k in 0..n[2] {
-                let ((lo, t), ok) = w[2][k];
-                for j in 0..ny {
-                    for i in 0..nx {
-                        let v = if ok && w[0][i].1 && w[1][j].1 {
-                            let r0 = (lo as usize * ny + j) * nx + i;
-                            let r1 = r0 + if t == 0.0 { 0 } else { ny * nx };
-                            lerp(scratch.work.ys[r0], scratch.work.ys[r1], t) as f32
+            };
+            for &((lo, t), ok) in &w[2] {
+                if ok {
+                    plane(lo as usize, xs, ys);
+                    if t != 0.0 {
+                        plane(lo as usize + 1, xs, ys);
+                    }
+                }
+                // (A point off the payload, `ok` false, reads neither.)
+                let lo = lo.max(0) as usize;
+                let (s0, s1) = (lo & 1, (lo + usize::from(t != 0.0)) & 1);
+                for (j, yj) in w[1].iter().enumerate() {
+                    for (i, xi) in w[0].iter().enumerate() {
+                        values.push(if ok && xi.1 && yj.1 {
+                            lerp(ys[(s0 * ny + j) * nx + i], ys[(s1 * ny + j) * nx + i], t)
                         } else {
                             f32::NAN
-                        };
-                        scratch.work.values.push(v);
+                        });
                     }
                 }
             }
