@@ -247,6 +247,26 @@ pub fn isosurface_lod_into(
     sink: &mut dyn MeshSink,
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<IsoStats, IsoError> {
+    crate::Extractor::default().isosurface_lod_into(store, cut, options, sink, progress)
+}
+
+/// The buffers of mixed-level extraction an [`crate::Extractor`] keeps from call to call:
+/// per-thread parts, and coarse leaves' work buffers (at most one per thread in use).
+#[derive(Default)]
+pub(crate) struct LodPools {
+    parts: Mutex<Vec<LeafScratch>>,
+    works: Mutex<Vec<Work>>,
+}
+
+/// [`isosurface_lod_into`] with the buffers of `pools`.
+pub(crate) fn lod_into(
+    pools: &LodPools,
+    store: &Store,
+    cut: &LodCut,
+    options: &IsoOptions,
+    sink: &mut dyn MeshSink,
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<IsoStats, IsoError> {
     if !options.iso.is_finite() {
         return Err(IsoError::BadIso(options.iso));
     }
@@ -285,16 +305,13 @@ pub fn isosurface_lod_into(
     for k in &work {
         per_level[k.level as usize] += 1;
     }
-    // Per-thread buffers kept from batch to batch (fresh ones fault their pages in); a coarse
-    // leaf's work buffers per leaf, so at most one per thread is in use.
-    let pool: Mutex<Vec<LeafScratch>> = Mutex::new(Vec::new());
-    let works: Mutex<Vec<Work>> = Mutex::new(Vec::new());
+    let (pool, works) = (&pools.parts, &pools.works);
     let mut empty = 0u64;
     let made = crate::surface::in_batches(
         &work,
         sink,
         &mut merger,
-        &pool,
+        pool,
         &|scratch: &mut LeafScratch, i, key| {
             with_scalar!(store.scalar(), T => {
                 if key.level == 0 {

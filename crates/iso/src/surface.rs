@@ -228,12 +228,14 @@ pub fn isosurface(store: &Store, options: &IsoOptions) -> Result<(Mesh, IsoStats
     Extractor::default().isosurface(store, options)
 }
 
-/// [`isosurface`] and [`isosurface_into`] with the per-thread buffers kept from call to call:
-/// what repeated extractions (a viewer's isovalue slider, a benchmark's runs) use so that only
-/// the output is allocated anew. Dropping it frees them.
+/// [`isosurface`], [`isosurface_into`] and [`crate::isosurface_lod_into`] with the per-thread
+/// buffers kept from call to call: what repeated extractions (a viewer's isovalue slider or
+/// moving focus, a benchmark's runs) use so that only the output is allocated anew. Dropping it
+/// frees them.
 #[derive(Default)]
 pub struct Extractor {
     pool: std::sync::Mutex<Vec<Scratch>>,
+    lod: crate::lod::LodPools,
 }
 
 impl Extractor {
@@ -257,6 +259,18 @@ impl Extractor {
         progress: &(dyn Fn(u64, u64) + Sync),
     ) -> Result<IsoStats, IsoError> {
         extract_into(&self.pool, store, options, sink, progress)
+    }
+
+    /// See [`crate::isosurface_lod_into`].
+    pub fn isosurface_lod_into(
+        &self,
+        store: &Store,
+        cut: &crate::LodCut,
+        options: &IsoOptions,
+        sink: &mut dyn MeshSink,
+        progress: &(dyn Fn(u64, u64) + Sync),
+    ) -> Result<IsoStats, IsoError> {
+        crate::lod::lod_into(&self.lod, store, cut, options, sink, progress)
     }
 }
 

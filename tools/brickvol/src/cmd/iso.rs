@@ -5,9 +5,7 @@
 use std::process::ExitCode;
 
 use anyhow::{Context, Result, bail};
-use brickvol_iso::{
-    IsoOptions, IsoStats, LodSelect, Method, active_bricks, isosurface_lod_into, lod_cut,
-};
+use brickvol_iso::{IsoOptions, IsoStats, LodSelect, Method, active_bricks, lod_cut};
 use brickvol_store::Store;
 
 use crate::cli::{IsoArgs, IsoMethod};
@@ -120,7 +118,7 @@ pub fn run(args: &IsoArgs) -> Result<ExitCode> {
                    progress: &(dyn Fn(u64, u64) + Sync)|
      -> Result<IsoStats> {
         match &cut {
-            Some(cut) => isosurface_lod_into(&store, cut, &options, sink, progress),
+            Some(cut) => extractor.isosurface_lod_into(&store, cut, &options, sink, progress),
             None => extractor.isosurface_into(&store, &options, sink, progress),
         }
         .with_context(|| extract_failed(args))

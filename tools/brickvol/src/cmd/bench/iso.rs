@@ -9,9 +9,7 @@ use std::process::ExitCode;
 
 use anyhow::Result;
 use brickvol_benches::report::{Align, Header, Point, Report, Scatter, Table};
-use brickvol_iso::{
-    IsoOptions, IsoStats, LodSelect, Mesh, Method, hausdorff, isosurface_lod_into, lod_cut,
-};
+use brickvol_iso::{IsoOptions, IsoStats, LodSelect, Mesh, Method, hausdorff, lod_cut};
 use brickvol_store::Store;
 
 use super::{median, min_max};
@@ -52,7 +50,7 @@ fn timed(
                 let t0 = std::time::Instant::now();
                 let cut = lod_cut(store, o.iso, sel);
                 let mut m = Mesh::default();
-                let s = isosurface_lod_into(store, &cut, o, &mut m, &|_, _| {})?;
+                let s = extractor.isosurface_lod_into(store, &cut, o, &mut m, &|_, _| {})?;
                 Ok((m, s, t0.elapsed().as_secs_f64()))
             }
         }
