@@ -513,6 +513,16 @@ impl<T: Scalar> LeafCtx<'_, '_, T> {
         failed: &mut Option<StoreError>,
     ) -> f32 {
         let w: [(i64, f32); 3] = std::array::from_fn(|a| axis_weight(p[a], m, dims[a], d0[a]));
+        Self::sample_at(acc, w, failed)
+    }
+
+    /// `T_m` from the lower voxels and weights of [`axis_weight`] per axis, through `acc`.
+    #[inline]
+    fn sample_at(
+        acc: &mut Accessor<'_, T>,
+        w: [(i64, f32); 3],
+        failed: &mut Option<StoreError>,
+    ) -> f32 {
         trilerp(w, |q| match acc.voxel(q) {
             Ok(x) => x.to_f32(),
             Err(e) => {
@@ -580,6 +590,13 @@ impl<T: Scalar> LeafCtx<'_, '_, T> {
                 let [nu, nw] = plane.coords.each_ref().map(|c| c.len());
                 plane.values.clear();
                 plane.fine.clear();
+                // The finer level's weights, per axis once (not per point).
+                let m = self.level - 1;
+                let (bu, bw) = ((axis + 1) % 3, (axis + 2) % 3);
+                let weight = |b: usize, c: i64| axis_weight(c, m, self.fine_dims[b], self.d0[b]);
+                let wa = weight(axis, plane.at);
+                let wu: Vec<(i64, f32)> = plane.coords[0].iter().map(|&c| weight(bu, c)).collect();
+                let ww: Vec<(i64, f32)> = plane.coords[1].iter().map(|&c| weight(bw, c)).collect();
                 // Inside the face only the face's neighbour can hold a point: one answer for all.
                 let mut interior: Option<bool> = None;
                 for iw in 0..nw {
@@ -597,14 +614,9 @@ impl<T: Scalar> LeafCtx<'_, '_, T> {
                         plane.fine.push(fine);
                         plane.values.push(if fine {
                             let acc = self.fine.as_mut().expect("a finer level exists");
-                            Self::sample(
-                                acc,
-                                self.level - 1,
-                                self.fine_dims,
-                                p,
-                                self.d0,
-                                &mut self.failed,
-                            )
+                            let mut w = [wa; 3];
+                            (w[bu], w[bw]) = (wu[iu], ww[iw]);
+                            Self::sample_at(acc, w, &mut self.failed)
                         } else {
                             f32::NAN
                         });
