@@ -565,10 +565,16 @@ impl<T: Scalar> LeafCtx<'_, '_, T> {
         false
     }
 
+    /// Half the leaf's step: the finer level's spacing (level-0 voxels), a power of two.
+    #[inline]
+    fn half(&self) -> i64 {
+        (self.step / 2).max(1)
+    }
+
     /// Samples the finer level on the planes of the sides in `fine_side` (per axis, low and
     /// high) at half the leaf's step, where a finer leaf has the point ([`LeafCtx::fine_at`]).
     fn fine_planes(&mut self, fine_side: [[bool; 2]; 3], pool: &mut Vec<FinePlane>) {
-        let half = (self.step / 2).max(1);
+        let half = self.half();
         let mut planes = std::mem::take(&mut self.planes);
         planes.clear();
         for (axis, sides) in fine_side.iter().enumerate() {
@@ -666,7 +672,7 @@ impl<T: Scalar> LeafCtx<'_, '_, T> {
     /// (`inside`) or outside: a cell whose corners are too has no surface (what [`transition`]
     /// finds after making its polygons).
     fn fine_points_on(&self, idx: [usize; 3], n: [usize; 3], inside: bool) -> bool {
-        let half = (self.step / 2).max(1);
+        let half = self.half();
         self.planes.iter().all(|p| {
             if p.face_of(idx, n).is_none() {
                 return true;
@@ -690,7 +696,7 @@ impl<T: Scalar> LeafCtx<'_, '_, T> {
     /// when a finer leaf has it: [`LeafCtx::fine_at`] and its value, from the planes.
     #[inline]
     fn fine_value(&self, p: [i64; 3]) -> Option<f32> {
-        let half = (self.step / 2).max(1);
+        let half = self.half();
         for plane in &self.planes {
             if p[plane.axis] != plane.at {
                 continue;
@@ -698,8 +704,7 @@ impl<T: Scalar> LeafCtx<'_, '_, T> {
             let u = plane.index(0, p[(plane.axis + 1) % 3], half);
             let w = plane.index(1, p[(plane.axis + 2) % 3], half);
             if let (Some(u), Some(w)) = (u, w) {
-                let at = w * plane.coords[0].len() + u;
-                return plane.fine[at].then(|| plane.values[at]);
+                return plane.fine_at(u, w);
             }
         }
         None
@@ -1014,8 +1019,8 @@ fn leaf_mesh<T: Scalar>(
     let e = place.edge;
     let iso = options.iso;
     // The sides (per axis, low and high) a finer leaf touches, on a face, an edge or a corner:
-    // only their points may be valued by it, only their layer of cells needs transition cells (a leaf next to finer ones on one face
-    // makes the other five through the fast pass).
+    // only their points may be valued by it, only their layer of cells needs transition cells
+    // (a leaf next to finer ones on one face makes the other five through the fast pass).
     let mut fine_side = [[false; 2]; 3];
     for (i, _) in split.iter().enumerate().filter(|(_, s)| **s) {
         let d = [i as i32 % 3 - 1, i as i32 / 3 % 3 - 1, i as i32 / 9 - 1];
@@ -1249,11 +1254,13 @@ fn leaf_mesh<T: Scalar>(
                     bad |= b;
                 }
                 let idx = [i, j, k];
-                let pts: [[i64; 3]; 8] = std::array::from_fn(|c| {
-                    std::array::from_fn(|a| ctx.coords[a][idx[a] + (c >> a & 1)])
-                });
+                let corners = |ctx: &LeafCtx<'_, '_, T>| -> [[i64; 3]; 8] {
+                    std::array::from_fn(|c| {
+                        std::array::from_fn(|a| ctx.coords[a][idx[a] + (c >> a & 1)])
+                    })
+                };
                 let is_transition = ctx.is_transition_cell(idx, n);
-                debug_assert_eq!(is_transition, self::is_transition(&ctx, &pts));
+                debug_assert_eq!(is_transition, self::is_transition(&ctx, &corners(&ctx)));
                 scratch.fast.out.counts.cells_classified += 1;
                 // Corners on one side (and finite), and so are the finer points if any.
                 if bad & 2 == 0
@@ -1266,6 +1273,7 @@ fn leaf_mesh<T: Scalar>(
                         let v: [f32; 8] =
                             std::array::from_fn(|c| scratch.work.values[at + offsets[c]]);
                         let made = scratch.fast.out.mesh.positions.len();
+                        let pts = corners(&ctx);
                         assert!(transition(&mut ctx, &pts, &v, scratch)?);
                         assert_eq!(scratch.fast.out.mesh.positions.len(), made);
                     }
@@ -1276,6 +1284,7 @@ fn leaf_mesh<T: Scalar>(
                     scratch.fast.out.counts.cells_non_finite += 1;
                     continue;
                 }
+                let pts = corners(&ctx);
                 if is_transition && transition(&mut ctx, &pts, &v, scratch)? {
                     continue;
                 }
