@@ -384,16 +384,21 @@ impl Report {
     }
 
     /// Writes `STEM.md`, `STEM.csv` and (with a plot) `STEM.svg` into `dir`, creating it.
+    /// Errors name the path that failed.
     pub fn write(&self, dir: &Path, stem: &str) -> std::io::Result<Written> {
-        std::fs::create_dir_all(dir)?;
+        let named = |path: &Path| {
+            let path = path.display().to_string();
+            move |e: std::io::Error| std::io::Error::new(e.kind(), format!("{path}: {e}"))
+        };
+        std::fs::create_dir_all(dir).map_err(named(dir))?;
         let md = dir.join(format!("{stem}.md"));
         let csv = dir.join(format!("{stem}.csv"));
-        std::fs::write(&md, self.markdown())?;
-        std::fs::write(&csv, self.csv_text())?;
+        std::fs::write(&md, self.markdown()).map_err(named(&md))?;
+        std::fs::write(&csv, self.csv_text()).map_err(named(&csv))?;
         let svg = match &self.plot {
             Some(p) => {
                 let path = dir.join(format!("{stem}.svg"));
-                std::fs::write(&path, p.svg())?;
+                std::fs::write(&path, p.svg()).map_err(named(&path))?;
                 Some(path)
             }
             None => None,

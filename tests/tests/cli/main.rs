@@ -2,6 +2,7 @@
 //! the real binary (see [`common::bin`] for how it is found) on small volumes in its own temp dir.
 
 mod bad_input;
+mod bench_flags;
 mod build_flags;
 mod build_output;
 mod common;

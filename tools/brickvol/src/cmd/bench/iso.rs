@@ -22,7 +22,8 @@ pub struct IsoBench {
     pub isos: Vec<f32>,
     pub out: PathBuf,
     pub runs: usize,
-    pub cache_mib: u64,
+    /// The `--cache` budget in bytes, checked ([`super::cache_bytes`]).
+    pub cache_bytes: u64,
     pub sweep: usize,
 }
 
@@ -90,7 +91,7 @@ fn tolerances(store: &Store, iso: f32) -> Vec<f64> {
 
 pub fn run(b: &IsoBench) -> Result<ExitCode> {
     let path = ensure_store(b)?;
-    let store = crate::cmd::open_store(&path, b.cache_mib << 20)?;
+    let store = crate::cmd::open_store(&path, b.cache_bytes)?;
     let range = store.manifest().value_range.unwrap_or([0.0, 1.0]);
     let isos = if !b.isos.is_empty() {
         b.isos.clone()
@@ -103,9 +104,7 @@ pub fn run(b: &IsoBench) -> Result<ExitCode> {
     };
     let dims = store.level(0)?.dims;
     let voxels = dims.iter().map(|&d| d as f64).product::<f64>();
-    let name = path
-        .file_stem()
-        .map_or("store".into(), |s| s.to_string_lossy().into_owned());
+    let name = super::store_name(&path);
     let threads = rayon::current_num_threads();
     let spacing0 = store.layout().grid().spacing;
     let voxel = spacing0.iter().copied().fold(f64::INFINITY, f64::min);
@@ -209,8 +208,14 @@ pub fn run(b: &IsoBench) -> Result<ExitCode> {
             if label.starts_with("full scan") {
                 full_median = Some(med);
             }
+            // Against the level-0 mesh; unknown ("—") where either mesh is empty: no surface
+            // at this isovalue has no distance to it and no relative area error.
             let (hd, mean, area_err) = match (&reference, o.level) {
-                (Some(r), l) if l > 0 || mixed => {
+                (Some(r), l)
+                    if (l > 0 || mixed)
+                        && !mesh.triangles.is_empty()
+                        && !r.triangles.is_empty() =>
+                {
                     let h = hausdorff(&mesh, r);
                     (
                         Some(h.max / voxel),
@@ -220,6 +225,11 @@ pub fn run(b: &IsoBench) -> Result<ExitCode> {
                 }
                 _ => (None, None, None),
             };
+            let (hd, mean, area_err) = (
+                hd.filter(|v| v.is_finite()),
+                mean.filter(|v| v.is_finite()),
+                area_err.filter(|v| v.is_finite()),
+            );
             let bound = if let Some(LodSelect::Tolerance(t)) = select {
                 Some(*t as f32)
             } else {
@@ -248,7 +258,7 @@ pub fn run(b: &IsoBench) -> Result<ExitCode> {
                     None => format!("{iso}: level {}", o.level),
                 };
                 plot.points.push(Point::new(name, med, h));
-            } else if label == "culled, mc33" {
+            } else if label == "culled, mc33" && !mesh.triangles.is_empty() {
                 plot.points
                     .push(Point::new(format!("{iso}: level 0"), med, 0.0));
             }
@@ -275,6 +285,11 @@ pub fn run(b: &IsoBench) -> Result<ExitCode> {
                         stats.bricks_visited,
                         stats.bricks_total,
                         100.0 * stats.cells.cells_classified as f64 / stats.level_voxels.max(1) as f64
+                    ));
+                }
+                if mesh.triangles.is_empty() {
+                    notes.push_str(&format!(
+                        "- iso {iso}: no surface at this isovalue (an empty mesh): its distances and area errors are unknown (—).\n"
                     ));
                 }
                 reference = Some(mesh);

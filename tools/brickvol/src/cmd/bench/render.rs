@@ -31,6 +31,8 @@ pub struct RenderBench {
     pub azimuth: f32,
     pub elevation: f32,
     pub cache_mib: u64,
+    /// `cache_mib` in bytes, checked ([`super::cache_bytes`]).
+    pub cache_bytes: u64,
     pub mip: bool,
     pub only: Option<String>,
 }
@@ -71,7 +73,7 @@ fn ensure_store(b: &RenderBench) -> Result<PathBuf> {
 
 pub fn run(b: &RenderBench) -> Result<ExitCode> {
     let path = ensure_store(b)?;
-    let store = crate::cmd::open_store(&path, b.cache_mib << 20)?;
+    let store = crate::cmd::open_store(&path, b.cache_bytes)?;
     let range = store.manifest().value_range.unwrap_or([0.0, 1.0]);
     let tf = TransferFunction::preset(&b.preset, [range[0] as f32, range[1] as f32])?;
     let cam = Camera::orbit(
@@ -241,7 +243,12 @@ fn report(
         reference.seconds_render,
     );
     rep.plot = Some(plot);
-    let stem = format!("render-{}-{}x{}", b.dataset, b.size.0, b.size.1);
+    // Named after the store when one is given, so runs on different stores keep their reports.
+    let name = match &b.store {
+        Some(s) => super::store_name(s),
+        None => b.dataset.clone(),
+    };
+    let stem = format!("render-{name}-{}x{}", b.size.0, b.size.1);
     let written = rep.write(&b.out, &stem)?;
     outln!("{}", rep.markdown());
     eprintln!(
