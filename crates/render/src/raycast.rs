@@ -299,16 +299,17 @@ pub struct Renderer {
 }
 
 impl Renderer {
-    /// A renderer over `store` with `threads` decode threads.
-    pub fn new(store: Arc<Store>, threads: usize) -> Renderer {
+    /// A renderer over `store` with `threads` decode threads (1 to
+    /// [`brickvol_store::MAX_THREADS`]); fails if the threads cannot be started.
+    pub fn new(store: Arc<Store>, threads: usize) -> Result<Renderer, RenderError> {
         // Decode threads also compute the macro-cell ranges the rays skip by.
         let prepare: brickvol_store::Prepare = Arc::new(|b: &Brick| {
             b.macro_cells();
         });
-        Renderer {
-            prefetcher: Prefetcher::with_prepare(store.clone(), threads, Some(prepare)),
+        Ok(Renderer {
+            prefetcher: Prefetcher::with_prepare(store.clone(), threads, Some(prepare))?,
             store,
-        }
+        })
     }
 
     /// The store.
@@ -447,10 +448,12 @@ fn check(opts: &RenderOptions, store: &Store) -> Result<(), RenderError> {
     Ok(())
 }
 
-/// Coarse first, then front to back: what a request queue serves first is smallest.
-fn priority(layout: &Layout, key: BrickKey, distance: f32) -> f32 {
+/// Coarse first, then front to back: what a request queue serves first is smallest. The key is
+/// exact (the level's tier, then the distance's bits), so the nearest brick comes first at every
+/// level.
+fn priority(layout: &Layout, key: BrickKey, distance: f32) -> u64 {
     let top = layout.level_count() - 1;
-    (top - key.level as usize) as f32 * 1e9 + distance
+    brickvol_store::priority_key((top - key.level as usize) as u32, distance)
 }
 
 fn frame(

@@ -130,7 +130,8 @@ impl TransferFunction {
     pub fn from_json(text: &str, source_name: &str) -> Result<Self, TfError> {
         let j: TfJson = serde_json::from_str(text).map_err(|e| TfError::Parse {
             source_name: source_name.to_string(),
-            detail: e.to_string(),
+            // serde names the Rust type it expected; say what the file should hold.
+            detail: e.to_string().replace("struct TfJson", "a JSON object"),
         })?;
         let mut points = Vec::with_capacity(j.points.len());
         for (i, [v, r, g, b, a]) in j.points.into_iter().enumerate() {

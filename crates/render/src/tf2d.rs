@@ -414,7 +414,10 @@ impl TransferFunction2D {
                 return Err(parse_error(format!("kind {k}, not \"2d\"")));
             }
         }
-        let j: Tf2dJson = serde_json::from_str(text).map_err(|e| parse_error(e.to_string()))?;
+        let j: Tf2dJson = serde_json::from_str(text).map_err(|e| {
+            // serde names the Rust type it expected; say what the file should hold.
+            parse_error(e.to_string().replace("struct Tf2dJson", "a JSON object"))
+        })?;
         let mut widgets = Vec::with_capacity(j.widgets.len());
         for (i, w) in j.widgets.into_iter().enumerate() {
             let nums: Vec<f64> = match &w {

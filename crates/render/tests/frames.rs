@@ -228,7 +228,7 @@ fn streaming_frames_refine_from_coarse_to_complete_within_the_cache() {
     .unwrap();
     let opts = RenderOptions::default();
     let store = Arc::new(store_of(dir.path(), Grid::new(n), &values, 8, 64 << 20));
-    let r = Renderer::new(store.clone(), 2);
+    let r = Renderer::new(store.clone(), 2).unwrap();
     let (img, st) = r.frame(&cam, &f, &opts, Wait::Nothing).unwrap();
     assert!(st.progressive && st.bricks_missing == st.bricks_used && st.samples == 0);
     assert!(img.pixels.iter().all(|p| p[3] == 0.0));

@@ -53,7 +53,7 @@
 //! | [`Brick`], [`BrickPlace`], [`BrickView`], [`MacroCells`], [`MACRO_CELL`], [`lerp`] | decoded bricks, the typed views kernels use, the ranges of their macro-cells |
 //! | [`Accessor`] | sampling a level across bricks |
 //! | [`BrickCache`], [`CacheStats`] | the cache behind [`Store::brick`] |
-//! | [`Prefetcher`], [`Prepare`] | prioritized, frame-stamped decoding on threads, with work on each brick decoded |
+//! | [`Prefetcher`], [`Prepare`], [`priority_key`], [`MAX_THREADS`] | prioritized, frame-stamped decoding on threads, with work on each brick decoded |
 //! | [`Cut`], [`Visit`], [`LevelTable`] | working sets from the index; dense per-level records |
 //! | [`BrickHistograms`] | per-brick value histograms (format 1.1) |
 //! | [`BrickRecord`], [`Manifest`], [`LevelInfo`], [`Histogram`], [`Filter`], [`format`](mod@format) | format v1.1, read in place |
@@ -89,6 +89,28 @@ pub use error::{Result, StoreError};
 pub use format::{BrickRecord, Filter, Histogram, LevelInfo, Manifest};
 pub use kernel::lerp;
 pub use layout::{BrickKey, Layout, LevelShape};
-pub use prefetch::{Prefetcher, Prepare};
+pub use prefetch::{Prefetcher, Prepare, priority_key};
 pub use store::{BrickHistograms, LevelTable, Store, StoreOptions};
 pub use verify::{Problem, VerifyReport, verify};
+
+/// The most threads any pool of this crate (build workers, decode threads) or of the crates above
+/// it starts. More threads than cores only adds memory and switching; beyond a thousand the
+/// system refuses threads or the work stalls in scheduling, so a larger count is refused with
+/// this limit named.
+pub const MAX_THREADS: usize = 1024;
+
+/// Checks a thread count against `1..=MAX_THREADS`; `what` names the pool ("decode threads").
+pub fn check_threads(threads: usize, what: &'static str) -> Result<()> {
+    if threads == 0 || threads > MAX_THREADS {
+        return Err(StoreError::InvalidOption {
+            option: "threads",
+            what,
+            value: threads.to_string(),
+            reason: format!(
+                "give 1 to {MAX_THREADS} threads (this machine has {} cores)",
+                std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
+            ),
+        });
+    }
+    Ok(())
+}

@@ -18,7 +18,7 @@ use crate::store::Store;
 
 /// One queued request; the heap pops the smallest priority, then the oldest.
 struct Queued {
-    priority: f32,
+    priority: u64,
     seq: u64,
     key: BrickKey,
 }
@@ -39,7 +39,7 @@ impl Ord for Queued {
         // Reversed: BinaryHeap is a max-heap.
         other
             .priority
-            .total_cmp(&self.priority)
+            .cmp(&self.priority)
             .then(other.seq.cmp(&self.seq))
     }
 }
@@ -49,7 +49,7 @@ struct State {
     heap: BinaryHeap<Queued>,
     /// The live entry (seq, priority) of every queued brick; heap entries with another seq are
     /// stale.
-    queued: HashMap<BrickKey, (u64, f32)>,
+    queued: HashMap<BrickKey, (u64, u64)>,
     seq: u64,
     epoch: u64,
     in_flight: usize,
@@ -82,15 +82,35 @@ pub struct Prefetcher {
     threads: Vec<JoinHandle<()>>,
 }
 
+/// Packs a two-part priority into one exact key: `tier` first (smaller is served sooner), then
+/// `distance` (a non-negative f32: its bits order as the number does; NaN and negative distances
+/// are treated as infinitely far and as 0). Nothing is rounded, so at every tier the nearest brick
+/// comes first (a float `tier·1e9 + distance` loses the distance below the first tier).
+pub fn priority_key(tier: u32, distance: f32) -> u64 {
+    let d = if distance.is_nan() {
+        f32::INFINITY
+    } else {
+        distance.max(0.0)
+    };
+    (u64::from(tier) << 32) | u64::from(d.to_bits())
+}
+
 impl Prefetcher {
-    /// Starts `threads` decode threads (at least one).
-    pub fn new(store: Arc<Store>, threads: usize) -> Self {
+    /// Starts `threads` decode threads (1 to [`crate::MAX_THREADS`]).
+    pub fn new(store: Arc<Store>, threads: usize) -> Result<Self, StoreError> {
         Self::with_prepare(store, threads, None)
     }
 
     /// [`Prefetcher::new`] that also runs `prepare` on every brick it makes resident (or finds
-    /// resident), on the decode thread, before reporting it completed.
-    pub fn with_prepare(store: Arc<Store>, threads: usize, prepare: Option<Prepare>) -> Self {
+    /// resident), on the decode thread, before reporting it completed. Fails if `threads` is 0 or
+    /// above [`crate::MAX_THREADS`], or if the system refuses to start a thread (the threads
+    /// already started are stopped).
+    pub fn with_prepare(
+        store: Arc<Store>,
+        threads: usize,
+        prepare: Option<Prepare>,
+    ) -> Result<Self, StoreError> {
+        crate::check_threads(threads, "decode threads")?;
         let shared = Arc::new(Shared {
             store,
             prepare,
@@ -98,16 +118,25 @@ impl Prefetcher {
             work: Condvar::new(),
             idle: Condvar::new(),
         });
-        let threads = (0..threads.max(1))
-            .map(|i| {
-                let shared = shared.clone();
-                std::thread::Builder::new()
-                    .name(format!("brickvol-prefetch-{i}"))
-                    .spawn(move || serve(&shared))
-                    .expect("spawn prefetch thread")
-            })
-            .collect();
-        Prefetcher { shared, threads }
+        // Built up in place, so that a failed spawn drops (stops and joins) those started.
+        let mut p = Prefetcher {
+            shared,
+            threads: Vec::with_capacity(threads),
+        };
+        for i in 0..threads {
+            let shared = p.shared.clone();
+            let t = std::thread::Builder::new()
+                .name(format!("brickvol-prefetch-{i}"))
+                .spawn(move || serve(&shared))
+                .map_err(|e| {
+                    StoreError::Invalid(format!(
+                        "cannot start decode thread {} of {threads}: {e}; ask for fewer threads",
+                        i + 1
+                    ))
+                })?;
+            p.threads.push(t);
+        }
+        Ok(p)
     }
 
     /// Starts a new frame: requests not yet started are dropped (decodes in progress finish).
@@ -131,13 +160,13 @@ impl Prefetcher {
     /// Queues a brick with `priority` (smaller is served sooner) unless it is resident; a brick
     /// already queued keeps the smaller of its priorities. Returns whether it is queued now. A
     /// brick the store does not have is reported through [`Prefetcher::take_errors`].
-    pub fn request(&self, key: BrickKey, priority: f32) -> bool {
+    pub fn request(&self, key: BrickKey, priority: u64) -> bool {
         self.request_batch([(key, priority)]) == 1
     }
 
     /// Queues a batch of `(brick, priority)` requests (see [`Prefetcher::request`]) under one lock.
     /// Returns how many are queued.
-    pub fn request_batch(&self, batch: impl IntoIterator<Item = (BrickKey, f32)>) -> usize {
+    pub fn request_batch(&self, batch: impl IntoIterator<Item = (BrickKey, u64)>) -> usize {
         let store = &self.shared.store;
         let mut s = self.shared.lock();
         let mut n = 0;
@@ -149,12 +178,6 @@ impl Prefetcher {
             if store.cache().contains(&key) {
                 continue;
             }
-            // NaN sorts last.
-            let priority = if priority.is_nan() {
-                f32::INFINITY
-            } else {
-                priority
-            };
             s.seq += 1;
             let seq = s.seq;
             // Keep an earlier entry unless this one is served sooner.

@@ -460,11 +460,11 @@ fn prefetch_store(dims: [usize; 3], brick: usize) -> (tempfile::TempDir, Arc<Sto
 #[test]
 fn prefetcher_fills_the_cache_and_reports_completions() {
     let (_d, store) = prefetch_store([40, 40, 40], 8);
-    let pf = Prefetcher::new(store.clone(), 2);
+    let pf = Prefetcher::new(store.clone(), 2).unwrap();
     let keys: Vec<BrickKey> = (0..5)
         .flat_map(|z| (0..5).map(move |x| BrickKey::new(0, [x, 2, z])))
         .collect();
-    assert_eq!(pf.request_batch(keys.iter().map(|&k| (k, 0.0))), keys.len());
+    assert_eq!(pf.request_batch(keys.iter().map(|&k| (k, 0))), keys.len());
     pf.wait_idle();
     assert!(pf.take_errors().is_empty());
     assert!(keys.iter().all(|k| store.cache().contains(k)));
@@ -472,7 +472,7 @@ fn prefetcher_fills_the_cache_and_reports_completions() {
     assert_eq!(done, keys.iter().copied().collect::<HashSet<_>>());
     assert!(pf.completed().is_empty(), "completions are drained");
     assert!(
-        !pf.request(keys[0], 0.0),
+        !pf.request(keys[0], 0),
         "resident bricks are not queued again"
     );
     assert_eq!(pf.pending(), 0);
@@ -482,39 +482,74 @@ fn prefetcher_fills_the_cache_and_reports_completions() {
 #[test]
 fn prefetcher_serves_by_priority() {
     let (_d, store) = prefetch_store([64, 64, 64], 8);
-    let pf = Prefetcher::new(store.clone(), 1);
+    let pf = Prefetcher::new(store.clone(), 1).unwrap();
     let keys: Vec<BrickKey> = store.layout().bricks(0).take(60).collect();
     // Priorities scrambled against the key order; duplicates keep their smaller priority.
-    let prio = |i: usize| ((i * 37) % 60) as f32;
-    let mut batch: Vec<(BrickKey, f32)> = keys
+    let prio = |i: usize| ((i * 37) % 60) as u64 + 1;
+    let mut batch: Vec<(BrickKey, u64)> = keys
         .iter()
         .enumerate()
         .map(|(i, &k)| (k, prio(i)))
         .collect();
-    batch.push((keys[59], -1.0)); // re-requested sooner
-    batch.push((keys[0], 1000.0)); // re-requested later: keeps prio(0) = 0
+    batch.push((keys[59], 0)); // re-requested sooner
+    batch.push((keys[0], 1000)); // re-requested later: keeps prio(0) = 1
     pf.request_batch(batch);
     pf.wait_idle();
     let order = pf.completed();
     assert_eq!(order.len(), 60);
     let pos = |k: BrickKey| keys.iter().position(|&x| x == k).unwrap();
-    let got: Vec<f32> = order
+    let got: Vec<u64> = order
         .iter()
-        .map(|&k| if k == keys[59] { -1.0 } else { prio(pos(k)) })
+        .map(|&k| if k == keys[59] { 0 } else { prio(pos(k)) })
         .collect();
     // The first request may start before the rest are queued; the remainder is in order.
     assert!(got[1..].windows(2).all(|w| w[0] <= w[1]), "{got:?}");
     assert_eq!(order[0], keys[59], "the smallest priority first: {got:?}");
 }
 
+/// The exact priority key: the tier first, then the distance, with nothing rounded away (a
+/// float `tier·1e9 + distance` cannot tell 3.0 from 3.5 at tier 1); NaN is farthest.
+#[test]
+fn priority_keys_order_tier_then_exact_distance() {
+    use brickvol_store::priority_key;
+    let keys = [
+        priority_key(0, 0.0),
+        priority_key(0, 1e-30),
+        priority_key(0, 3.0),
+        priority_key(0, f32::MAX),
+        priority_key(0, f32::NAN),
+        priority_key(1, 0.0),
+        priority_key(1, 3.0),
+        priority_key(1, 3.5),
+        priority_key(7, 1e9),
+        priority_key(7, 1e9 + 128.0),
+    ];
+    assert!(keys.windows(2).all(|w| w[0] < w[1]), "{keys:?}");
+    assert_eq!(priority_key(2, -5.0), priority_key(2, 0.0));
+}
+
+/// Thread counts out of range are refused with the limit named, before anything is allocated.
+#[test]
+fn prefetcher_refuses_thread_counts_out_of_range() {
+    let (_d, store) = prefetch_store([16, 16, 16], 8);
+    for n in [0, brickvol_store::MAX_THREADS + 1, usize::MAX] {
+        let e = Prefetcher::new(store.clone(), n).err().expect("refused");
+        let msg = e.to_string();
+        assert!(
+            msg.contains("decode threads") && msg.contains("1024"),
+            "{msg}"
+        );
+    }
+}
+
 /// A new frame drops the requests no thread has started; errors are typed and name the brick.
 #[test]
 fn prefetcher_drops_stale_frames_and_reports_errors() {
     let (_d, store) = prefetch_store([128, 128, 64], 32);
-    let pf = Prefetcher::new(store.clone(), 1);
+    let pf = Prefetcher::new(store.clone(), 1).unwrap();
     let keys: Vec<BrickKey> = store.layout().bricks(0).collect();
     assert_eq!(pf.epoch(), 0);
-    pf.request_batch(keys.iter().map(|&k| (k, 1.0)));
+    pf.request_batch(keys.iter().map(|&k| (k, 1)));
     assert_eq!(pf.begin_frame(), 1);
     // Only decodes already running are left.
     assert!(pf.pending() <= 1, "{}", pf.pending());
@@ -525,7 +560,7 @@ fn prefetcher_drops_stale_frames_and_reports_errors() {
     }
     // Bad requests come back as typed errors with their brick.
     let missing = BrickKey::new(0, [99, 0, 0]);
-    assert!(!pf.request(missing, 0.0));
+    assert!(!pf.request(missing, 0));
     let errs = pf.take_errors();
     assert!(
         matches!(errs.as_slice(), [(k, StoreError::NoSuchBrick(_))] if *k == missing),
@@ -533,7 +568,7 @@ fn prefetcher_drops_stale_frames_and_reports_errors() {
     );
     // The next frame is served in full.
     pf.begin_frame();
-    pf.request_batch(keys.iter().map(|&k| (k, 0.0)));
+    pf.request_batch(keys.iter().map(|&k| (k, 0)));
     pf.wait_idle();
     assert!(keys.iter().all(|k| store.cache().contains(k)));
 }
@@ -551,8 +586,8 @@ fn prefetcher_collects_decode_errors() {
     drop(store);
     flip(&p.join("data.bin"), rec.offset as usize + 3);
     let store = Arc::new(Store::open(&p).unwrap());
-    let pf = Prefetcher::new(store.clone(), 2);
-    pf.request(rec.key(), 0.0);
+    let pf = Prefetcher::new(store.clone(), 2).unwrap();
+    pf.request(rec.key(), 0);
     pf.wait_idle();
     let errs = pf.take_errors();
     assert_eq!(errs.len(), 1);

@@ -19,6 +19,7 @@ mod open;
 mod outputs;
 mod render;
 mod roundtrip;
+mod safety;
 mod slice;
 mod synthetic;
 mod verify;

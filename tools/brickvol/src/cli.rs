@@ -24,6 +24,47 @@ pub struct Cli {
     pub command: Command,
 }
 
+impl Cli {
+    /// The clap command with every flag that takes a number accepting negative ones
+    /// (`--zoom -1`, `--iso -1e-42`): the number is then parsed and validated (with what is
+    /// wrong and the range it must be in) instead of taken for an unknown flag. clap's own
+    /// negative-number test knows no negative exponent, so a flag whose value is a number
+    /// takes any value that starts with '-' (another flag given there fails as a number).
+    pub fn command_line() -> clap::Command {
+        fn negatives(c: clap::Command) -> clap::Command {
+            use std::any::TypeId;
+            let numbers = [
+                TypeId::of::<f32>(),
+                TypeId::of::<f64>(),
+                TypeId::of::<u32>(),
+                TypeId::of::<u64>(),
+                TypeId::of::<usize>(),
+            ];
+            c.mut_args(|a| {
+                if !a.get_action().takes_values() || a.is_positional() {
+                    return a;
+                }
+                let ty = a.get_value_parser().type_id();
+                if numbers.iter().any(|t| ty == *t) {
+                    a.allow_hyphen_values(true)
+                } else {
+                    a.allow_negative_numbers(true)
+                }
+            })
+            .mut_subcommands(negatives)
+        }
+        negatives(<Cli as clap::CommandFactory>::command())
+    }
+
+    /// Parses the process's arguments through [`Cli::command_line`] (exits with clap's message
+    /// on an error, as `parse` does).
+    pub fn parse_args() -> Cli {
+        use clap::FromArgMatches;
+        let matches = Cli::command_line().get_matches();
+        Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit())
+    }
+}
+
 #[derive(Subcommand)]
 pub enum Command {
     /// Run the whole pipeline on a built-in synthetic CT phantom: generate, build, info, slice PNG.
@@ -247,9 +288,13 @@ pub struct RenderArgs {
     /// needed, reported as budget_limited).
     #[arg(long, default_value_t = 1024)]
     pub cache: u64,
-    /// Wait for every brick of the frame before drawing (without it the frame is drawn once the
-    /// coarsest level over the view is in, from the finest bricks resident then: progressive).
+    /// Draw the frame once the coarsest level over the view is in, from the finest bricks
+    /// resident then (reported as progressive, with the bricks still missing), instead of
+    /// waiting for every brick of the frame's cut.
     #[arg(long)]
+    pub progressive: bool,
+    /// The default now: wait for every brick of the frame (kept so that older scripts run).
+    #[arg(long, hide = true, conflicts_with = "progressive")]
     pub until_complete: bool,
     /// Threads decoding bricks (default: one per core).
     #[arg(long)]
@@ -759,6 +804,51 @@ mod tests {
     #[test]
     fn clap_definition_is_valid() {
         Cli::command().debug_assert();
+        Cli::command_line().debug_assert();
+    }
+
+    /// Every flag that takes a value takes a negative number as its value (then validated),
+    /// never as an unknown flag.
+    #[test]
+    fn negative_numbers_are_values() {
+        use clap::FromArgMatches;
+        let parse = |args: &[&str]| {
+            let m = Cli::command_line().try_get_matches_from(args)?;
+            Cli::from_arg_matches(&m)
+        };
+        for args in [
+            &["brickvol", "render", "s", "-o", "x.png", "--zoom", "-1"][..],
+            &[
+                "brickvol",
+                "render",
+                "s",
+                "-o",
+                "x.png",
+                "--tolerance",
+                "-1",
+            ],
+            &["brickvol", "iso", "s", "--iso", "-1e-42"],
+            &["brickvol", "iso", "s", "--iso", "1", "--tolerance", "-1"],
+            &[
+                "brickvol",
+                "histogram",
+                "s",
+                "-o",
+                "h.png",
+                "--2d",
+                "--gmax",
+                "-3",
+            ],
+        ] {
+            assert!(parse(args).is_ok(), "{args:?}: {:?}", parse(args).err());
+        }
+        // Integers: the value is refused as a number, with the flag named.
+        let e = parse(&["brickvol", "slice", "s", "-o", "x.png", "--index", "-1"])
+            .err()
+            .expect("refused");
+        let msg = e.to_string();
+        assert!(msg.contains("-1") && msg.contains("--index"), "{msg}");
+        assert!(!msg.contains("unexpected argument"), "{msg}");
     }
 
     /// The flags' defaults are the library's: parsing a bare `build` gives `BuildOptions::default()`.

@@ -6,13 +6,12 @@
 mod cli;
 mod cmd;
 mod errors;
+mod limits;
 mod output;
 mod plot;
 mod progress;
 
 use std::process::ExitCode;
-
-use clap::Parser;
 
 /// `println!` that ends the process quietly when stdout is closed (`brickvol info | head`) instead
 /// of panicking on the broken pipe.
@@ -34,7 +33,7 @@ pub fn out_line(line: &str) {
 }
 
 fn main() -> ExitCode {
-    let cli = cli::Cli::parse();
+    let cli = cli::Cli::parse_args();
     match cmd::run(cli.command) {
         Ok(code) => code,
         // Every error exits 2; `verify` (and `demo`) return 1 themselves for a damaged store.

@@ -200,13 +200,8 @@ fn check_options(opts: &BuildOptions, dims: [usize; 3]) -> Result<Vec<LevelShape
             "a store needs at least one level".into(),
         ));
     }
-    if opts.threads == Some(0) {
-        return Err(invalid(
-            "threads",
-            "threads",
-            "0".into(),
-            "use at least one worker thread".into(),
-        ));
+    if let Some(t) = opts.threads {
+        crate::check_threads(t, "threads")?;
     }
     Ok(crate::layout::level_shapes(dims, b, opts.max_levels))
 }

@@ -219,7 +219,7 @@ pub fn run(args: &ContourArgs) -> Result<ExitCode> {
             .map(|i| {
                 format!(
                     "{}: {} polyline(s), {} closed, length {}",
-                    i.iso,
+                    crate::limits::num(i.iso),
                     i.polylines.len(),
                     i.closed(),
                     short(i.length)
@@ -412,7 +412,7 @@ fn svg_document(
         .map(|iso| {
             format!(
                 "iso {}: {} polyline(s), {} closed, length {}",
-                iso.iso,
+                crate::limits::num(iso.iso),
                 iso.polylines.len(),
                 iso.closed(),
                 short(iso.length)
@@ -490,7 +490,7 @@ fn svg_document(
         let _ = write!(
             s,
             "\n<g class=\"isoline\" data-iso=\"{}\" fill=\"none\" stroke=\"{colour}\" stroke-width=\"{}\" stroke-linejoin=\"round\" stroke-linecap=\"round\">",
-            iso.iso,
+            crate::limits::num(iso.iso),
             short(stroke)
         );
         for line in &iso.polylines {

@@ -58,7 +58,6 @@ pub fn run(out: &Path, dims: [usize; 3]) -> Result<ExitCode> {
         azimuth: Some(30.0),
         elevation: Some(10.0),
         cache: 1024,
-        until_complete: true,
         frames: 1,
         ..Default::default()
     })?;

@@ -21,7 +21,7 @@ use image::RgbImage;
 
 use crate::cli::HistogramArgs;
 use crate::outln;
-use crate::output::Output;
+use crate::output::{Files, Slot};
 use crate::plot::{self, BLACK, Canvas, WHITE};
 
 /// The default level of `--2d` is the finest with at most this many voxels (a 256³ level).
@@ -65,7 +65,9 @@ pub fn run(args: &HistogramArgs) -> Result<ExitCode> {
             );
         }
     }
-    let out = Output::from_store(&args.output, "-o", &args.store)?;
+    let mut files = Files::new(&args.store);
+    let out = files.output(&args.output, "-o")?;
+    let tf_file = read_tf(args, &mut files)?;
     let store = super::open_store(&args.store, StoreOptions::default().cache_bytes)?;
     let Some(hists) = store.brick_histograms() else {
         bail!(
@@ -87,13 +89,10 @@ pub fn run(args: &HistogramArgs) -> Result<ExitCode> {
         }
     }
     let [lo, hi] = hists.range();
-    let tf = load_tf(args, [lo, hi])?;
+    let tf = load_tf(tf_file, args, [lo, hi])?;
     if png {
         let img = plot_png(&bins, [lo, hi], tf.as_ref());
-        out.write_with(|w| {
-            img.write_to(w, image::ImageFormat::Png)
-                .map_err(std::io::Error::other)
-        })?;
+        write_png(&files, out, &img)?;
     } else {
         let svg = plot(
             &bins,
@@ -101,8 +100,9 @@ pub fn run(args: &HistogramArgs) -> Result<ExitCode> {
             tf.as_ref(),
             &args.store.display().to_string(),
         );
-        out.write_with(|w| std::io::Write::write_all(w, svg.as_bytes()))?;
+        files.write(out, |w| std::io::Write::write_all(w, svg.as_bytes()))?;
     }
+    files.commit()?;
     let voxels: f64 = bins.iter().sum();
     if args.json {
         let j = serde_json::json!({
@@ -122,24 +122,42 @@ pub fn run(args: &HistogramArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// The 1D transfer function of `--tf` or `--preset` (relative presets span `range`).
-fn load_tf(args: &HistogramArgs, [lo, hi]: [f64; 2]) -> Result<Option<TransferFunction>> {
-    Ok(match (&args.tf, &args.preset) {
-        (Some(path), _) => {
-            let text = std::fs::read_to_string(path)
-                .with_context(|| format!("cannot read the transfer function {}", path.display()))?;
-            Some(TransferFunction::from_json(
-                &text,
-                &path.display().to_string(),
-            )?)
-        }
+fn write_png(files: &Files, slot: Slot, img: &RgbImage) -> Result<()> {
+    files.write(slot, |w| {
+        img.write_to(w, image::ImageFormat::Png)
+            .map_err(std::io::Error::other)
+    })
+}
+
+/// The 1D transfer function of `--tf` (read before any work) or else of `--preset` (relative
+/// presets span `range`, known only once the histogram is counted).
+fn load_tf(
+    file: Option<TransferFunction>,
+    args: &HistogramArgs,
+    [lo, hi]: [f64; 2],
+) -> Result<Option<TransferFunction>> {
+    Ok(match (file, &args.preset) {
+        (Some(tf), _) => Some(tf),
         (None, Some(name)) => Some(TransferFunction::preset(name, [lo as f32, hi as f32])?),
         (None, None) => None,
     })
 }
 
+/// The transfer function of `--tf`, if given.
+fn read_tf(args: &HistogramArgs, files: &mut Files) -> Result<Option<TransferFunction>> {
+    let Some(path) = &args.tf else {
+        return Ok(None);
+    };
+    let text = files.read_text("--tf", path, "transfer function")?;
+    Ok(Some(TransferFunction::from_json(
+        &text,
+        &path.display().to_string(),
+    )?))
+}
+
 fn run_2d(args: &HistogramArgs) -> Result<ExitCode> {
-    let out = Output::from_store(&args.output, "-o", &args.store)?;
+    let mut files = Files::new(&args.store);
+    let out = files.output(&args.output, "-o")?;
     let store = super::open_store(&args.store, StoreOptions::default().cache_bytes)?;
     let level = match args.level {
         Some(l) => {
@@ -148,12 +166,11 @@ fn run_2d(args: &HistogramArgs) -> Result<ExitCode> {
         }
         None => coarse_level(&store, MAX_2D_VOXELS),
     };
-    // Read the 2D function before the level, so that a bad file fails at once.
+    // Read the transfer functions before the level, so that a bad file fails at once.
+    let tf_file = read_tf(args, &mut files)?;
     let tf2d = match (&args.tf2d, &args.preset_2d) {
         (Some(path), _) => {
-            let text = std::fs::read_to_string(path).with_context(|| {
-                format!("cannot read the 2D transfer function {}", path.display())
-            })?;
+            let text = files.read_text("--tf2d", path, "2D transfer function")?;
             Some(TransferFunction2D::from_json(
                 &text,
                 &path.display().to_string(),
@@ -180,12 +197,10 @@ fn run_2d(args: &HistogramArgs) -> Result<ExitCode> {
     })
     .with_context(|| format!("cannot count level {level} of {}", args.store.display()))?;
     let seconds = t.elapsed().as_secs_f64();
-    let tf = load_tf(args, h.value_range)?;
+    let tf = load_tf(tf_file, args, h.value_range)?;
     let img = plot_2d(&h, tf.as_ref(), tf2d.as_ref());
-    out.write_with(|w| {
-        img.write_to(w, image::ImageFormat::Png)
-            .map_err(std::io::Error::other)
-    })?;
+    write_png(&files, out, &img)?;
+    files.commit()?;
     let dims = store.layout().level(level).map(|l| l.dims);
     if args.json {
         let rows: Vec<&[u64]> = h.counts.chunks(bv).collect();

@@ -9,8 +9,8 @@ use brickvol_iso::{IsoOptions, IsoStats, LodSelect, Method, active_bricks, lod_c
 use brickvol_store::Store;
 
 use crate::cli::{IsoArgs, IsoMethod};
-use crate::outln;
 use crate::output::Output;
+use crate::{limits, outln};
 
 pub fn run(args: &IsoArgs) -> Result<ExitCode> {
     if !args.iso.is_finite() {
@@ -19,9 +19,7 @@ pub fn run(args: &IsoArgs) -> Result<ExitCode> {
             args.iso
         );
     }
-    if args.repeat == 0 {
-        bail!("--repeat 0: give a number of runs ≥ 1");
-    }
+    limits::repeat("--repeat", args.repeat)?;
     let out = match &args.output {
         Some(path) => {
             // The path first (its own clearer refusals), then the format its name gives.
@@ -35,23 +33,14 @@ pub fn run(args: &IsoArgs) -> Result<ExitCode> {
     if let Some(t) = args.tolerance
         && !(t.is_finite() && t >= 0.0)
     {
-        bail!("--tolerance {t}: give an error in data units ≥ 0");
+        bail!(
+            "--tolerance {}: give an error in data units ≥ 0",
+            limits::num(t)
+        );
     }
-    let cache_bytes = args
-        .cache
-        .checked_mul(1 << 20)
-        .filter(|&b| b > 0)
-        .with_context(|| {
-            format!(
-                "--cache {}: give a positive number of MiB (at most {})",
-                args.cache,
-                u64::MAX >> 20
-            )
-        })?;
+    let cache_bytes = limits::mib("--cache", args.cache)?;
     if let Some(n) = args.threads {
-        if n == 0 {
-            bail!("--threads 0: give at least one thread");
-        }
+        limits::threads("--threads", n)?;
         rayon::ThreadPoolBuilder::new()
             .num_threads(n)
             .build_global()
@@ -60,7 +49,10 @@ pub fn run(args: &IsoArgs) -> Result<ExitCode> {
     if let Some(r) = args.focus_radius
         && !(r.is_finite() && r > 0.0)
     {
-        bail!("--focus-radius {r}: give a distance in world units > 0");
+        bail!(
+            "--focus-radius {}: give a distance in world units > 0",
+            limits::num(r)
+        );
     }
     let mixed = (args.tolerance.is_some() && !args.single_level) || args.focus.is_some();
     if mixed && args.method != IsoMethod::Mc33 {
@@ -139,10 +131,21 @@ pub fn run(args: &IsoArgs) -> Result<ExitCode> {
         }
         Some((o, _)) => {
             let prefix = o.begin()?.with_extension("spool");
-            let mut spool = brickvol_iso::Spool::create(&prefix)
-                .with_context(|| format!("cannot write beside {}", prefix.display()))?;
-            let stats = extract(&mut spool, &progress)?;
-            spooled = Some(spool.finish().context("cannot write the mesh")?);
+            let shown = o.path().display();
+            let mut spool = brickvol_iso::Spool::create(&prefix).with_context(|| {
+                format!(
+                    "-o {shown}: cannot write the mesh's spool {}",
+                    prefix.display()
+                )
+            })?;
+            // A full disk shows while spooling: the error names the output it was for.
+            let stats = extract(&mut spool, &progress)
+                .with_context(|| format!("-o {shown}: cannot write the mesh"))?;
+            spooled = Some(
+                spool
+                    .finish()
+                    .with_context(|| format!("-o {shown}: cannot write the mesh"))?,
+            );
             stats
         }
     };
@@ -279,7 +282,7 @@ fn print_summary(
     outln!(
         "{} at {} ({level}, {}): {} triangles, {} vertices in {:.3} s{}",
         args.store.display(),
-        s.iso,
+        limits::num(s.iso),
         s.method,
         s.triangles,
         s.vertices,
@@ -308,6 +311,7 @@ fn print_summary(
         s.phases.merge
     );
     let shape = match topo {
+        _ if s.triangles == 0 => "empty: the isovalue crosses no cell of the volume".to_string(),
         Some(t) if t.is_closed_manifold() => format!("closed, Euler characteristic {}", t.euler),
         Some(t) => format!(
             "open: {} boundary edges, {} non-manifold",

@@ -15,35 +15,42 @@ use brickvol_render::{
 use brickvol_render::{Scene, SceneCamera};
 
 use crate::cli::{RenderArgs, RenderMode};
-use crate::outln;
-use crate::output::Output;
+use crate::output::Files;
+use crate::{limits, outln};
 
 pub fn run(args: &RenderArgs) -> Result<ExitCode> {
-    let out = Output::from_store(&args.output, "-o", &args.store)?;
+    // Every output and input first: an output that is an input or another output is refused
+    // before any work, and nothing is written until the frame is done.
+    let mut files = Files::new(&args.store);
+    let png = files.output(&args.output, "-o")?;
+    let format = super::image_format(&args.output)?;
     let float = match &args.float {
         Some(path) => {
             if path.extension().and_then(|e| e.to_str()) != Some("pfm") {
                 anyhow::bail!("--float {}: name the float image .pfm", path.display());
             }
-            Some(Output::from_store(path, "--float", &args.store)?)
+            Some(files.output(path, "--float")?)
         }
         None => None,
     };
-    let format = super::image_format(&args.output)?;
-    let cache_bytes = args
-        .cache
-        .checked_mul(1 << 20)
-        .filter(|&b| b > 0)
-        .with_context(|| format!("--cache {}: give a positive number of MiB", args.cache))?;
+    let save_scene = match &args.save_scene {
+        Some(path) => Some(files.output(path, "--save-scene")?),
+        None => None,
+    };
+    let cache_bytes = limits::mib("--cache", args.cache)?;
+    let frames = limits::repeat("--frames", args.frames)?;
+    let threads = match args.decode_threads {
+        Some(n) => limits::threads("--decode-threads", n)?,
+        None => limits::cores(),
+    };
     let scene = match &args.scene {
         Some(p) => {
-            let text = std::fs::read_to_string(p)
-                .with_context(|| format!("cannot read the scene {}", p.display()))?;
+            let text = files.read_text("--scene", p, "scene")?;
             Scene::from_json(&text, &p.display().to_string())?
         }
         None => Scene::default(),
     };
-    let scene = resolve(args, scene)?;
+    let scene = resolve(args, scene, &mut files)?;
     let mode = match scene.mode.as_deref().unwrap_or("dvr") {
         "dvr" => Mode::Dvr,
         "mip" => Mode::Mip,
@@ -56,13 +63,19 @@ pub fn run(args: &RenderArgs) -> Result<ExitCode> {
         (Mode::Iso, None) => {
             anyhow::bail!("--mode iso needs the isovalue: add --iso V (in data units)")
         }
-        (Mode::Iso, Some(v)) => v,
+        (Mode::Iso, Some(v)) => {
+            let from = limits::source("--iso", args.iso.is_some(), "iso");
+            limits::finite(&from, v, "a finite isovalue in data units")?;
+            v
+        }
         (_, Some(_)) => anyhow::bail!("--iso is the isovalue of --mode iso; add --mode iso"),
         (_, None) => 0.0,
     };
     let store = super::open_store(&args.store, cache_bytes)?;
     let level = scene.level.unwrap_or(0);
     super::check_level(&store, &args.store, level)?;
+    let [w, h] = scene.size.unwrap_or([512, 512]);
+    check_numbers(args, &scene, &store)?;
     let range = store.manifest().value_range.unwrap_or([0.0, 1.0]);
     let range = [range[0] as f32, range[1] as f32];
     // A --tf or --tf2d file was read and checked into the scene by `resolve`.
@@ -99,7 +112,6 @@ pub fn run(args: &RenderArgs) -> Result<ExitCode> {
         }
     };
     let bounds = Aabb::of_grid(store.layout().grid());
-    let [w, h] = scene.size.unwrap_or([512, 512]);
     let cam = match (cam_s.eye, cam_s.target) {
         (Some(eye), target) => {
             let projection = match projection {
@@ -147,33 +159,20 @@ pub fn run(args: &RenderArgs) -> Result<ExitCode> {
             .unwrap_or(true)
             .then(brickvol_render::Shading::default),
     };
-    if let Some(path) = &args.save_scene {
-        let out = Output::from_store(path, "--save-scene", &args.store)?;
-        let text = scene.to_json();
-        out.write_with(|w| std::io::Write::write_all(w, text.as_bytes()))?;
-    }
-    let threads = args.decode_threads.unwrap_or_else(|| {
-        std::thread::available_parallelism().map_or(2, std::num::NonZeroUsize::get)
-    });
-    if threads == 0 {
-        anyhow::bail!("--decode-threads 0: give at least one thread");
-    }
     let store_bytes = std::fs::metadata(store.path().join(brickvol_store::format::DATA_FILE))
         .map_or(0, |m| m.len());
-    let renderer = Renderer::new(Arc::new(store), threads);
-    let wait = if args.until_complete {
-        Wait::Complete
-    } else {
+    let renderer = Renderer::new(Arc::new(store), threads).context("--decode-threads")?;
+    // A written frame is the one asked for: complete, unless a progressive one is asked for.
+    let wait = if args.progressive {
         Wait::Coarse
+    } else {
+        Wait::Complete
     };
-    if args.frames == 0 {
-        anyhow::bail!("--frames 0: give at least one frame");
-    }
     let t = Instant::now();
     let (mut img, mut stats) = renderer.frame(&cam, &tf, &opts, wait)?;
     let seconds = t.elapsed().as_secs_f64();
     let mut warm = Vec::new();
-    for _ in 1..args.frames {
+    for _ in 1..frames {
         let t = Instant::now();
         (img, stats) = renderer.frame(&cam, &tf, &opts, wait)?;
         warm.push(t.elapsed().as_secs_f64());
@@ -185,16 +184,24 @@ pub fn run(args: &RenderArgs) -> Result<ExitCode> {
     };
     let rgb = image::RgbImage::from_raw(img.width, img.height, img.to_rgb8())
         .context("image buffer of the wrong size (a bug)")?;
-    out.write_with(|w| rgb.write_to(w, format).map_err(std::io::Error::other))?;
+    files.write(png, |w| {
+        rgb.write_to(w, format).map_err(std::io::Error::other)
+    })?;
     if let Some(f) = float {
-        f.write_with(|w| std::io::Write::write_all(w, &img.to_pfm()))?;
+        files.write(f, |w| std::io::Write::write_all(w, &img.to_pfm()))?;
     }
+    // The scene is saved only with the frame it rendered, so a failing render never changes it.
+    if let Some(sc) = save_scene {
+        let text = scene.to_json();
+        files.write(sc, |w| std::io::Write::write_all(w, text.as_bytes()))?;
+    }
+    files.commit()?;
     let (level, step, ert, tolerance) = (opts.level, opts.step, opts.ert, opts.tolerance);
     if args.json {
         let j = serde_json::json!({
             "output": args.output,
             "seconds": seconds,
-            "frames": args.frames,
+            "frames": frames,
             "warm_seconds": warm_median,
             "warm_seconds_all": warm,
             "seconds_plan": stats.seconds_plan,
@@ -252,8 +259,8 @@ pub fn run(args: &RenderArgs) -> Result<ExitCode> {
     }
     if stats.progressive {
         eprintln!(
-            "progressive frame: {} bricks drawn from coarser ancestors while they load; \
-             --until-complete waits for all of them",
+            "progressive frame (--progressive): {} bricks drawn from coarser ancestors while \
+             they load; without --progressive the frame waits for all of them",
             stats.bricks_missing
         );
     }
@@ -268,7 +275,7 @@ pub fn run(args: &RenderArgs) -> Result<ExitCode> {
 }
 
 /// The scene with the flags given on the command line written over its keys.
-fn resolve(args: &RenderArgs, mut s: Scene) -> Result<Scene> {
+fn resolve(args: &RenderArgs, mut s: Scene, files: &mut Files) -> Result<Scene> {
     if let Some(m) = args.mode {
         s.mode = Some(
             match m {
@@ -289,15 +296,13 @@ fn resolve(args: &RenderArgs, mut s: Scene) -> Result<Scene> {
         s.tf = None;
     }
     if let Some(p) = &args.tf {
-        let text = std::fs::read_to_string(p)
-            .with_context(|| format!("cannot read the transfer function {}", p.display()))?;
+        let text = files.read_text("--tf", p, "transfer function")?;
         // Checked here, with the file's name in any error, and kept in the scene's form.
         let tf = TransferFunction::from_json(&text, &p.display().to_string())?;
         s.tf = Some(serde_json::from_str(&tf.to_json())?);
     }
     if let Some(p) = &args.tf2d {
-        let text = std::fs::read_to_string(p)
-            .with_context(|| format!("cannot read the 2D transfer function {}", p.display()))?;
+        let text = files.read_text("--tf2d", p, "2D transfer function")?;
         let tf2d = brickvol_render::TransferFunction2D::from_json(&text, &p.display().to_string())?;
         s.tf2d = Some(serde_json::from_str(&tf2d.to_json())?);
         s.preset_2d = None;
@@ -347,4 +352,91 @@ fn resolve(args: &RenderArgs, mut s: Scene) -> Result<Scene> {
         s.camera = Some(c);
     }
     Ok(s)
+}
+
+/// Every number of the resolved scene, named as the user gave it (flag or scene key), before any
+/// work: the image memory, the ray step and the samples it asks for, ERT, tolerance, camera.
+fn check_numbers(args: &RenderArgs, scene: &Scene, store: &brickvol_store::Store) -> Result<()> {
+    use limits::{finite, source, within};
+    let [w, h] = scene.size.unwrap_or([512, 512]);
+    limits::image(&source("--size", args.size.is_some(), "size"), [w, h])?;
+    let dims = store.layout().grid().dims.map(|d| d as f64);
+    let diagonal = (dims[0] * dims[0] + dims[1] * dims[1] + dims[2] * dims[2]).sqrt();
+    limits::step(
+        &source("--step", args.step.is_some(), "step"),
+        scene.step.unwrap_or(0.5),
+        u64::from(w) * u64::from(h),
+        diagonal,
+    )?;
+    if let Some(e) = scene.ert {
+        let from = source("--ert", args.ert.is_some(), "ert");
+        if !(0.0..1.0).contains(&e) {
+            anyhow::bail!(
+                "{from} {}: give an early-termination ε in [0, 1) (0 turns it off)",
+                limits::num(e)
+            );
+        }
+    }
+    if let Some(t) = scene.tolerance {
+        let from = source("--tolerance", args.tolerance.is_some(), "tolerance");
+        within(
+            &from,
+            t,
+            0.0,
+            1e6,
+            "a level-of-detail tolerance in pixels (0: every brick at --level)",
+        )?;
+    }
+    if let Some(b) = scene.background {
+        for c in b {
+            within("the scene's \"background\"", c, 0.0, 1.0, "RGB channels")?;
+        }
+    }
+    let c = scene.camera.clone().unwrap_or_default();
+    if let Some(z) = c.zoom {
+        within(
+            &source("--zoom", args.zoom.is_some(), "camera.zoom"),
+            z,
+            1e-4,
+            1e4,
+            "a zoom factor (1 frames the whole volume, 2 shows half as much)",
+        )?;
+    }
+    if let Some(f) = c.fov {
+        within(
+            &source("--fov", args.fov.is_some(), "camera.fov"),
+            f,
+            0.01,
+            179.0,
+            "a vertical field of view in degrees",
+        )?;
+    }
+    if let Some(a) = c.azimuth {
+        finite(
+            &source("--azimuth", args.azimuth.is_some(), "camera.azimuth"),
+            a,
+            "an azimuth in degrees",
+        )?;
+    }
+    if let Some(e) = c.elevation {
+        within(
+            &source("--elevation", args.elevation.is_some(), "camera.elevation"),
+            e,
+            -89.9,
+            89.9,
+            "an elevation in degrees (straight above or below leaves no up direction)",
+        )?;
+    }
+    for (key, v) in [
+        ("camera.eye", c.eye),
+        ("camera.target", c.target),
+        ("camera.up", c.up),
+    ] {
+        if let Some(v) = v
+            && v.iter().any(|x| !x.is_finite())
+        {
+            anyhow::bail!("the scene's \"{key}\" {v:?}: give three finite numbers (world units)");
+        }
+    }
+    Ok(())
 }

@@ -104,7 +104,7 @@ fn write_slice(args: &SliceArgs) -> Result<()> {
             }
             let lines = s
                 .isolines(value as f32)
-                .with_context(|| format!("--iso {value}"))?;
+                .with_context(|| format!("--iso {}", crate::limits::num(value)))?;
             Ok(Isolines {
                 value,
                 color: palette[k % palette.len()],
@@ -192,5 +192,8 @@ fn write_slice(args: &SliceArgs) -> Result<()> {
 }
 
 fn join(v: &[f64]) -> String {
-    v.iter().map(f64::to_string).collect::<Vec<_>>().join(",")
+    v.iter()
+        .map(|&x| crate::limits::num(x))
+        .collect::<Vec<_>>()
+        .join(",")
 }
