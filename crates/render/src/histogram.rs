@@ -11,8 +11,12 @@
 //! linear field); along an axis of one voxel the component is 0. Neighbours come from the brick's
 //! apron, or with apron 0 from the next brick through an [`Accessor`].
 //!
-//! A voxel whose value or gradient is not finite (NaN or ±Inf voxels, or such neighbours) is not
-//! binned but counted in [`Histogram2D::skipped`].
+//! Values and gradients are computed in f64: the differences and squares of finite f32 values
+//! (up to ±3.4e38, whose squares overflow f32) stay finite, so every finite voxel whose
+//! neighbours are finite is binned. A voxel whose value or gradient is not finite (NaN or ±Inf
+//! voxels, or such neighbours) is not binned but counted in [`Histogram2D::skipped`]. A store
+//! with no finite voxel at all is [`HistogramError::NoFiniteValue`], which counts its +Inf, −Inf
+//! and NaN voxels.
 
 use brickvol_store::{Accessor, BrickKey, Store, StoreError};
 use brickvol_volume::{Scalar, ScalarType};
@@ -89,6 +93,22 @@ pub enum HistogramError {
     /// An option is out of range.
     #[error("histogram: {0}")]
     Invalid(String),
+    /// The store holds no finite value (its value range is empty): nothing to count. Level 0's
+    /// voxels by kind.
+    #[error(
+        "the store holds no finite value: of its {voxels} voxels, {pos_inf} are +Inf, {neg_inf} \
+         −Inf and {nan} NaN; there is nothing to count"
+    )]
+    NoFiniteValue {
+        /// Level 0's voxels.
+        voxels: u64,
+        /// Those that are +Inf.
+        pos_inf: u64,
+        /// Those that are −Inf.
+        neg_inf: u64,
+        /// Those that are NaN.
+        nan: u64,
+    },
     /// The store could not deliver a brick.
     #[error(transparent)]
     Store(#[from] StoreError),
@@ -147,11 +167,7 @@ pub fn histogram_2d_with(
     }
     let [mut vlo, mut vhi] = match opts.value_range.or(store.manifest().value_range) {
         Some(r) => r,
-        None => {
-            return Err(HistogramError::Invalid(
-                "the store holds no finite value (all NaN): there is nothing to count".into(),
-            ));
-        }
+        None => return Err(no_finite_value(store)?),
     };
     if !(vlo.is_finite() && vhi.is_finite() && vlo <= vhi) {
         return Err(HistogramError::Invalid(format!(
@@ -194,7 +210,7 @@ pub fn max_gradient(store: &Store, level: usize) -> Result<f64, HistogramError> 
 }
 
 fn max_gradient_typed<T: Scalar>(store: &Store, level: usize) -> Result<f64, StoreError> {
-    scan::<T, f32>(
+    scan::<T, f64>(
         store,
         level,
         || 0.0,
@@ -203,9 +219,71 @@ fn max_gradient_typed<T: Scalar>(store: &Store, level: usize) -> Result<f64, Sto
                 *m = m.max(g);
             }
         },
-        f32::max,
+        f64::max,
     )
-    .map(f64::from)
+}
+
+/// [`HistogramError::NoFiniteValue`] with level 0's voxels counted by kind (only the float type
+/// can hold no finite value).
+fn no_finite_value(store: &Store) -> Result<HistogramError, StoreError> {
+    let [pos_inf, neg_inf, nan, finite] = match store.scalar() {
+        ScalarType::F32 => count_kinds::<f32>(store)?,
+        ScalarType::U8 => count_kinds::<u8>(store)?,
+        ScalarType::U16 => count_kinds::<u16>(store)?,
+        ScalarType::I16 => count_kinds::<i16>(store)?,
+    };
+    Ok(HistogramError::NoFiniteValue {
+        voxels: pos_inf + neg_inf + nan + finite,
+        pos_inf,
+        neg_inf,
+        nan,
+    })
+}
+
+/// Level 0's voxels that are +Inf, −Inf, NaN and finite, brick by brick (core voxels).
+fn count_kinds<T: Scalar>(store: &Store) -> Result<[u64; 4], StoreError> {
+    let kind = |v: f64| -> usize {
+        if v.is_nan() {
+            2
+        } else if v == f64::INFINITY {
+            0
+        } else if v == f64::NEG_INFINITY {
+            1
+        } else {
+            3
+        }
+    };
+    let keys: Vec<BrickKey> = store
+        .level_table(0)?
+        .iter()
+        .map(|r| BrickKey::new(0, r.coord))
+        .collect();
+    keys.par_iter()
+        .try_fold(
+            || [0u64; 4],
+            |mut c, &key| {
+                let brick = store.brick(key)?;
+                let view = brick.view::<T>().expect("the store's type");
+                let place = *view.place();
+                let (lo, hi) = (place.core_lo, place.core_hi);
+                if let Some(u) = view.uniform_value() {
+                    c[kind(u.to_f64())] += (0..3).map(|a| (hi[a] - lo[a]) as u64).product::<u64>();
+                    return Ok(c);
+                }
+                for k in lo[2]..hi[2] {
+                    for j in lo[1]..hi[1] {
+                        for i in lo[0]..hi[0] {
+                            c[kind(view.voxel([i, j, k]).to_f64())] += 1;
+                        }
+                    }
+                }
+                Ok::<_, StoreError>(c)
+            },
+        )
+        .try_reduce(
+            || [0u64; 4],
+            |a, b| Ok(std::array::from_fn(|i| a[i] + b[i])),
+        )
 }
 
 fn count<T: Scalar>(
@@ -251,7 +329,6 @@ fn count<T: Scalar>(
                 p.skipped += n;
                 return;
             }
-            let (v, g) = (f64::from(v), f64::from(g));
             let (i, ci) = bin((v - vlo) * sv, bv, v == vhi);
             let (j, cj) = bin(g * sg, bg, g == gmax);
             p.counts[j * bv + i] += n;
@@ -289,7 +366,7 @@ fn scan<T: Scalar, S: Send>(
     store: &Store,
     level: usize,
     init: impl Fn() -> S + Sync + Send,
-    f: impl Fn(&mut S, f32, f32, u64) + Sync + Send,
+    f: impl Fn(&mut S, f64, f64, u64) + Sync + Send,
     merge: impl Fn(S, S) -> S + Sync + Send,
 ) -> Result<S, StoreError> {
     let keys: Vec<BrickKey> = store
@@ -324,7 +401,7 @@ fn scan_brick<'s, T: Scalar>(
     h: [f64; 3],
     apron: usize,
     acc: &mut Option<Accessor<'s, T>>,
-    mut f: impl FnMut(f32, f32, u64),
+    mut f: impl FnMut(f64, f64, u64),
 ) -> Result<(), StoreError> {
     let brick = store.brick(key)?;
     let view = brick.view::<T>().expect("the store's type");
@@ -337,19 +414,19 @@ fn scan_brick<'s, T: Scalar>(
         // Every payload voxel is `u`, and with an apron every neighbour inside the level is in
         // the payload: the gradient is 0 throughout.
         let n = (0..3).map(|a| (hi[a] - lo[a]) as u64).product();
-        f(u.to_f32(), 0.0, n);
+        f(u.to_f64(), 0.0, n);
         return Ok(());
     }
     // Per axis and payload-local coordinate c: the payload-local neighbours (clamped to the level:
     // one-sided at its border) and 1 / their distance in world units (0 on a one-voxel axis).
-    let stencil: [Vec<(i64, i64, f32)>; 3] = std::array::from_fn(|a| {
+    let stencil: [Vec<(i64, i64, f64)>; 3] = std::array::from_fn(|a| {
         (0..e as i64)
             .map(|c| {
                 let x = o[a] + c;
                 let lo = if x > 0 { c - 1 } else { c };
                 let hi = if x + 1 < dims[a] as i64 { c + 1 } else { c };
                 let inv = if hi > lo {
-                    (1.0 / ((hi - lo) as f64 * h[a])) as f32
+                    1.0 / ((hi - lo) as f64 * h[a])
                 } else {
                     0.0
                 };
@@ -357,23 +434,23 @@ fn scan_brick<'s, T: Scalar>(
             })
             .collect()
     });
-    let mut neighbour = |p: [i64; 3]| -> Result<f32, StoreError> {
+    let mut neighbour = |p: [i64; 3]| -> Result<f64, StoreError> {
         if p.iter().all(|&c| (0..e as i64).contains(&c)) {
-            return Ok(view.voxel(p.map(|c| c as usize)).to_f32());
+            return Ok(view.voxel(p.map(|c| c as usize)).to_f64());
         }
         // Only with apron 0: the neighbour is in the next brick.
         if acc.is_none() {
             *acc = Some(Accessor::new(store, key.level as usize)?);
         }
         let a = acc.as_mut().expect("just made");
-        Ok(a.voxel(std::array::from_fn(|k| o[k] + p[k]))?.to_f32())
+        Ok(a.voxel(std::array::from_fn(|k| o[k] + p[k]))?.to_f64())
     };
     for k in lo[2]..hi[2] {
         for j in lo[1]..hi[1] {
             for i in lo[0]..hi[0] {
-                let v = view.voxel([i, j, k]).to_f32();
+                let v = view.voxel([i, j, k]).to_f64();
                 let own = [i as i64, j as i64, k as i64];
-                let mut g2 = 0.0f32;
+                let mut g2 = 0.0f64;
                 for (a, st) in stencil.iter().enumerate() {
                     let (l, r, inv) = st[own[a] as usize];
                     if inv == 0.0 {
@@ -535,6 +612,73 @@ mod tests {
             2,
             "the coarsest when none is small enough"
         );
+    }
+
+    #[test]
+    fn finite_values_near_1e30_are_counted_with_finite_gradients() {
+        let dir = tempfile::tempdir().unwrap();
+        // 16³ values of ±(0.5 … 1.5)·1e30, alternating in sign along x: the differences are
+        // finite in f32 (≤ 3e30) but their squares (≤ 9e60) are not.
+        let dims = [16usize, 16, 16];
+        let v: Vec<f32> = (0..4096)
+            .map(|i: usize| {
+                let sign = if i.is_multiple_of(2) { 1.0 } else { -1.0 };
+                sign * (0.5 + (i % 7) as f32 / 6.0) * 1e30
+            })
+            .collect();
+        for apron in [0, 1] {
+            let store = store_of(dir.path(), Grid::new(dims), &v, 8, apron);
+            let g = max_gradient(&store, 0).unwrap();
+            assert!(g.is_finite() && g > 1e30, "apron {apron}: gradient {g}");
+            let h = histogram_2d(&store, 0, 16, 8).unwrap();
+            assert_eq!(h.voxels(), 4096);
+            assert_eq!(
+                (h.counted, h.skipped),
+                (4096, 0),
+                "apron {apron}: every finite voxel binned"
+            );
+            assert_eq!(h.counts.iter().sum::<u64>(), 4096);
+            assert_eq!(h.gradient_range, [0.0, g]);
+        }
+    }
+
+    #[test]
+    fn a_store_without_finite_values_says_what_it_holds() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = store_of(
+            dir.path(),
+            Grid::new([16, 16, 16]),
+            &[f32::INFINITY; 4096],
+            8,
+            1,
+        );
+        let e = histogram_2d(&store, 0, 4, 4).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                HistogramError::NoFiniteValue {
+                    voxels: 4096,
+                    pos_inf: 4096,
+                    neg_inf: 0,
+                    nan: 0
+                }
+            ),
+            "{e:?}"
+        );
+        let m = e.to_string();
+        assert!(!m.contains("all NaN"), "{m}");
+        assert!(m.contains("4096 are +Inf") && m.contains("0 NaN"), "{m}");
+        // Mixed: 1000 NaN, 96 −Inf, the rest +Inf, over bricks with an apron of 0.
+        let v: Vec<f32> = (0..4096)
+            .map(|i| match i {
+                0..1000 => f32::NAN,
+                1000..1096 => f32::NEG_INFINITY,
+                _ => f32::INFINITY,
+            })
+            .collect();
+        let store = store_of(dir.path(), Grid::new([16, 16, 16]), &v, 8, 0);
+        let m = histogram_2d(&store, 0, 4, 4).unwrap_err().to_string();
+        assert!(m.contains("3000 are +Inf, 96 −Inf and 1000 NaN"), "{m}");
     }
 
     #[test]
