@@ -511,3 +511,84 @@ fn an_empty_isosurface_says_so() {
     assert!(o.stdout.contains("empty"), "{o}");
     assert!(!o.stdout.contains("boundary edges"), "{o}");
 }
+
+/// A small file system mounted for one test (tmpfs; needs root), unmounted when dropped.
+struct SmallFs(PathBuf);
+
+impl SmallFs {
+    fn mount(dir: &Path, kib: u64) -> Option<SmallFs> {
+        let at = dir.join("small");
+        std::fs::create_dir(&at).unwrap();
+        let st = std::process::Command::new("mount")
+            .args([
+                "-t",
+                "tmpfs",
+                "-o",
+                &format!("size={kib}k"),
+                "tmpfs",
+                s(&at),
+            ])
+            .stderr(std::process::Stdio::null())
+            .status()
+            .ok()?;
+        st.success().then_some(SmallFs(at))
+    }
+}
+
+impl Drop for SmallFs {
+    fn drop(&mut self) {
+        let _ = std::process::Command::new("umount").arg(&self.0).status();
+    }
+}
+
+/// Items 4 and 18: a full disk fails the command with the path it could not write, and leaves
+/// the files that were there as they were (the PNG is not replaced when the float image fails).
+#[test]
+fn a_full_disk_names_the_output_and_replaces_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let Some(fs) = SmallFs::mount(dir.path(), 256) else {
+        // Mounting needs root and a kernel that lets this process mount: the developer machines
+        // and CI run as root and do; say so where they do not.
+        eprintln!("a_full_disk_names_the_output_and_replaces_nothing: cannot mount a tmpfs here");
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "CI must be able to mount a tmpfs"
+        );
+        return;
+    };
+    let st = dir.path().join("b.bvol");
+    ok(&[
+        "build",
+        "synthetic:sphere",
+        "--dims",
+        "64,64,64",
+        "--brick",
+        "16",
+        "-o",
+        s(&st),
+    ]);
+    let png = fs.0.join("r.png");
+    std::fs::write(&png, b"the user's picture").unwrap();
+    let pfm = fs.0.join("r.pfm");
+    fails(
+        &[
+            "render",
+            s(&st),
+            "-o",
+            s(&png),
+            "--size",
+            "300x300",
+            "--float",
+            s(&pfm),
+        ],
+        &["r.pfm", "no space left"],
+    );
+    assert_file(&png, b"the user's picture");
+    let mesh = fs.0.join("m.ply");
+    fails(
+        &["iso", s(&st), "--iso", "0", "-o", s(&mesh)],
+        &["-o", "m.ply", "no space left"],
+    );
+    assert!(!mesh.exists());
+    assert_eq!(names_in(&fs.0), ["r.png"]);
+}
