@@ -30,7 +30,10 @@
 //! within 10⁻⁶ voxel of an integer is taken as that integer, and a pixel on a voxel centre reads
 //! that voxel (not a trilinear blend with weight 0, which a NaN neighbour would poison): an
 //! axis-aligned plane through a voxel layer, with pixels one voxel apart, gives exactly the
-//! voxel values.
+//! voxel values. Where the f32 interpolation of finite voxels is not finite (neighbours near
+//! ±3.4e38 of opposite signs, whose difference overflows f32), the sample is blended again in
+//! f64 from the corners of non-zero weight, so finite voxels always give finite values (and the
+//! isolines across such a boundary exist, as on an axis slice).
 //!
 //! **Out of core.** Only the bricks the samples touch are decoded (the accessor loads them on
 //! first use through the store's cache): an axis slice decodes one layer of bricks.
@@ -502,7 +505,7 @@ fn sample<T: Scalar>(store: &Store, frame: &SliceFrame) -> Result<Vec<f32>, Stor
 }
 
 /// The value at level coordinate `q`: NaN outside the voxel-centre box, the voxel on a voxel
-/// centre, the trilinear sample elsewhere.
+/// centre, the trilinear sample elsewhere (in f64 where f32 overflows: [`sample_wide`]).
 #[inline]
 fn sample_at<T: Scalar>(
     acc: &mut Accessor<'_, T>,
@@ -524,10 +527,54 @@ fn sample_at<T: Scalar>(
         q[k] = q[k].clamp(0.0, top);
     }
     if on_voxel {
-        Ok(acc.voxel(q.map(|c| c as i64))?.to_f32())
-    } else {
-        acc.sample(q)
+        return Ok(acc.voxel(q.map(|c| c as i64))?.to_f32());
     }
+    let v = acc.sample(q)?;
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        sample_wide(acc, q, v)
+    }
+}
+
+/// `kernel`, the store's sample at `q` (inside the voxel-centre box), where it is not finite:
+/// the trilinear blend in f64 when every corner of non-zero weight is finite, else `kernel`.
+/// Finite corners can give an f32 kernel a value that is not finite: `a + (b − a)·t` overflows
+/// once `b − a` exceeds f32's range (−3.4e38 beside +3.4e38 gives +Inf, and `Inf · 0` NaN where
+/// the weight is 0). The blend of finite corners lies between their smallest and largest, so it
+/// is finite in f32. A kernel that itself keeps finite corners finite never gets here with them,
+/// and its answer for non-finite corners is kept.
+#[cold]
+fn sample_wide<T: Scalar>(
+    acc: &mut Accessor<'_, T>,
+    q: [f64; 3],
+    kernel: f32,
+) -> Result<f32, StoreError> {
+    let i0: [i64; 3] = q.map(|c| c.floor() as i64);
+    let t: [f64; 3] = std::array::from_fn(|k| q[k] - q[k].floor());
+    let (mut sum, mut lo, mut hi) = (0.0f64, f64::INFINITY, f64::NEG_INFINITY);
+    for n in 0..8 {
+        let mut w = 1.0;
+        let mut c = i0;
+        for k in 0..3 {
+            if n >> k & 1 == 1 {
+                w *= t[k];
+                c[k] += 1;
+            } else {
+                w *= 1.0 - t[k];
+            }
+        }
+        if w == 0.0 {
+            continue;
+        }
+        let v = acc.voxel(c)?.to_f64();
+        if !v.is_finite() {
+            return Ok(kernel);
+        }
+        sum += w * v;
+        (lo, hi) = (lo.min(v), hi.max(v));
+    }
+    Ok(sum.clamp(lo, hi) as f32)
 }
 
 #[cfg(test)]
@@ -889,6 +936,71 @@ mod tests {
             Plane::axis(lay, 0, 3, 0),
             Err(SliceError::Index { len: 0, .. })
         ));
+    }
+
+    /// Halves of −3.4e38 and +3.4e38 (x < 8 and x ≥ 8): every oblique plane's pixels are finite
+    /// and its isolines at 0 lie on the boundary, x = 7.5, as the axis slice's do. In f32 the
+    /// blend across the boundary overflowed to +Inf (and to NaN at weight 0), and marching squares
+    /// drew nothing through cells with such corners.
+    #[test]
+    fn oblique_planes_across_a_huge_boundary_have_its_isolines() {
+        let dir = tempfile::tempdir().unwrap();
+        let big = 3.4e38f32;
+        let store = store_of::<f32>(dir.path(), "h.bvol", Grid::new([16, 16, 16]), |x, _, _| {
+            if x < 8 { -big } else { big }
+        });
+        let on_boundary = |s: &Slice| {
+            let lines = s.isolines(0.0).unwrap();
+            assert!(!lines.is_empty(), "no isoline at 0 in {:?}", s.frame);
+            for l in &lines {
+                for p in &l.points {
+                    let w = s.frame.world(f64::from(p[0]), f64::from(p[1]));
+                    assert!(
+                        (7.0..=8.0).contains(&w[0]),
+                        "isoline point {w:?} off x = 7.5"
+                    );
+                }
+            }
+            lines.iter().map(Polyline::segments).sum::<usize>()
+        };
+        let axis = slice(
+            &store,
+            &Plane::axis(store.layout(), 0, 2, 8).unwrap(),
+            &SliceOptions::default(),
+        )
+        .unwrap();
+        assert!(on_boundary(&axis) > 0);
+        for normal in [
+            [0.0, 1.0, 1.0],
+            [1.0, 2.0, 3.0],
+            [0.3, 0.0, 1.0],
+            [1.0, 1.0, 1.0],
+        ] {
+            let s = slice(
+                &store,
+                &Plane::new([7.3, 7.5, 7.5], normal),
+                &SliceOptions::default(),
+            )
+            .unwrap();
+            let mut inside = 0;
+            for y in 0..s.frame.height {
+                for x in 0..s.frame.width {
+                    let w = s.frame.world(x as f64, y as f64);
+                    let v = s.value(x, y);
+                    if (0..3).all(|k| (-1e-6..=15.0 + 1e-6).contains(&w[k])) {
+                        inside += 1;
+                        assert!(v.is_finite() && v.abs() <= big, "{normal:?} ({x},{y}): {v}");
+                        if w[0] <= 7.0 - 1e-6 {
+                            assert_eq!(v, -big, "{normal:?} ({x},{y}) at x = {}", w[0]);
+                        } else if w[0] >= 8.0 + 1e-6 {
+                            assert_eq!(v, big, "{normal:?} ({x},{y}) at x = {}", w[0]);
+                        }
+                    }
+                }
+            }
+            assert!(inside > 0);
+            assert!(on_boundary(&s) > 0, "{normal:?}");
+        }
     }
 
     /// A one-voxel-thick volume and a 1×1×1 volume: the flat box is still sliced.
