@@ -269,6 +269,43 @@ fn values_equal_to_the_isovalue_and_plateaus() {
     assert!(s.bricks_visited > 0);
 }
 
+/// Without an apron, a brick whose cells (with its upper neighbours' first voxels) reach up to
+/// exactly the isovalue still crosses it: its voxels at the isovalue are inside (value ≥ iso) and
+/// the ones below outside. Spikes of 7 in a field of 0 (one inside brick (1, 1, 1), one on the
+/// first voxel of brick (2, 0, 0), which brick (1, 0, 0)'s cells reach) and a 9 in brick
+/// (0, 0, 0): at iso 7 every spike is wrapped, as in the unbricked volume and with culling off.
+#[test]
+fn apron_0_keeps_bricks_whose_max_is_the_isovalue() {
+    let dims = [24, 24, 24];
+    let v: Vec<u16> = field(dims, |p| match p.map(|c| c as usize) {
+        [11, 12, 13] | [16, 4, 4] => 7,
+        [2, 2, 2] => 9,
+        _ => 0,
+    });
+    let grid = Grid::new(dims);
+    for method in METHODS {
+        let o = opts(7.0, method);
+        let (reference, _) = isosurface_grid(&v, &grid, &o).unwrap();
+        let t = reference.topology();
+        assert!(
+            t.is_closed_manifold() && t.euler == 6,
+            "three spheres: {t:?}"
+        );
+        let (_d, store) = store_of(grid, &v, 8, 0);
+        let (m, s) = isosurface(&store, &o).unwrap();
+        assert_eq!(
+            triangle_set(&m),
+            triangle_set(&reference),
+            "{method:?}: culled with apron 0 ({} of {} bricks visited)",
+            s.bricks_visited,
+            s.bricks_total
+        );
+        let (full, _) = isosurface(&store, &IsoOptions { cull: false, ..o }).unwrap();
+        assert_eq!(triangle_set(&full), triangle_set(&m), "{method:?}");
+        assert!(s.bricks_visited < s.bricks_total, "{s:?}");
+    }
+}
+
 /// NaN voxels: a cell with a NaN (or infinite) corner emits nothing, so the surface ends at the
 /// border of the NaN region with boundary edges there and nowhere else, and no coordinate is NaN.
 #[test]
