@@ -109,6 +109,12 @@ impl Topology {
             && self.misoriented_edges == 0
             && self.degenerate == 0
     }
+
+    /// No triangle at all (not even a degenerate one): no surface, which is neither closed nor
+    /// open (an empty mesh has 0 boundary edges without being closed).
+    pub fn is_empty(&self) -> bool {
+        self.faces == 0 && self.degenerate == 0
+    }
 }
 
 impl Mesh {
@@ -242,6 +248,18 @@ mod tests {
         let t = m.topology();
         assert_eq!((t.vertices, t.edges, t.faces, t.euler), (8, 18, 12, 2));
         assert!(t.is_closed_manifold());
+    }
+
+    #[test]
+    fn an_empty_mesh_is_empty_not_closed() {
+        let t = Mesh::default().topology();
+        assert!(t.is_empty() && !t.is_closed_manifold(), "{t:?}");
+        assert_eq!(t, Topology::default());
+        let c = cube().topology();
+        assert!(!c.is_empty() && c.is_closed_manifold());
+        // One degenerate triangle is something (a broken mesh), not nothing.
+        let d = Topology::of(3, &[[0, 0, 1]]);
+        assert!(!d.is_empty() && !d.is_closed_manifold(), "{d:?}");
     }
 
     #[test]
