@@ -8,7 +8,7 @@ use brickvol_volume::Scalar;
 
 use crate::brick::Brick;
 use crate::error::{Result, StoreError};
-use crate::kernel::{interp, lerp};
+use crate::kernel::{interp, lerp, non_finite};
 use crate::layout::BrickKey;
 use crate::store::Store;
 
@@ -21,7 +21,9 @@ const MEMO: usize = 8;
 /// coordinates, the corners are `floor(p)` and `floor(p) + 1` (the same voxel at the last one), the
 /// weights `p − floor(p)` in f32, and the interpolation is [`crate::lerp`] along x, then y, then z.
 /// Every corner comes from a payload that holds it: the current brick's, or for a cell that
-/// straddles two bricks without an apron, each corner's own brick.
+/// straddles two bricks without an apron, each corner's own brick. A sample whose value is not
+/// finite follows the kernel's rule (`kernel.rs`: the f64 interpolation of finite corners, else
+/// the nearest corner: ±Inf and NaN voxels are nearest-neighbour cubes).
 pub struct Accessor<'s, T> {
     store: &'s Store,
     level: u32,
@@ -166,7 +168,9 @@ impl<'s, T: Scalar> Accessor<'s, T> {
         let c10 = lerp(v[2], v[3], t[0]);
         let c01 = lerp(v[4], v[5], t[0]);
         let c11 = lerp(v[6], v[7], t[0]);
-        Ok(lerp(lerp(c00, c10, t[1]), lerp(c01, c11, t[1]), t[2]))
+        let r = lerp(lerp(c00, c10, t[1]), lerp(c01, c11, t[1]), t[2]);
+        // The kernel's rule for results that are not finite (`crate::kernel`).
+        Ok(if r.is_finite() { r } else { non_finite(&v, t) })
     }
 
     /// Central-difference gradient of the trilinear field at `p`, per voxel of this level:

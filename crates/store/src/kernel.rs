@@ -9,6 +9,22 @@
 //! the payload's last voxel (`dx = 0`, which it does only with `t_x = 0`), the load still reads
 //! the next voxel: `a + (b − a)·0 = a` for any finite `b`, which integer voxels always are.
 //!
+//! # Non-finite values
+//! Where the f32 arithmetic gives a result that is not finite — a corner is ±Inf or NaN (with
+//! weight 0 too: `Inf − Inf` and `NaN · 0` are NaN), or finite corners near ±`f32::MAX` overflow
+//! their difference — the sample is, instead:
+//! - with all eight corners finite, the same trilinear interpolation in f64, rounded to f32
+//!   (finite: a convex combination of finite values);
+//! - otherwise the value of the **nearest corner** (per axis the upper corner where its weight is
+//!   ≥ 0.5, the lower one below): ±Inf voxels show as nearest-neighbour cubes of ±Inf, and NaN
+//!   stays "no data" in the cube around a NaN voxel, while a sample nearest to a finite voxel
+//!   takes that voxel's value.
+//!
+//! The check is on the result (one `is_finite` per f32 sample; integer voxels are always finite
+//! and never take it), so finite data interpolate exactly as before, and the SSE2 path (integer
+//! voxels only) is untouched. Every sampler of the store (brick views, their batches, the
+//! accessor across bricks) follows this rule, so bricked and unbricked samples stay equal.
+//!
 //! This module and `mmap.rs` hold the store's only `unsafe`: unaligned loads behind one bounds
 //! check, SSE2 intrinsics (always present on x86_64) and float-to-int conversions of clamped values.
 #![allow(unsafe_code)]
@@ -40,7 +56,32 @@ pub(crate) fn interp<T: Scalar>(
     let c10 = lerp(v(dy), v(dy + dx), t[0]);
     let c01 = lerp(v(dz), v(dz + dx), t[0]);
     let c11 = lerp(v(dz + dy), v(dz + dy + dx), t[0]);
-    lerp(lerp(c00, c10, t[1]), lerp(c01, c11, t[1]), t[2])
+    let r = lerp(lerp(c00, c10, t[1]), lerp(c01, c11, t[1]), t[2]);
+    if T::TYPE == ScalarType::F32 && !r.is_finite() {
+        let corners =
+            std::array::from_fn(|n| v((n & 1) * dx + (n >> 1 & 1) * dy + (n >> 2 & 1) * dz));
+        return non_finite(&corners, t);
+    }
+    r
+}
+
+/// A sample whose f32 trilinear value is not finite, from its eight corners (`n`: bit 0 the x
+/// corner, bit 1 y, bit 2 z) and weights: the f64 interpolation where every corner is finite,
+/// else the nearest corner (see the module documentation).
+#[cold]
+#[inline(never)]
+pub(crate) fn non_finite(v: &[f32; 8], t: [f32; 3]) -> f32 {
+    if v.iter().all(|c| c.is_finite()) {
+        let l = |a: f64, b: f64, t: f32| a + (b - a) * f64::from(t);
+        let x: [f64; 4] =
+            std::array::from_fn(|k| l(f64::from(v[2 * k]), f64::from(v[2 * k + 1]), t[0]));
+        let y0 = l(x[0], x[1], t[1]);
+        let y1 = l(x[2], x[3], t[1]);
+        return l(y0, y1, t[2]) as f32;
+    }
+    let n =
+        usize::from(t[0] >= 0.5) | usize::from(t[1] >= 0.5) << 1 | usize::from(t[2] >= 0.5) << 2;
+    v[n]
 }
 
 /// Trilinear sample at payload-local `p` of a payload of edge `e` (`top = e − 1`), clamped into
@@ -339,6 +380,74 @@ mod tests {
         check_many::<u16>(|i| (i * 7919 % 65536) as u16);
         check_many::<i16>(|i| (i as i64 * 7919 % 65536 - 32768) as i16);
         check_many::<f32>(|i| (i as f32 * 0.37).sin() * 1e3);
+    }
+
+    /// Item 12: the rule for samples that are not finite. A payload of 0 with one +Inf, one −Inf
+    /// and one NaN voxel: every sample is finite where its nearest corner is, equals that corner
+    /// where the interpolation is not finite (±Inf, NaN), and equals the plain formula wherever
+    /// that is finite; never NaN unless the nearest voxel is NaN. Finite corners that overflow
+    /// (±3.4e38) interpolate in f64. Before, every sample of a cell touching the Inf voxel was NaN
+    /// on one side (`Inf − Inf`, `Inf · 0`).
+    #[test]
+    fn samples_that_are_not_finite_take_the_nearest_voxel() {
+        let e = 6usize;
+        let at = |x: usize, y: usize, z: usize| (z * e + y) * e + x;
+        let mut s = vec![0f32; e * e * e];
+        s[at(2, 2, 2)] = f32::INFINITY;
+        s[at(3, 2, 2)] = f32::INFINITY;
+        s[at(2, 3, 3)] = f32::NEG_INFINITY;
+        s[at(4, 4, 4)] = f32::NAN;
+        let top = (e - 1) as f32;
+        let mut next = unit_rng(3);
+        for _ in 0..20000 {
+            let p: [f32; 3] = std::array::from_fn(|_| ((next() * 6.0 - 0.5) * 16.0).round() / 16.0);
+            let got = sample(&s, e, top, p);
+            let c: [f32; 3] = std::array::from_fn(|a| p[a].clamp(0.0, top));
+            let f: [usize; 3] = c.map(|v| v.floor() as usize);
+            let t: [f32; 3] = std::array::from_fn(|a| c[a] - f[a] as f32);
+            let st = [
+                (f[0] + 1 < e) as usize,
+                (f[1] + 1 < e) as usize * e,
+                (f[2] + 1 < e) as usize * e * e,
+            ];
+            let base = (f[2] * e + f[1]) * e + f[0];
+            let plain = reference(&s, base, st, t);
+            let near = base
+                + usize::from(t[0] >= 0.5) * st[0]
+                + usize::from(t[1] >= 0.5) * st[1]
+                + usize::from(t[2] >= 0.5) * st[2];
+            if plain.is_finite() {
+                assert_eq!(got.to_bits(), plain.to_bits(), "at {p:?}");
+            } else {
+                assert_eq!(
+                    got.to_bits(),
+                    s[near].to_bits(),
+                    "at {p:?}: {got} vs {}",
+                    s[near]
+                );
+            }
+            assert_eq!(
+                got.is_nan(),
+                s[near].is_nan() && !plain.is_finite(),
+                "at {p:?}"
+            );
+            let mut many = [0f32; 1];
+            sample_many(&s, e, top, &[p], &mut many);
+            assert_eq!(many[0].to_bits(), got.to_bits());
+        }
+        // On the +Inf pair's voxels and between them: +Inf, not NaN.
+        assert_eq!(sample(&s, e, top, [2.0, 2.0, 2.0]), f32::INFINITY);
+        assert_eq!(sample(&s, e, top, [2.5, 2.0, 2.0]), f32::INFINITY);
+        assert_eq!(sample(&s, e, top, [1.6, 2.0, 2.0]), f32::INFINITY);
+        assert_eq!(sample(&s, e, top, [1.4, 2.0, 2.0]), 0.0);
+        // Finite corners whose difference overflows f32.
+        let big: Vec<f32> = (0..8)
+            .map(|i| if i % 2 == 0 { -3.4e38 } else { 3.4e38 })
+            .collect();
+        let mid = sample(&big, 2, 1.0, [0.5, 0.5, 0.5]);
+        assert!(mid.is_finite() && mid.abs() < 1e32, "{mid}");
+        assert_eq!(sample(&big, 2, 1.0, [0.0, 0.0, 0.0]), -3.4e38);
+        assert_eq!(sample(&big, 2, 1.0, [0.75, 0.0, 0.0]), 0.5 * 3.4e38);
     }
 
     #[test]
