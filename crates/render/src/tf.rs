@@ -166,23 +166,32 @@ impl TransferFunction {
     }
 
     /// The preset `name` (see [`PRESETS`]); `range` is the value range that `mri` and `grey` span
-    /// (CT presets are absolute, in HU, and ignore it).
+    /// (CT presets are absolute, in HU, and ignore it). A range of one value (a constant volume,
+    /// a one-voxel store) is widened to `value ± max(|value|·10⁻³, 1)` (within f32), so that value
+    /// sits in the middle of the preset; the points are placed in f64, so a range as wide as
+    /// f32's (±3.4e38) gives finite, ordered points.
     pub fn preset(name: &str, range: [f32; 2]) -> Result<Self, TfError> {
         let p = |value: f32, rgba: [f32; 4]| ControlPoint { value, rgba };
         let relative = |name: &str, pts: &[(f32, [f32; 4])]| {
             let [lo, hi] = range;
-            if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+            if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
                 return Err(TfError::Invalid {
                     source_name: format!("preset {name}"),
                     reason: format!(
                         "value range [{lo}, {hi}] is not an interval of finite numbers; the \
-                         preset spans the volume's range, which must hold two different values"
+                         preset spans the volume's range"
                     ),
                 });
             }
+            let (mut lo, mut hi) = (f64::from(lo), f64::from(hi));
+            if lo == hi {
+                let w = (lo.abs() * 1e-3).max(1.0);
+                let max = f64::from(f32::MAX);
+                (lo, hi) = ((lo - w).max(-max), (hi + w).min(max));
+            }
             let pts = pts
                 .iter()
-                .map(|&(t, rgba)| p(lo + (hi - lo) * t, rgba))
+                .map(|&(t, rgba)| p((lo + (hi - lo) * f64::from(t)) as f32, rgba))
                 .collect();
             Self::new(pts, &format!("preset {name}"))
         };
@@ -276,8 +285,15 @@ impl TransferFunction {
             return pts[i - 1].rgba;
         }
         let (a, b) = (&pts[i - 1], &pts[i]);
-        // a.value ≤ value < b.value, so the width is positive.
-        let t = (value - a.value) / (b.value - a.value);
+        // a.value ≤ value < b.value, so the width is positive; in f64 where it is wider than
+        // f32 can hold (points near ±3.4e38).
+        let width = b.value - a.value;
+        let t = if width.is_finite() {
+            (value - a.value) / width
+        } else {
+            ((f64::from(value) - f64::from(a.value)) / (f64::from(b.value) - f64::from(a.value)))
+                as f32
+        };
         std::array::from_fn(|c| a.rgba[c] + (b.rgba[c] - a.rgba[c]) * t)
     }
 
@@ -478,10 +494,72 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("ct-bone") && e.contains("grey"), "{e}");
-        let e = TransferFunction::preset("grey", [5.0, 5.0])
+        let e = TransferFunction::preset("grey", [5.0, f32::NAN])
             .unwrap_err()
             .to_string();
-        assert!(e.contains("preset grey") && e.contains("[5, 5]"), "{e}");
+        assert!(e.contains("preset grey") && e.contains("[5, NaN]"), "{e}");
+    }
+
+    /// Item 15: the relative presets of a constant volume (one value), of a one-voxel store and
+    /// of a range as wide as f32's give valid functions with finite, ordered points that show the
+    /// data, and huge values evaluate to numbers (before: "preset grey: point 0: value NaN" for
+    /// ±3.4e38, and an error for one value).
+    #[test]
+    fn relative_presets_of_degenerate_and_huge_ranges_are_valid() {
+        for name in ["grey", "mri"] {
+            for range in [
+                [5.0f32, 5.0],
+                [0.0, 0.0],
+                [-1e-30, -1e-30],
+                [f32::MAX, f32::MAX],
+                [f32::MIN, f32::MIN],
+                [f32::MIN, f32::MAX],
+                [-1e38, 3e38],
+                [0.0, f32::MAX],
+            ] {
+                let f = TransferFunction::preset(name, range)
+                    .unwrap_or_else(|e| panic!("{name} over {range:?}: {e}"));
+                let pts = f.points();
+                assert!(pts.iter().all(|p| p.value.is_finite()), "{name} {range:?}");
+                assert!(
+                    pts.windows(2).all(|w| w[0].value < w[1].value),
+                    "{name} {range:?}"
+                );
+                let [lo, hi] = range;
+                for v in [lo, hi, lo / 2.0 + hi / 2.0, f32::MAX, f32::MIN, 0.0] {
+                    let c = f.eval(v);
+                    assert!(
+                        c.iter().all(|x| (0.0..=1.0).contains(x)),
+                        "{name} {range:?} {v}: {c:?}"
+                    );
+                }
+                // The range's own values are covered: the last point at or above it, and for
+                // grey (0 to 1 of the range) the first at or below (a constant strictly inside).
+                assert!(pts[pts.len() - 1].value >= hi, "{name} {range:?}");
+                if name == "grey" {
+                    assert!(pts[0].value <= lo, "{name} {range:?}");
+                    if lo == hi {
+                        assert!(pts[0].value < lo || hi < pts[1].value, "{name} {range:?}");
+                    }
+                }
+                assert_eq!(
+                    TransferFunction::from_json(&f.to_json(), name).unwrap(),
+                    f,
+                    "{name} {range:?} round-trips"
+                );
+            }
+        }
+        // A constant volume shows in grey: its value sits halfway up the ramp.
+        let g = TransferFunction::preset("grey", [7.0, 7.0]).unwrap();
+        assert_eq!(g.eval(7.0), [0.5; 4]);
+        // Across f32's whole range, the middle of the ramp is the middle of the range.
+        let g = TransferFunction::preset("grey", [f32::MIN, f32::MAX]).unwrap();
+        assert!((g.eval(0.0)[3] - 0.5).abs() < 1e-6, "{:?}", g.eval(0.0));
+        assert!(
+            (g.eval(1.7e38)[3] - 0.75).abs() < 1e-3,
+            "{:?}",
+            g.eval(1.7e38)
+        );
     }
 
     #[test]
