@@ -1,15 +1,19 @@
-//! The transfer function as the ray caster applies it: a table over the store's value range, the
-//! visibility of a value interval (empty-space skipping), and the table's slope (the first-order
-//! error estimate of level of detail).
+//! The transfer function as the ray caster applies it: a table over the transfer function's own
+//! domain (its first to its last control point), the visibility of a value interval (empty-space
+//! skipping), and the table's slope (the first-order error estimate of level of detail).
+//!
+//! The table never spans the data: one voxel of 1e30 in a volume of ordinary values would put
+//! every ordinary value into the first cell of a table over the store's range. Values beyond the
+//! domain take the end points' classification, as [`TransferFunction::eval`] clamps.
 
 use crate::{TransferFunction, correct_opacity};
 
 /// Entries of the classification table.
 pub(crate) const TABLE: usize = 4096;
 
-/// The transfer function as a lookup table over the store's value range (linear between 4096
-/// entries; exact away from the table cells holding control points), or exact evaluation where the
-/// range is a single value.
+/// The transfer function as a lookup table over its domain (linear between 4096 entries; exact
+/// away from the table cells holding control points; values beyond the domain clamp to its ends),
+/// or exact evaluation where the domain is a single value (one point, or a step at one value).
 pub(crate) struct Classifier<'a> {
     tf: &'a TransferFunction,
     ratio: f32,
@@ -17,17 +21,25 @@ pub(crate) struct Classifier<'a> {
     /// Per table cell `k` (between entries `k` and `k + 1`), the largest change per data unit of a
     /// premultiplied channel (`α·r`, `α·g`, `α·b`, `α`) of the step-corrected classification.
     slope: Vec<f32>,
-    lo: f32,
-    scale: f32,
+    /// The domain's first value, and table cells per data unit (in f64: a domain as wide as
+    /// f32's range has no f32 width).
+    lo: f64,
+    scale: f64,
     /// `visible_before[i]`: table entries below `i` with a non-zero opacity (a range query in
     /// constant time).
     visible_before: Vec<u32>,
 }
 
+/// The domain of `tf`: its first and last control points' values.
+pub(crate) fn domain(tf: &TransferFunction) -> [f32; 2] {
+    let p = tf.points();
+    [p[0].value, p[p.len() - 1].value]
+}
+
 impl<'a> Classifier<'a> {
-    /// `range` is the store's value range, `ratio` the step in reference voxels.
-    pub(crate) fn new(tf: &'a TransferFunction, range: Option<[f64; 2]>, ratio: f32) -> Self {
-        let (lo, hi) = range.map_or((0.0, 0.0), |[a, b]| (a as f32, b as f32));
+    /// `ratio` is the step in reference voxels.
+    pub(crate) fn new(tf: &'a TransferFunction, ratio: f32) -> Self {
+        let [lo, hi] = domain(tf);
         let table = if lo < hi {
             tf.bake(lo, hi, TABLE, ratio).unwrap_or_default()
         } else {
@@ -36,14 +48,14 @@ impl<'a> Classifier<'a> {
         let scale = if table.is_empty() {
             0.0
         } else {
-            (TABLE - 1) as f32 / (hi - lo)
+            (TABLE - 1) as f64 / (f64::from(hi) - f64::from(lo))
         };
         let pre = |c: [f32; 4]| [c[0] * c[3], c[1] * c[3], c[2] * c[3], c[3]];
         let slope = table
             .windows(2)
             .map(|w| {
                 let (a, b) = (pre(w[0]), pre(w[1]));
-                (0..4).map(|k| (b[k] - a[k]).abs()).fold(0.0, f32::max) * scale
+                ((0..4).map(|k| (b[k] - a[k]).abs()).fold(0.0, f32::max) as f64 * scale) as f32
             })
             .collect();
         let mut visible_before = Vec::with_capacity(table.len() + 1);
@@ -58,15 +70,22 @@ impl<'a> Classifier<'a> {
             ratio,
             table,
             slope,
-            lo,
+            lo: f64::from(lo),
             scale,
             visible_before,
         }
     }
 
+    /// The table position of `v` (not NaN), unclamped: in `[0, TABLE − 1]` inside the domain.
+    #[inline]
+    fn position(&self, v: f32) -> f64 {
+        (f64::from(v) - self.lo) * self.scale
+    }
+
     /// Whether any value in `[lo, hi]` (a brick's range, widened by an ulp for interpolation
     /// rounding) can classify to a non-zero opacity here: the table entries whose cells meet the
-    /// range, or the exact function.
+    /// range (a range reaching beyond the domain meets the end entry, the clamped value), or the
+    /// exact function.
     pub(crate) fn may_be_visible(&self, lo: f32, hi: f32) -> bool {
         if lo.is_nan() || hi.is_nan() || lo > hi {
             // Empty or NaN range: an all-NaN brick, transparent.
@@ -81,9 +100,18 @@ impl<'a> Classifier<'a> {
             let widen = |v: f32| v.abs() * 1e-6 + 1e-30;
             return self.tf.max_opacity(lo - widen(lo), hi + widen(hi)) > 0.0;
         }
-        let idx = |v: f32| ((v - self.lo) * self.scale).clamp(0.0, (TABLE - 1) as f32);
-        let i0 = (idx(lo).floor() as usize).saturating_sub(1);
-        let i1 = (idx(hi).ceil() as usize + 1).min(TABLE - 1);
+        let last = (TABLE - 1) as f64;
+        let (a, b) = (self.position(lo), self.position(hi));
+        if b <= 0.0 {
+            // Wholly at or below the domain: the first point's classification.
+            return self.table[0][3] > 0.0;
+        }
+        if a >= last {
+            return self.table[TABLE - 1][3] > 0.0;
+        }
+        // The cells the range meets, and one more on each side (rounding of the position).
+        let i0 = (a.max(0.0).floor() as usize).saturating_sub(1);
+        let i1 = (b.min(last).ceil() as usize + 1).min(TABLE - 1);
         self.visible_before[i1 + 1] > self.visible_before[i0]
     }
 
@@ -97,22 +125,26 @@ impl<'a> Classifier<'a> {
             let c = self.tf.eval(v);
             return ([c[0], c[1], c[2]], correct_opacity(c[3], self.ratio));
         }
-        let x = ((v - self.lo) * self.scale).clamp(0.0, (TABLE - 1) as f32);
+        let x = self.position(v).clamp(0.0, (TABLE - 1) as f64);
         let i = (x as usize).min(TABLE - 2);
-        let t = x - i as f32;
+        let t = (x - i as f64) as f32;
         let (a, b) = (self.table[i], self.table[i + 1]);
         let c: [f32; 4] = std::array::from_fn(|k| a[k] + (b[k] - a[k]) * t);
         ([c[0], c[1], c[2]], c[3])
     }
 
-    /// How fast the premultiplied step classification changes at `v`, per data unit (0 for NaN or
-    /// a single-valued range): a sample off by `e` changes what it adds by about `slope · e`.
+    /// How fast the premultiplied step classification changes at `v`, per data unit (0 for NaN,
+    /// beyond the domain where the function is constant, or a single-valued domain): a sample off
+    /// by `e` changes what it adds by about `slope · e`.
     #[inline]
     pub(crate) fn slope(&self, v: f32) -> f32 {
         if v.is_nan() || self.slope.is_empty() {
             return 0.0;
         }
-        let x = ((v - self.lo) * self.scale).clamp(0.0, (TABLE - 1) as f32);
+        let x = self.position(v);
+        if !(0.0..=(TABLE - 1) as f64).contains(&x) {
+            return 0.0;
+        }
         self.slope[(x as usize).min(TABLE - 2)]
     }
 }

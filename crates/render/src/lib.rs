@@ -2,6 +2,14 @@
 //! renderer of the project shares: transfer functions, cameras and rays, compositing on a global
 //! sample lattice.
 //!
+//! **Hard numbers.** Transfer functions are tabulated over their own domain (first to last
+//! control point; values beyond clamp to the ends), never over the data's range, so an outlier
+//! (one voxel of 1e30) changes nothing elsewhere. A sample whose trilinear value is not finite
+//! takes its nearest voxel's value (the store kernel's rule: ±Inf voxels render as cubes of ±Inf,
+//! in the transfer function's end colours, in every mode; NaN stays "no data": transparent in DVR,
+//! left out of projections, no crossing for isosurfaces); a gradient that is not finite leaves a
+//! sample unshaded. Every mode reports a finite error estimate (see [`FrameStats`]).
+//!
 //! | item | what it is for |
 //! |---|---|
 //! | [`TransferFunction`], [`ControlPoint`] | 1D piecewise-linear RGBA over data values: lookup, baked tables, presets, window/level, JSON |

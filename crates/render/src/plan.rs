@@ -75,6 +75,9 @@ pub(crate) struct Node {
     pub chain: Vec<Arc<Brick>>,
     /// RMS data error (against level 0) of each brick of `chain`.
     pub sigma: Vec<f32>,
+    /// The largest guaranteed data error bound (`error_max`, against level 0's interpolant) of
+    /// the bricks of `chain` (0 where they are level 0; infinite where the data are not finite).
+    pub bound: f32,
 }
 
 impl Node {
@@ -250,6 +253,7 @@ impl Plan {
                 estimate,
                 chain: Vec::new(),
                 sigma: Vec::new(),
+                bound: 0.0,
             }
         };
         let cost = |n: &Node| if n.drawn(opts.ess) { n.bytes } else { 0 };
@@ -443,6 +447,16 @@ impl Plan {
     ) -> u64 {
         let layout = store.layout();
         let sigma = |b: &Arc<Brick>| store.record(b.key()).map_or(0.0, |r| r.error_rms);
+        // A bound that is NaN (damaged) counts as unknown: infinite.
+        let bound = |b: &Arc<Brick>| {
+            store.record(b.key()).map_or(f32::INFINITY, |r| {
+                if r.error_max.is_nan() {
+                    f32::INFINITY
+                } else {
+                    r.error_max
+                }
+            })
+        };
         let up_to = |key: BrickKey| -> Option<Arc<Brick>> {
             let mut k = Some(key);
             while let Some(key) = k {
@@ -458,6 +472,7 @@ impl Plan {
         for n in &mut self.nodes {
             n.chain.clear();
             n.sigma.clear();
+            n.bound = 0.0;
             if !n.drawn(ess) {
                 continue;
             }
@@ -467,6 +482,7 @@ impl Plan {
                         missing += 1;
                     }
                     n.sigma.push(sigma(&b));
+                    n.bound = n.bound.max(bound(&b));
                     n.chain.push(b);
                 }
                 None => missing += 1,
@@ -488,6 +504,7 @@ impl Plan {
                 };
                 let Some(b) = up_to(parent) else { break };
                 n.sigma.push(sigma(&b));
+                n.bound = n.bound.max(bound(&b));
                 n.chain.push(b);
             }
         }

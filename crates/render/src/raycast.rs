@@ -14,10 +14,24 @@
 //! - **Early ray termination** stops at accumulated opacity `≥ 1 − ε`: each colour channel is then
 //!   within `ε` of the full ray's.
 //! - **Level of detail** per brick from the pixel tolerance and the transfer-function-space
-//!   estimate; each frame reports a first-order estimate of its error: along each ray
-//!   `E = Σ T_i · s(v_i) · σ_i`, with `T_i` the transmittance before sample `i`, `s` the slope of
-//!   the premultiplied step classification at its value and `σ_i` the RMS data error of the level
-//!   it came from (0 at level 0); the frame's estimate is the RMS of `E` over the pixels.
+//!   estimate; each frame reports an estimate of its error against level 0, per ray `E` in
+//!   [0, 1] (a colour channel is never off by more), the frame's the RMS of `E` over the pixels:
+//!   - DVR, first order: `E = Σ T_i · s(v_i) · σ_i`, with `T_i` the transmittance before sample
+//!     `i`, `s` the slope of the premultiplied step classification at its value and `σ_i` the RMS
+//!     data error of the level it came from (0 at level 0; where `σ_i` is not finite, data with
+//!     NaN or ±Inf at a coarse level, the ray's `E` is 1);
+//!   - MIP, MinIP and the average, a bound: every sample is within `e` (the largest guaranteed
+//!     error bound, `error_max`, of the bricks the ray sampled) of level 0's at the same position,
+//!     so the projected value `v` is too, and `E` is the largest per-channel spread of the
+//!     projection's colour over `[v − e, v + e]` ([`TransferFunction::colour_range`]);
+//!   - isosurfaces, a bound: `E = 1` where the ray crossed the surface or came within `e` of the
+//!     isovalue (level 0 may cross there, or elsewhere), else 0.
+//!
+//!   All are 0 where every brick drawn is level 0 and never NaN.
+//! - **Non-finite voxels**: samples follow the store kernel's rule (a trilinear value that is not
+//!   finite becomes the nearest voxel's, so ±Inf voxels are cubes of ±Inf and NaN stays "no
+//!   data"), and so does the seam blend of two levels; ±Inf classifies as the transfer function's
+//!   end values, a gradient that is not finite shades nothing (the unshaded colour).
 //! - **Streaming**: with a [`Renderer`], the frame's bricks are requested front to back, coarse
 //!   first; what is not resident yet is drawn from its nearest resident ancestor and the frame is
 //!   marked progressive.
@@ -55,8 +69,10 @@ pub enum Mode {
 /// Blinn–Phong coefficients: a sample of colour `c` with unit normal `n` (the negated gradient,
 /// in world units) lit by a headlight along the view `v` becomes
 /// `c · (ambient + diffuse · |n·v|) + specular · |n·v|^shininess` (two-sided; the half vector of a
-/// headlight is the view). Where the gradient vanishes (below `1e-6` of the value range per
-/// voxel) there is no normal and the sample keeps its colour `c` (the fallback).
+/// headlight is the view). Where the gradient vanishes (below `1e-6` of the transfer function's
+/// domain, first to last control point, per voxel; of the store's value range for a one-value
+/// function) or is not finite (next to an infinite voxel) there is no normal and the sample keeps
+/// its colour `c` (the fallback).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Shading {
     /// Ambient weight.
@@ -85,8 +101,20 @@ impl Shading {
     /// `min_gradient` is the magnitude below which there is no normal.
     #[inline]
     pub fn shade(&self, c: [f32; 3], g: [f32; 3], view: [f32; 3], min_gradient: f32) -> [f32; 3] {
-        let len = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
-        if len.is_nan() || len <= min_gradient {
+        let (mut g, mut len) = (g, (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt());
+        if !len.is_finite() {
+            // A difference across an infinite voxel (±Inf or NaN) has no direction: unshaded.
+            if !g.iter().all(|v| v.is_finite()) {
+                return c;
+            }
+            // Finite but too large to square in f32: the same direction, scaled down.
+            let m = g.iter().fold(0f32, |m, v| m.max(v.abs()));
+            g = g.map(|v| v / m);
+            len = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
+            if len * m <= min_gradient {
+                return c;
+            }
+        } else if len <= min_gradient {
             return c;
         }
         let ndv = ((g[0] * view[0] + g[1] * view[1] + g[2] * view[2]) / len)
@@ -237,8 +265,9 @@ pub struct FrameStats {
     pub cache_hit_rate: f64,
     /// Drawn bricks per level (index = level).
     pub bricks_per_level: Vec<u64>,
-    /// The first-order estimate of the frame's RMS colour error against the finest level (see
-    /// the module documentation), and its largest ray.
+    /// The estimate of the frame's RMS colour error against the finest level, in [0, 1], finite
+    /// in every mode (see the module documentation: first order for DVR, a bound for the
+    /// projections and isosurfaces; 0 only where every brick drawn is exact).
     pub error_estimate: f32,
     /// The largest ray's estimate.
     pub error_estimate_max: f32,
@@ -469,7 +498,7 @@ fn frame(
     let layout = store.layout();
     let grid = layout.grid();
     let voxel = grid.spacing.iter().copied().fold(f64::INFINITY, f64::min) as f32;
-    let classify = Classifier::new(tf, store.manifest().value_range, opts.step);
+    let classify = Classifier::new(tf, opts.step);
     let relevance: Box<dyn Relevance + '_> = match opts.mode {
         Mode::Dvr => match &opts.tf2d {
             Some(t) => Box::new(Visible2D(t)),
@@ -707,8 +736,9 @@ struct Ctx<'a> {
     plan: &'a Plan,
     /// What can show anything (the cut's rule), for macro-cells.
     relevance: &'a dyn Relevance,
-    /// Per node, which of its drawn brick's macro-cells can show anything (made on first use).
-    macro_vis: Vec<std::sync::OnceLock<Vec<u8>>>,
+    /// Per node, which of its drawn brick's macro-cells can show anything (made on first use),
+    /// and the largest maximum of those that cannot (−∞ if none).
+    macro_vis: Vec<std::sync::OnceLock<(Vec<u8>, f32)>>,
     classify: &'a Classifier<'a>,
     /// `tables[j]`: the classification for a step of `2^j` lattice steps (`tables[0]` is
     /// `classify`'s, rebuilt).
@@ -839,6 +869,10 @@ struct RayState {
     acc: Accumulator,
     proj: Projected,
     err: f32,
+    /// Projections and isosurfaces: the largest data error bound of the bricks sampled so far.
+    bound: f32,
+    /// Isosurfaces: a lower bound of `|v − iso|` over the samples so far (taken or skipped).
+    iso_gap: f32,
     /// Isosurface: the previous sample (its t, and whether it was at or above the isovalue).
     prev: Option<(f64, bool)>,
     /// Pre-integration: the sample that opens the next segment.
@@ -879,12 +913,12 @@ impl<'a> Ctx<'a> {
                 .collect(),
             classify,
             tables: (0..levels)
-                .map(|j| Classifier::new(tf, range, opts.step * (1u64 << j) as f32))
+                .map(|j| Classifier::new(tf, opts.step * (1u64 << j) as f32))
                 .collect(),
             preint: (opts.preintegrated && opts.mode == Mode::Dvr && opts.tf2d.is_none()).then(
                 || {
                     let used = strides_used(plan, levels);
-                    let r = range.map_or([0.0, 1.0], |[a, b]| [a as f32, b as f32]);
+                    let r = preint_range(tf, range);
                     used.iter()
                         .enumerate()
                         .map(|(j, &u)| {
@@ -929,11 +963,18 @@ impl<'a> Ctx<'a> {
                 .map(|l| std::array::from_fn(|a| grid.spacing[a] * Layout::scale(l)))
                 .collect(),
             apron0: layout.apron() == 0,
-            // No normal below a millionth of the value range per world unit of the finest voxel.
-            min_gradient: store
-                .manifest()
-                .value_range
-                .map_or(0.0, |[lo, hi]| ((hi - lo) * 1e-6) as f32 / voxel),
+            // No normal below a millionth of the transfer function's domain (the store's value
+            // range for a one-value function) per world unit of the finest voxel: not the data's
+            // range, which one outlier can make as wide as f32's.
+            min_gradient: {
+                let [a, b] = crate::classify::domain(tf).map(f64::from);
+                let width = if a < b {
+                    b - a
+                } else {
+                    range.map_or(0.0, |[lo, hi]| hi - lo)
+                };
+                ((width * 1e-6) as f32 / voxel).min(f32::MAX)
+            },
         }
     }
 
@@ -941,8 +982,21 @@ impl<'a> Ctx<'a> {
     /// distance in cells to the nearest cell that can (capped at 255; the brick's border counts
     /// as far): the `2d − 1` cells wide cube around an invisible cell at distance `d` is empty.
     fn macro_skip(&self, n: usize, brick: &Brick) -> &[u8] {
+        &self.macro_hidden(n, brick).0
+    }
+
+    /// [`Ctx::macro_skip`] with the largest maximum of the brick's macro-cells that cannot show
+    /// anything (−∞ if none): what an isosurface's error estimate knows of the samples skipped.
+    fn macro_hidden(&self, n: usize, brick: &Brick) -> &(Vec<u8>, f32) {
         self.macro_vis[n].get_or_init(|| {
             let m = brick.macro_cells();
+            let hidden_max = m
+                .min
+                .iter()
+                .zip(&m.max)
+                .filter(|&(&lo, &hi)| !self.relevance.may_show(lo, hi))
+                .map(|(_, &hi)| hi)
+                .fold(f32::NEG_INFINITY, f32::max);
             let mut d: Vec<u8> = m
                 .min
                 .iter()
@@ -956,7 +1010,7 @@ impl<'a> Ctx<'a> {
                 })
                 .collect();
             chessboard_distance(&mut d, m.cells);
-            d
+            (d, hidden_max)
         })
     }
 
@@ -1027,7 +1081,7 @@ impl<'a> Ctx<'a> {
         if f > 0.0 && j + 1 < node.chain.len() {
             let v1 = self.sample_brick(store, lane, &node.chain[j + 1], p0)?;
             Ok(Some((
-                v0 + (v1 - v0) * f,
+                blend(v0, v1, f),
                 node.sigma[j].max(node.sigma[j + 1]),
             )))
         } else {
@@ -1207,7 +1261,7 @@ impl<'a> Ctx<'a> {
                     if let Some(sh) = &self.opts.shading {
                         rgb = sh.shade(rgb, g, view, self.min_gradient);
                     }
-                    st.err += (1.0 - st.acc.alpha) * c2.slope(0, v, gm) * sigma;
+                    st.err += first_order(1.0 - st.acc.alpha, c2.slope(0, v, gm), sigma);
                     st.acc.add(rgb, alpha);
                     if self.opts.ert > 0.0 && st.acc.saturated(self.opts.ert) {
                         return Ok(Step::Stop);
@@ -1221,7 +1275,7 @@ impl<'a> Ctx<'a> {
                     if let Some(sh) = &self.opts.shading {
                         rgb = sh.shade(rgb, grad()?, view, self.min_gradient);
                     }
-                    st.err += (1.0 - st.acc.alpha) * self.classify.slope(v) * sigma;
+                    st.err += first_order(1.0 - st.acc.alpha, self.classify.slope(v), sigma);
                     st.acc.add(rgb, alpha);
                     if self.opts.ert > 0.0 && st.acc.saturated(self.opts.ert) {
                         return Ok(Step::Stop);
@@ -1235,6 +1289,7 @@ impl<'a> Ctx<'a> {
                     return Ok(Step::Go);
                 }
                 let inside = v >= self.opts.iso;
+                st.iso_gap = st.iso_gap.min((v - self.opts.iso).abs());
                 let step = match st.prev {
                     _ if !inside => Step::Go,
                     Some((tp, false)) => Step::Hit(tp, t),
@@ -1267,6 +1322,8 @@ impl<'a> Ctx<'a> {
             acc: Accumulator::default(),
             proj: Projected::default(),
             err: 0.0,
+            bound: 0.0,
+            iso_gap: f32::INFINITY,
             prev: None,
             pending: None,
             view: (-ray.dir).to_array(),
@@ -1281,12 +1338,46 @@ impl<'a> Ctx<'a> {
             // The last segment ends with the ray.
             self.close_segment(&mut st, None);
         }
-        if let Some(v) = st.proj.value(opts.mode) {
+        let projected = st.proj.value(opts.mode);
+        if let Some(v) = projected {
             // The projected value's colour, with its opacity, over the background.
             let c = self.tf.eval(v);
             st.acc.rgb = [c[0] * c[3], c[1] * c[3], c[2] * c[3]];
             st.acc.alpha = c[3];
         }
+        st.err = match opts.mode {
+            // First order; a ray's colour is off by at most 1 (NaN: unknown, so 1).
+            Mode::Dvr => {
+                if st.err.is_nan() {
+                    1.0
+                } else {
+                    st.err.min(1.0)
+                }
+            }
+            _ if st.bound == 0.0 => 0.0,
+            // Every sample within `bound` of level 0's at the same position, so the projected
+            // value is too (the maximum, the minimum and the mean of such samples move by at most
+            // as much): its pixel lies within the colours of the values that near it.
+            Mode::Mip | Mode::MinIp | Mode::Average => match projected {
+                Some(v) if !v.is_nan() => {
+                    let e = st.bound;
+                    let r = self.tf.colour_range(v - e, v + e, opts.background);
+                    r.iter().fold(0f32, |m, &c| m.max(c)).min(1.0)
+                }
+                // No number here at this level; level 0 may hold some.
+                _ => 1.0,
+            },
+            // Level 0 may cross where a sample came within the bound of the isovalue, and where
+            // this ray crossed its hit point and normal may differ: the pixel may change
+            // entirely.
+            Mode::Iso => {
+                if st.acc.alpha > 0.0 || st.iso_gap <= st.bound {
+                    1.0
+                } else {
+                    0.0
+                }
+            }
+        };
         counts.err2 += f64::from(st.err) * f64::from(st.err);
         counts.err_max = counts.err_max.max(st.err);
         let c = st.acc.over(opts.background);
@@ -1363,6 +1454,7 @@ impl<'a> Ctx<'a> {
                 continue;
             }
             let banded = plan.band_of.get(c).is_some_and(|&b| b != u32::MAX);
+            st.bound = st.bound.max(node.bound);
             let mut hit = None;
             if banded || self.apron0 {
                 // Sample by sample through the seam blend.
@@ -1414,10 +1506,8 @@ impl<'a> Ctx<'a> {
                 // resuming at the first lattice sample (a stride multiple) past the cell.
                 // Pre-integration also needs to know where empty cells are without skipping.
                 let skip = if plan.ess || self.preint.is_some() {
-                    Some((
-                        brick.macro_cells(),
-                        self.macro_skip(plan.cells[c] as usize, brick),
-                    ))
+                    let (dist, hidden_max) = self.macro_hidden(plan.cells[c] as usize, brick);
+                    Some((brick.macro_cells(), dist.as_slice(), *hidden_max))
                 } else {
                     None
                 };
@@ -1432,7 +1522,7 @@ impl<'a> Ctx<'a> {
                         let t = j as f64 * dt;
                         let q: [f64; 3] = std::array::from_fn(|a| o[a] + d[a] * t);
                         let p = self.local(l, q, origin);
-                        if let Some((mc, dist)) = skip
+                        if let Some((mc, dist, hidden_max)) = skip
                             && j >= visible_until
                         {
                             let cell = mc.cell_of(p);
@@ -1468,6 +1558,8 @@ impl<'a> Ctx<'a> {
                                 }
                                 if self.opts.mode == Mode::Iso {
                                     st.prev = Some(((next - 1) as f64 * dt, false));
+                                    // Every skipped sample lies at or below `hidden_max`.
+                                    st.iso_gap = st.iso_gap.min(self.opts.iso - hidden_max);
                                 }
                                 j = next;
                                 i = next;
@@ -1557,8 +1649,11 @@ impl<'a> Ctx<'a> {
                                 if let Some(sh) = &self.opts.shading {
                                     rgb = sh.shade(rgb, g, view, self.min_gradient);
                                 }
-                                st.err +=
-                                    (1.0 - st.acc.alpha) * c2.slope(0, v, gm) * w as f32 * sigma;
+                                st.err += first_order(
+                                    1.0 - st.acc.alpha,
+                                    c2.slope(0, v, gm) * w as f32,
+                                    sigma,
+                                );
                                 st.acc.add(rgb, a);
                                 if self.opts.ert > 0.0 && st.acc.saturated(self.opts.ert) {
                                     return Ok(());
@@ -1601,10 +1696,11 @@ impl<'a> Ctx<'a> {
                         for (k, c) in rgba[..n].iter().enumerate() {
                             counts.samples += 1;
                             if c[3] > 0.0 {
-                                st.err += (1.0 - st.acc.alpha)
-                                    * self.classify.slope(lane.vals[k])
-                                    * lane.wt[k] as f32
-                                    * sigma;
+                                st.err += first_order(
+                                    1.0 - st.acc.alpha,
+                                    self.classify.slope(lane.vals[k]) * lane.wt[k] as f32,
+                                    sigma,
+                                );
                                 st.acc.add([c[0], c[1], c[2]], c[3]);
                                 if self.opts.ert > 0.0 && st.acc.saturated(self.opts.ert) {
                                     return Ok(());
@@ -1751,8 +1847,56 @@ fn chessboard_distance(d: &mut [u8], n: [usize; 3]) {
     }
 }
 
+/// A sample's first-order error term `T · s · σ` (transmittance `T`, the slope `s` times the
+/// steps it stands for, the data's RMS error `σ`): infinite where `σ` is not finite and something
+/// behind can still show (data with ±Inf or NaN at a coarse level: the value may be anything, so
+/// the ray's estimate saturates), never NaN.
+#[inline]
+fn first_order(transmittance: f32, slope: f32, sigma: f32) -> f32 {
+    if sigma.is_finite() {
+        transmittance * slope * sigma
+    } else if transmittance > 0.0 {
+        f32::INFINITY
+    } else {
+        0.0
+    }
+}
+
+/// The seam blend `v0 + (v1 − v0)·f` of two levels' samples, with the kernel's rule where it is
+/// not finite (`brickvol_store`'s `kernel.rs`): in f64 when both are finite, else the nearer
+/// level's sample (`v1` from `f ≥ 0.5`), so `Inf − Inf` makes no NaN.
+#[inline]
+fn blend(v0: f32, v1: f32, f: f32) -> f32 {
+    let v = v0 + (v1 - v0) * f;
+    if v.is_finite() {
+        v
+    } else if v0.is_finite() && v1.is_finite() {
+        (f64::from(v0) + (f64::from(v1) - f64::from(v0)) * f64::from(f)) as f32
+    } else if f >= 0.5 {
+        v1
+    } else {
+        v0
+    }
+}
+
 /// Entries per axis of a pre-integrated table.
 const PREINT_ENTRIES: usize = 128;
+
+/// The values a pre-integrated table spans: the store's finite range, but no further than eight
+/// widths of the transfer function's domain beyond it on either side (one outlier of 1e30 would
+/// otherwise put every ordinary value into the table's first cell). A segment end beyond that is
+/// clamped to it, which changes only segments that cross more than eight domain widths.
+fn preint_range(tf: &TransferFunction, range: Option<[f64; 2]>) -> [f32; 2] {
+    let [a, b] = crate::classify::domain(tf).map(f64::from);
+    let w = (b - a).max(a.abs().max(b.abs()) * 1e-3).max(1e-3);
+    let (wlo, whi) = (a - 8.0 * w, b + 8.0 * w);
+    let (lo, hi) = match range {
+        Some([lo, hi]) if lo.max(wlo) < hi.min(whi) => (lo.max(wlo), hi.min(whi)),
+        _ => (wlo, whi),
+    };
+    let f = |v: f64| v.clamp(f64::from(f32::MIN), f64::from(f32::MAX)) as f32;
+    [f(lo), f(hi)]
+}
 
 /// Which strides (`2^j` lattice steps) a frame's drawn bricks use: the finest always.
 fn strides_used(plan: &Plan, levels: usize) -> Vec<bool> {
@@ -1843,6 +1987,53 @@ mod tests {
         }
     }
 
+    /// The streaming priority is exact below the top level: level-0 bricks whose distances differ
+    /// by an eighth of a unit (far less than a float `tier · 1e9 + distance` resolves: its ulp is
+    /// 256 at 3e9) load nearest first, after every coarser tier, though requested farthest first.
+    #[test]
+    fn deeper_levels_load_nearest_first() {
+        let n = 64usize;
+        let values: Vec<u16> = (0..n * n * n).map(|i| (i % 1000) as u16).collect();
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("p.bvol");
+        let mut r = MemoryReader::new(Grid::new([n; 3]), &values);
+        let opts = BuildOptions {
+            brick: 8,
+            ..Default::default()
+        };
+        build(&mut r, &out, &opts, &NoProgress).unwrap();
+        let store = Arc::new(Store::open(&out).unwrap());
+        let layout = store.layout();
+        let top = layout.level_count() - 1;
+        assert!(top >= 3, "{top}");
+        let fine: Vec<(BrickKey, f32)> = (0..16u32)
+            .rev()
+            .map(|i| {
+                (
+                    BrickKey::new(0, [i % 8, i / 8, 0]),
+                    1000.0 + i as f32 * 0.125,
+                )
+            })
+            .collect();
+        let coarse = [
+            (BrickKey::new(1, [0, 0, 0]), 5000.0f32),
+            (BrickKey::new(top as u32, [0, 0, 0]), 9000.0),
+        ];
+        let p = Prefetcher::new(store.clone(), 1).unwrap();
+        p.begin_frame();
+        // One batch under one lock: the single decode thread starts only after all are queued.
+        p.request_batch(
+            fine.iter()
+                .chain(&coarse)
+                .map(|&(k, d)| (k, priority(layout, k, d))),
+        );
+        p.wait_idle();
+        let done = p.completed();
+        let mut want = vec![coarse[1].0, coarse[0].0];
+        want.extend(fine.iter().rev().map(|&(k, _)| k));
+        assert_eq!(done, want, "coarse tiers first, then level 0 nearest first");
+    }
+
     /// Where a cut mixes levels, the sampled field has no jump: along lines through the volume,
     /// a step of `h` voxels changes the sample by about the field's slope times `h`, while the
     /// levels themselves differ by far more than that where they meet.
@@ -1865,7 +2056,7 @@ mod tests {
         build(&mut r, &out, &opts, &NoProgress).unwrap();
         let store = Store::open(&out).unwrap();
         let tf = TransferFunction::preset("grey", [0.0, 700.0]).unwrap();
-        let classify = Classifier::new(&tf, store.manifest().value_range, 0.5);
+        let classify = Classifier::new(&tf, 0.5);
         // Near a corner, with room for a few dozen bricks: fine there, coarse far away.
         let cam = Camera::look_at(
             Vec3::new(-6.0, -6.0, -6.0),

@@ -338,6 +338,72 @@ impl TransferFunction {
             .fold(0.0, f32::max)
     }
 
+    /// How far apart, per channel, the pixels of a projection can be whose values lie in
+    /// `[lo, hi]` (ends may be infinite; 0 for an empty or NaN interval): the range of
+    /// `c(v)·a(v) + background·(1 − a(v))` (the colour `c` and opacity `a` at `v` composited over
+    /// `background`, as a maximum, minimum or average projection draws value `v`) over the
+    /// interval. Exact: between control points each channel is a quadratic in `v`, so its extremes
+    /// are at the interval's ends, at control points (both sides of a step) and at a vertex.
+    pub fn colour_range(&self, lo: f32, hi: f32, background: [f32; 3]) -> [f32; 3] {
+        if lo.is_nan() || hi.is_nan() || lo > hi {
+            return [0.0; 3];
+        }
+        let bg = background.map(f64::from);
+        let pixel = |c: [f32; 4]| -> [f64; 3] {
+            let a = f64::from(c[3]);
+            std::array::from_fn(|k| f64::from(c[k]) * a + bg[k] * (1.0 - a))
+        };
+        let (mut mn, mut mx) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+        let mut take = |p: [f64; 3]| {
+            for k in 0..3 {
+                mn[k] = mn[k].min(p[k]);
+                mx[k] = mx[k].max(p[k]);
+            }
+        };
+        take(pixel(self.eval(lo)));
+        take(pixel(self.eval(hi)));
+        for p in self
+            .points
+            .iter()
+            .filter(|p| p.value >= lo && p.value <= hi)
+        {
+            take(pixel(p.rgba));
+        }
+        // The vertex of each channel's quadratic on each segment meeting the interval:
+        // q(t) = (c0 + dc·t)(a0 + da·t) + bg·(1 − a0 − da·t), t ∈ [0, 1] along the segment.
+        for w in self.points.windows(2) {
+            let (a, b) = (&w[0], &w[1]);
+            if !(a.value < b.value && b.value >= lo && a.value <= hi) {
+                continue;
+            }
+            let width = f64::from(b.value) - f64::from(a.value);
+            let t_of = |v: f32| ((f64::from(v) - f64::from(a.value)) / width).clamp(0.0, 1.0);
+            let (t0, t1) = (t_of(lo), t_of(hi));
+            let (a0, da) = (
+                f64::from(a.rgba[3]),
+                f64::from(b.rgba[3]) - f64::from(a.rgba[3]),
+            );
+            for k in 0..3 {
+                let (c0, dc) = (
+                    f64::from(a.rgba[k]),
+                    f64::from(b.rgba[k]) - f64::from(a.rgba[k]),
+                );
+                let curve = 2.0 * dc * da;
+                let t = if curve != 0.0 {
+                    (bg[k] * da - dc * a0 - c0 * da) / curve
+                } else {
+                    f64::NAN
+                };
+                if t > t0 && t < t1 {
+                    let q = (c0 + dc * t) * (a0 + da * t) + bg[k] * (1.0 - a0 - da * t);
+                    mn[k] = mn[k].min(q);
+                    mx[k] = mx[k].max(q);
+                }
+            }
+        }
+        std::array::from_fn(|k| (mx[k] - mn[k]).max(0.0) as f32)
+    }
+
     /// The Lipschitz constant of the opacity over `[lo, hi]`: the steepest `|Δa / Δvalue|` of a
     /// segment meeting the interval (infinite across a step that changes the opacity, 0 for an
     /// empty interval). A brick whose data error bound is `e` changes a sample's opacity by at most

@@ -199,8 +199,8 @@ fn level_of_detail_is_finest_at_tolerance_zero_and_coarser_above_it() {
         let rmse = (se / img.pixels.len() as f64).sqrt();
         assert!(rmse > 0.0);
         assert!(
-            f64::from(st.error_estimate) >= rmse / 2.0,
-            "estimate {} under-reports the measured RMSE {rmse} by more than 2×",
+            f64::from(st.error_estimate) >= rmse,
+            "estimate {} under-reports the measured RMSE {rmse}",
             st.error_estimate
         );
     }
