@@ -42,5 +42,5 @@ pub use reader::{
     MappedReader, OpenOptions, RawLayout, StreamReader, VolumeInfo, VolumeReader, open,
     open_memory, open_raw, read_all,
 };
-pub use scalar::{Decoder, Endian, Scalar, ScalarType, SourceType};
+pub use scalar::{Decoder, Endian, Lost, Scalar, ScalarType, SourceType};
 pub use writer::{RawWriter, VolumeWriter, WriteFormat, create_writer};

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use crate::error::{Result, VolumeError};
 use crate::grid::Grid;
 use crate::input::{Bytes, Input};
-use crate::scalar::{Decoder, Endian, ScalarType, SourceType};
+use crate::scalar::{Decoder, Endian, Lost, ScalarType, SourceType};
 
 /// What a reader knows about its volume before reading any voxel.
 #[derive(Clone, Debug, PartialEq)]
@@ -69,17 +69,8 @@ pub(crate) fn check_request(info: &VolumeInfo, z0: usize, dst: &[u8]) -> Result<
     Ok(n)
 }
 
-fn lost_warning(info: &VolumeInfo, lost: u64) -> Vec<String> {
-    if lost == 0 {
-        Vec::new()
-    } else {
-        vec![format!(
-            "{}: {lost} voxel values changed converting {} to {} (precision lost)",
-            info.path.display(),
-            info.source_type.name(),
-            info.scalar.name()
-        )]
-    }
+fn lost_warning(info: &VolumeInfo, lost: &Lost) -> Vec<String> {
+    lost.warnings(&info.path, info.source_type.name(), info.scalar.name())
 }
 
 /// Uncompressed voxels at a byte offset of a file, read through a read-only memory map.
@@ -94,7 +85,7 @@ pub struct MappedReader {
     map: Bytes,
     offset: usize,
     decoder: Decoder,
-    lost: u64,
+    lost: Lost,
     /// Bytes of the map up to which read-ahead has been asked for.
     ahead: usize,
 }
@@ -163,7 +154,7 @@ impl MappedReader {
             map,
             offset: offset as usize,
             decoder,
-            lost: 0,
+            lost: Lost::default(),
             ahead: 0,
         })
     }
@@ -191,9 +182,10 @@ impl VolumeReader for MappedReader {
             self.ahead = from + READ_AHEAD;
         }
         let first = (z0 * self.info.grid.slice_voxels()) as u64;
-        self.lost += self
+        let lost = self
             .decoder
             .decode_at(&self.map[start..end], dst, &self.info.path, first)?;
+        self.lost.add(&lost);
         if let Bytes::Map(map) = &self.map {
             crate::mmap::release(map, start, len);
         }
@@ -201,7 +193,7 @@ impl VolumeReader for MappedReader {
     }
 
     fn warnings(&self) -> Vec<String> {
-        lost_warning(&self.info, self.lost)
+        lost_warning(&self.info, &self.lost)
     }
 }
 
@@ -219,7 +211,7 @@ pub struct StreamReader {
     decoder: Decoder,
     next_z: usize,
     scratch: Vec<u8>,
-    lost: u64,
+    lost: Lost,
     /// Bytes the stream held after the last voxel.
     trailing: u64,
 }
@@ -246,7 +238,7 @@ impl StreamReader {
             decoder,
             next_z: 0,
             scratch: Vec::new(),
-            lost: 0,
+            lost: Lost::default(),
             trailing: 0,
         })
     }
@@ -314,7 +306,7 @@ impl VolumeReader for StreamReader {
             .decoder
             .decode_at(&scratch, dst, &self.info.path, first);
         self.scratch = scratch;
-        self.lost += r?;
+        self.lost.add(&r?);
         self.next_z += n;
         if self.next_z == self.info.grid.dims[2] {
             self.finish()?;
@@ -323,7 +315,7 @@ impl VolumeReader for StreamReader {
     }
 
     fn warnings(&self) -> Vec<String> {
-        let mut w = lost_warning(&self.info, self.lost);
+        let mut w = lost_warning(&self.info, &self.lost);
         if self.trailing > 0 {
             w.push(format!(
                 "{}: the compressed data holds {} bytes after the voxels the header describes; \

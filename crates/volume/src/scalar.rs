@@ -310,6 +310,104 @@ pub(crate) fn short_num(v: f64) -> String {
     }
 }
 
+/// What converting voxels to the stored type changed, summed over reads: values rounded, and
+/// among them finite values beyond f32's range (|v| > 3.4028235e38, e.g. from f64 input) that
+/// became ±Inf.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Lost {
+    /// Values that changed (the overflowed ones included); NaN stays NaN and is not counted.
+    pub changed: u64,
+    /// Finite values that became +Inf.
+    pub to_pos_inf: u64,
+    /// Finite values that became −Inf.
+    pub to_neg_inf: u64,
+    /// The smallest and largest of the values that became ±Inf (`[+Inf, −Inf]` when none).
+    pub overflow_range: [f64; 2],
+}
+
+impl Default for Lost {
+    fn default() -> Self {
+        Lost {
+            changed: 0,
+            to_pos_inf: 0,
+            to_neg_inf: 0,
+            overflow_range: [f64::INFINITY, f64::NEG_INFINITY],
+        }
+    }
+}
+
+impl Lost {
+    /// Notes `v` stored as `f`.
+    #[inline]
+    pub fn note(&mut self, v: f64, f: f32) {
+        if (f as f64) != v && !v.is_nan() {
+            self.changed += 1;
+            if f.is_infinite() {
+                self.overflowed(v, f);
+            }
+        }
+    }
+
+    #[cold]
+    fn overflowed(&mut self, v: f64, f: f32) {
+        if f > 0.0 {
+            self.to_pos_inf += 1;
+        } else {
+            self.to_neg_inf += 1;
+        }
+        self.overflow_range = [self.overflow_range[0].min(v), self.overflow_range[1].max(v)];
+    }
+
+    /// Finite values that became ±Inf.
+    pub fn overflowed_count(&self) -> u64 {
+        self.to_pos_inf + self.to_neg_inf
+    }
+
+    /// Both counts.
+    pub fn add(&mut self, o: &Lost) {
+        self.changed += o.changed;
+        self.to_pos_inf += o.to_pos_inf;
+        self.to_neg_inf += o.to_neg_inf;
+        self.overflow_range = [
+            self.overflow_range[0].min(o.overflow_range[0]),
+            self.overflow_range[1].max(o.overflow_range[1]),
+        ];
+    }
+
+    /// The reader's warnings for the input `path` converted from `from` (e.g. "f64", "f64 text")
+    /// to `to`: the values beyond f32's range that became ±Inf, how many and their range, and
+    /// the other values rounded.
+    pub fn warnings(&self, path: &Path, from: &str, to: &str) -> Vec<String> {
+        let mut w = Vec::new();
+        let over = self.overflowed_count();
+        if over > 0 {
+            let [lo, hi] = self.overflow_range;
+            let values = if lo == hi {
+                format!("the value {}", short_num(lo))
+            } else {
+                format!("values from {} to {}", short_num(lo), short_num(hi))
+            };
+            w.push(format!(
+                "{}: {over} voxel{} beyond f32's range (±{:e}) became ±Inf converting {from} to \
+                 {to} ({} to +Inf, {} to −Inf; {values}); they are not finite in the store",
+                path.display(),
+                if over == 1 { "" } else { "s" },
+                f32::MAX,
+                self.to_pos_inf,
+                self.to_neg_inf,
+            ));
+        }
+        let rounded = self.changed - over;
+        if rounded > 0 {
+            w.push(format!(
+                "{}: {rounded} voxel values changed converting {from} to {to} (precision lost)",
+                path.display()
+            ));
+        }
+        w
+    }
+}
+
 /// Converts voxels as a file holds them (type, byte order, optional linear scaling such as NIfTI's
 /// `scl_slope`/`scl_inter`) into the stored type in native byte order. Every reader goes through it.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -360,17 +458,20 @@ impl Decoder {
     /// order). Returns how many values changed in the conversion (rounding to f32). A finite
     /// voxel that the scaling takes beyond f32's finite range is an error.
     pub fn decode(&self, src: &[u8], dst: &mut [u8]) -> Result<u64> {
-        self.decode_at(src, dst, Path::new("decoded data"), 0)
+        Ok(self
+            .decode_at(src, dst, Path::new("decoded data"), 0)?
+            .changed)
     }
 
-    /// [`Decoder::decode`] for voxels `first_voxel..` of the file `path`, which errors name.
+    /// [`Decoder::decode`] for voxels `first_voxel..` of the file `path`, which errors name; what
+    /// the conversion changed, with the values that overflowed f32 to ±Inf.
     pub fn decode_at(
         &self,
         src: &[u8],
         dst: &mut [u8],
         path: &Path,
         first_voxel: u64,
-    ) -> Result<u64> {
+    ) -> Result<Lost> {
         let n = src.len() / self.source.size();
         if !src.len().is_multiple_of(self.source.size()) || dst.len() != n * self.stored().size() {
             return Err(VolumeError::Invalid(format!(
@@ -383,7 +484,7 @@ impl Decoder {
         }
         if self.is_identity() {
             dst.copy_from_slice(src);
-            return Ok(0);
+            return Ok(Lost::default());
         }
         let big = self.endian == Endian::Big;
         macro_rules! read_src {
@@ -413,7 +514,7 @@ impl Decoder {
             }
         };
         let ss = self.source.size();
-        let mut changed = 0u64;
+        let mut lost = Lost::default();
         match self.stored() {
             ScalarType::F32 => {
                 let out: &mut [f32] = bytemuck::cast_slice_mut(dst);
@@ -441,9 +542,7 @@ impl Decoder {
                         }
                     }
                     let f = v as f32;
-                    if (f as f64) != v && !v.is_nan() {
-                        changed += 1;
-                    }
+                    lost.note(v, f);
                     *o = f;
                 }
             }
@@ -455,7 +554,7 @@ impl Decoder {
                 }
             }),
         }
-        Ok(changed)
+        Ok(lost)
     }
 }
 

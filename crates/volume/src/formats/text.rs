@@ -12,7 +12,7 @@ use std::path::Path;
 use crate::error::{Result, VolumeError};
 use crate::grid::Grid;
 use crate::reader::{VolumeInfo, VolumeReader, check_request};
-use crate::scalar::{Scalar, ScalarType, SourceType};
+use crate::scalar::{Lost, Scalar, ScalarType, SourceType};
 use crate::with_scalar;
 
 /// Longest token accepted; numbers are never longer, so a longer one means binary data.
@@ -24,7 +24,7 @@ pub struct TextReader {
     input: Box<dyn BufRead + Send>,
     next_z: usize,
     values_read: u64,
-    lost: u64,
+    lost: Lost,
     token: Vec<u8>,
     /// Values are fractions in [0, 1] standing for bytes `round(v · 255)` (VTK ASCII
     /// `COLOR_SCALARS`).
@@ -52,7 +52,7 @@ impl TextReader {
             input,
             next_z: 0,
             values_read: 0,
-            lost: 0,
+            lost: Lost::default(),
             token: Vec::with_capacity(MAX_TOKEN),
             unit_to_byte: false,
         })
@@ -179,8 +179,9 @@ impl TextReader {
                 let v = self.next_value()?;
                 if stored == ScalarType::F32 {
                     let f = v as f32;
-                    if self.info.source_type != SourceType::F32 && (f as f64) != v && !v.is_nan() {
-                        self.lost += 1;
+                    if self.info.source_type != SourceType::F32 || f.is_infinite() {
+                        // f32 text rounds silently (its digits are f32's), but not to ±Inf.
+                        self.lost.note(v, f);
                     }
                 }
                 *o = T::from_f64(v);
@@ -231,17 +232,11 @@ impl VolumeReader for TextReader {
     }
 
     fn warnings(&self) -> Vec<String> {
-        if self.lost == 0 {
-            Vec::new()
-        } else {
-            vec![format!(
-                "{}: {} voxel values changed converting {} text to {} (precision lost)",
-                self.info.path.display(),
-                self.lost,
-                self.info.source_type.name(),
-                self.info.scalar.name()
-            )]
-        }
+        self.lost.warnings(
+            &self.info.path,
+            &format!("{} text", self.info.source_type.name()),
+            self.info.scalar.name(),
+        )
     }
 }
 
