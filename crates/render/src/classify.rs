@@ -150,7 +150,8 @@ impl<'a> Classifier<'a> {
 }
 
 /// A 2D transfer function as the ray caster applies it: one baked table (value × gradient
-/// magnitude) per ray step in use.
+/// magnitude) per ray step in use, all from one bake per frame (each widget over the entries its
+/// support covers, then the opacity corrected per step), and the visibility of a value range.
 pub(crate) struct Classifier2D {
     /// `tables[j]`: the table for a step of `2^j` lattice steps, if that step is in use.
     tables: Vec<Option<crate::Table2D>>,
@@ -161,9 +162,42 @@ pub(crate) struct Classifier2D {
 /// Table columns (values) and rows (gradient magnitudes).
 const TABLE_2D: [usize; 2] = [512, 256];
 
+/// The values a 2D table spans: the union of the visible widgets' value supports (widened by
+/// about a column, so the end columns are transparent and values beyond clamp to nothing),
+/// clipped to the store's range where they overlap (an outlier of 1e30 in the data would
+/// otherwise put every ordinary value into one column); `None` where no widget can show.
+pub(crate) fn domain_2d(
+    tf: &crate::TransferFunction2D,
+    range: Option<[f64; 2]>,
+) -> Option<[f32; 2]> {
+    let (lo, hi) = tf
+        .widgets()
+        .iter()
+        .filter(|w| w.rgba()[3] > 0.0)
+        .map(|w| w.support()[0])
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), [l, h]| {
+            (a.min(f64::from(l)), b.max(f64::from(h)))
+        });
+    if lo > hi {
+        return None;
+    }
+    let pad = ((hi - lo) / (TABLE_2D[0] - 2) as f64)
+        .max(lo.abs().max(hi.abs()) * 1e-6)
+        .max(1e-6);
+    let (mut lo, mut hi) = (lo - pad, hi + pad);
+    if let Some([a, b]) = range
+        && lo.max(a) < hi.min(b)
+    {
+        (lo, hi) = (lo.max(a), hi.min(b));
+    }
+    let f = |v: f64| v.clamp(f64::from(f32::MIN), f64::from(f32::MAX)) as f32;
+    let (lo, hi) = (f(lo), f(hi));
+    (lo < hi).then_some([lo, hi])
+}
+
 impl Classifier2D {
-    /// Tables for the steps `2^j · step` with `used[j]`, over the store's value `range` and
-    /// gradients from 0 to the largest a field of that range can have on a grid of `spacing`.
+    /// Tables for the steps `2^j · step` with `used[j]`, over [`domain_2d`] and gradients from 0
+    /// to the largest a field of the store's value `range` can have on a grid of `spacing`.
     pub(crate) fn new(
         tf: &crate::TransferFunction2D,
         range: Option<[f64; 2]>,
@@ -171,28 +205,30 @@ impl Classifier2D {
         step: f32,
         used: &[bool],
     ) -> Classifier2D {
-        let (lo, hi) = range.map_or((0.0, 1.0), |[a, b]| (a as f32, b as f32));
-        let (lo, hi) = if lo < hi {
-            (lo, hi)
-        } else {
-            (lo - 0.5, lo + 0.5)
-        };
-        let gmax = crate::gradient_bound([lo, hi], spacing).max(f32::MIN_POSITIVE);
+        let [lo, hi] = domain_2d(tf, range).unwrap_or([0.0, 1.0]);
+        let (dlo, dhi) = range.map_or((lo, hi), |[a, b]| (a as f32, b as f32));
+        let gmax = crate::gradient_bound([dlo, dhi], spacing).clamp(f32::MIN_POSITIVE, f32::MAX);
+        // One bake with the reference step; each step's table corrects its opacities, which is
+        // what a bake at that step computes, entry for entry.
+        let base = tf
+            .bake([lo, hi], [0.0, gmax], TABLE_2D[0], TABLE_2D[1], 1.0)
+            .ok();
         let tables = used
             .iter()
             .enumerate()
             .map(|(j, &u)| {
-                u.then(|| {
-                    tf.bake(
-                        [lo, hi],
-                        [0.0, gmax],
-                        TABLE_2D[0],
-                        TABLE_2D[1],
-                        step * (1u64 << j) as f32,
-                    )
-                    .ok()
-                })
-                .flatten()
+                let base = base.as_ref().filter(|_| u)?;
+                let ratio = step * (1u64 << j) as f32;
+                let mut t = base.clone();
+                // Widgets are mostly flat: runs of one opacity share one correction.
+                let (mut last, mut corrected) = (0.0f32, 0.0f32);
+                for e in &mut t.entries {
+                    if e[3] != last {
+                        (last, corrected) = (e[3], correct_opacity(e[3], ratio));
+                    }
+                    e[3] = corrected;
+                }
+                Some(t)
             })
             .collect();
         Classifier2D {
@@ -223,5 +259,152 @@ impl Classifier2D {
             pre(self.classify(j, v + self.dv, g)),
         );
         (0..4).map(|k| (q[k] - p[k]).abs()).fold(0.0, f32::max) / self.dv
+    }
+}
+
+/// Which values a 2D transfer function can show at any gradient, by columns over its
+/// [`domain_2d`]: a widget marks the columns its value support meets (one more on each side for
+/// rounding), or that it reaches below or above the domain. A range query in constant time,
+/// conservative (never false where some widget is visible), where the exact bound costs a pass
+/// over every widget per brick and per macro-cell.
+pub(crate) struct Columns2D {
+    lo: f64,
+    scale: f64,
+    /// `before[i]`: marked columns below `i`.
+    before: Vec<u32>,
+    below: bool,
+    above: bool,
+}
+
+const COLUMNS_2D: usize = 4096;
+
+impl Columns2D {
+    pub(crate) fn new(tf: &crate::TransferFunction2D, range: Option<[f64; 2]>) -> Columns2D {
+        let n = COLUMNS_2D;
+        let Some([lo, hi]) = domain_2d(tf, range) else {
+            return Columns2D {
+                lo: 0.0,
+                scale: 0.0,
+                before: vec![0; n + 1],
+                below: false,
+                above: false,
+            };
+        };
+        let (lo, scale) = (
+            f64::from(lo),
+            (n - 1) as f64 / (f64::from(hi) - f64::from(lo)),
+        );
+        let mut diff = vec![0i64; n + 1];
+        let (mut below, mut above) = (false, false);
+        for w in tf.widgets().iter().filter(|w| w.rgba()[3] > 0.0) {
+            let [a, b] = w.support()[0];
+            let (x0, x1) = ((f64::from(a) - lo) * scale, (f64::from(b) - lo) * scale);
+            below |= x0 < 0.0;
+            above |= x1 > (n - 1) as f64;
+            if x1 < -1.0 || x0 > n as f64 {
+                continue;
+            }
+            let i0 = (x0.floor() - 1.0).max(0.0) as usize;
+            let i1 = ((x1.ceil() + 1.0).min((n - 1) as f64)) as usize;
+            diff[i0] += 1;
+            diff[i1 + 1] -= 1;
+        }
+        let mut before = Vec::with_capacity(n + 1);
+        let (mut cover, mut marked) = (0i64, 0u32);
+        before.push(0);
+        for d in &diff[..n] {
+            cover += d;
+            marked += u32::from(cover > 0);
+            before.push(marked);
+        }
+        Columns2D {
+            lo,
+            scale,
+            before,
+            below,
+            above,
+        }
+    }
+
+    /// Whether some value of `[lo, hi]` can classify to a non-zero opacity at some gradient.
+    pub(crate) fn may_show(&self, lo: f32, hi: f32) -> bool {
+        if lo.is_nan() || hi.is_nan() || lo > hi || self.scale == 0.0 {
+            return false;
+        }
+        let last = (COLUMNS_2D - 1) as f64;
+        let (x0, x1) = (
+            (f64::from(lo) - self.lo) * self.scale,
+            (f64::from(hi) - self.lo) * self.scale,
+        );
+        if (x0 < 0.0 && self.below) || (x1 > last && self.above) {
+            return true;
+        }
+        if x1 < 0.0 || x0 > last {
+            return false;
+        }
+        let i0 = x0.max(0.0).floor() as usize;
+        let i1 = (x1.min(last).ceil() as usize).min(COLUMNS_2D - 1);
+        self.before[i1 + 1] > self.before[i0]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{BoxWidget, TransferFunction2D, TriangleWidget, Widget};
+
+    /// The column visibility of a 2D function is never false where the exact bound over the
+    /// range (at any gradient) is positive, and is false far from every visible widget.
+    #[test]
+    fn columns_2d_are_conservative() {
+        let w = |value: [f32; 2], falloff: f32, a: f32| {
+            Widget::Box(BoxWidget {
+                value,
+                gradient: [20.0, f32::MAX],
+                falloff: [falloff, 1.0],
+                rgba: [1.0, 0.5, 0.2, a],
+            })
+        };
+        let f = TransferFunction2D::new(
+            vec![
+                w([100.0, 100.5], 0.0, 0.2),
+                w([400.0, 420.0], 30.0, 0.6),
+                w([600.0, 900.0], 0.0, 0.0),
+                Widget::Triangle(TriangleWidget {
+                    value: 250.0,
+                    width: 10.0,
+                    gradient: [1.0, 50.0],
+                    rgba: [0.2, 0.2, 0.2, 0.4],
+                }),
+            ],
+            "test",
+        )
+        .unwrap();
+        for range in [
+            None,
+            Some([0.0, 1000.0]),
+            Some([90.0, 450.0]),
+            Some([-1e30, 1e30]),
+        ] {
+            let c = Columns2D::new(&f, range);
+            let mut seed = 11u64;
+            let mut rnd = || {
+                seed = seed
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                (seed >> 11) as f64 / (1u64 << 53) as f64
+            };
+            for _ in 0..20000 {
+                let lo = (rnd() * 1200.0 - 100.0) as f32;
+                let hi = lo + (rnd() * rnd() * 300.0) as f32;
+                let exact = f.max_opacity_box(lo, hi, 0.0, f32::MAX) > 0.0;
+                if exact {
+                    assert!(c.may_show(lo, hi), "{range:?}: [{lo}, {hi}]");
+                }
+            }
+            assert!(!c.may_show(600.0, 900.0), "{range:?}: a transparent widget");
+            assert!(!c.may_show(150.0, 200.0), "{range:?}: between widgets");
+            assert!(!c.may_show(f32::NAN, 1.0));
+        }
     }
 }

@@ -416,11 +416,12 @@ impl Relevance for Visible<'_> {
     }
 }
 
-/// 2D transfer-function visibility of a brick's values at any gradient (DVR).
-struct Visible2D<'a>(&'a crate::TransferFunction2D);
-impl Relevance for Visible2D<'_> {
+/// 2D transfer-function visibility of a brick's values at any gradient (DVR), by columns made
+/// once per frame (conservative; the exact bound costs a pass over every widget per query).
+struct Visible2D(crate::classify::Columns2D);
+impl Relevance for Visible2D {
     fn may_show(&self, lo: f32, hi: f32) -> bool {
-        self.0.max_opacity_box(lo, hi, 0.0, f32::MAX) > 0.0
+        self.0.may_show(lo, hi)
     }
 }
 
@@ -501,7 +502,10 @@ fn frame(
     let classify = Classifier::new(tf, opts.step);
     let relevance: Box<dyn Relevance + '_> = match opts.mode {
         Mode::Dvr => match &opts.tf2d {
-            Some(t) => Box::new(Visible2D(t)),
+            Some(t) => Box::new(Visible2D(crate::classify::Columns2D::new(
+                t,
+                store.manifest().value_range,
+            ))),
             None => Box::new(Visible(&classify)),
         },
         Mode::Iso => Box::new(Reaches(opts.iso)),

@@ -224,6 +224,64 @@ pub const PRESETS_2D: &[(&str, &str)] = &[
     ),
 ];
 
+/// Widgets mixed at one point as media: the running transmittance, the extinction-weighted colour
+/// of the translucent widgets and the colour of the opaque ones ([`TransferFunction2D::eval`]
+/// and its baked tables share it, so they agree bit for bit).
+#[derive(Clone, Copy)]
+struct Mix {
+    transmit: f64,
+    rgb: [f64; 3],
+    weight: f64,
+    opaque_rgb: [f64; 3],
+    opaque: u32,
+}
+
+impl Default for Mix {
+    fn default() -> Self {
+        Mix {
+            transmit: 1.0,
+            rgb: [0.0; 3],
+            weight: 0.0,
+            opaque_rgb: [0.0; 3],
+            opaque: 0,
+        }
+    }
+}
+
+impl Mix {
+    /// A widget of opacity `a > 0` and colour `c` at this point.
+    #[inline]
+    fn add(&mut self, a: f64, c: [f32; 4]) {
+        self.transmit *= 1.0 - a;
+        if a >= 1.0 {
+            self.opaque += 1;
+            for (o, &c) in self.opaque_rgb.iter_mut().zip(&c[..3]) {
+                *o += f64::from(c);
+            }
+            return;
+        }
+        let tau = -(-a).ln_1p();
+        self.weight += tau;
+        for (o, &c) in self.rgb.iter_mut().zip(&c[..3]) {
+            *o += tau * f64::from(c);
+        }
+    }
+
+    /// The straight RGBA of the mix (transparent black where no widget covers the point).
+    fn finish(&self) -> [f32; 4] {
+        let alpha = (1.0 - self.transmit).clamp(0.0, 1.0) as f32;
+        let rgb = if self.opaque > 0 {
+            self.opaque_rgb.map(|c| c / f64::from(self.opaque))
+        } else if self.weight > 0.0 {
+            self.rgb.map(|c| c / self.weight)
+        } else {
+            return [0.0; 4];
+        };
+        let [r, g, b] = rgb.map(|c| c.clamp(0.0, 1.0) as f32);
+        [r, g, b, alpha]
+    }
+}
+
 /// A 2D transfer function: widgets over (value, gradient magnitude), mixed as media (see the
 /// module documentation).
 #[derive(Clone, Debug, PartialEq)]
@@ -546,40 +604,14 @@ impl TransferFunction2D {
         if v.is_nan() || g.is_nan() {
             return [0.0; 4];
         }
-        let mut transmit = 1.0f64;
-        let mut rgb = [0.0f64; 3];
-        let mut weight = 0.0f64;
-        let (mut opaque_rgb, mut opaque) = ([0.0f64; 3], 0u32);
+        let mut m = Mix::default();
         for w in &self.widgets {
             let a = w.opacity64(v, g);
-            if a <= 0.0 {
-                continue;
-            }
-            let c = w.rgba();
-            transmit *= 1.0 - a;
-            if a >= 1.0 {
-                opaque += 1;
-                for k in 0..3 {
-                    opaque_rgb[k] += f64::from(c[k]);
-                }
-                continue;
-            }
-            let tau = -(-a).ln_1p();
-            weight += tau;
-            for k in 0..3 {
-                rgb[k] += tau * f64::from(c[k]);
+            if a > 0.0 {
+                m.add(a, w.rgba());
             }
         }
-        let alpha = (1.0 - transmit).clamp(0.0, 1.0) as f32;
-        let rgb = if opaque > 0 {
-            opaque_rgb.map(|c| c / f64::from(opaque))
-        } else if weight > 0.0 {
-            rgb.map(|c| c / weight)
-        } else {
-            return [0.0; 4];
-        };
-        let [r, g, b] = rgb.map(|c| c.clamp(0.0, 1.0) as f32);
-        [r, g, b, alpha]
+        m.finish()
     }
 
     /// An upper bound of the opacity over the closed box `[vlo, vhi] × [glo, ghi]` (0 when it is
@@ -653,15 +685,55 @@ impl TransferFunction2D {
                 (f64::from(lo) + (f64::from(hi) - f64::from(lo)) * i as f64 / (n - 1) as f64) as f32
             }
         };
-        let mut entries = Vec::with_capacity(nv * ng);
-        for j in 0..ng {
-            let g = at(gradient_range, j, ng);
-            for i in 0..nv {
-                let mut c = self.eval(at(value_range, i, nv), g);
-                c[3] = correct_opacity(c[3], step_ratio);
-                entries.push(c);
+        // Widget by widget over the entries its support covers (one column and row more on each
+        // side for rounding), accumulating what `eval` accumulates, in the same order per entry:
+        // each entry equals `eval` at its node bit for bit, at a cost of the widgets' areas
+        // rather than widgets × entries.
+        let vs: Vec<f32> = (0..nv).map(|i| at(value_range, i, nv)).collect();
+        let gs: Vec<f32> = (0..ng).map(|j| at(gradient_range, j, ng)).collect();
+        let mut acc = vec![Mix::default(); nv * ng];
+        let span = |[lo, hi]: [f32; 2], [a, b]: [f32; 2], n: usize| -> Option<(usize, usize)> {
+            let (lo, hi, a, b) = (f64::from(lo), f64::from(hi), f64::from(a), f64::from(b));
+            let k = (n - 1) as f64 / (hi - lo);
+            let (x0, x1) = ((a - lo) * k, (b - lo) * k);
+            if !(x1 >= -1.0 && x0 <= n as f64) {
+                return None;
+            }
+            let i0 = (x0.floor() - 1.0).max(0.0) as usize;
+            let i1 = ((x1.ceil() + 1.0).min((n - 1) as f64)) as usize;
+            Some((i0, i1))
+        };
+        for w in &self.widgets {
+            let [sv, sg] = w.support();
+            let (Some((i0, i1)), Some((j0, j1))) =
+                (span(value_range, sv, nv), span(gradient_range, sg, ng))
+            else {
+                continue;
+            };
+            let c = w.rgba();
+            for j in j0..=j1 {
+                let g = f64::from(gs[j]);
+                for i in i0..=i1 {
+                    let a = w.opacity64(f64::from(vs[i]), g);
+                    if a > 0.0 {
+                        acc[j * nv + i].add(a, c);
+                    }
+                }
             }
         }
+        let (mut last, mut corrected) = (0.0f32, 0.0f32);
+        let entries = acc
+            .iter()
+            .map(|m| {
+                let mut c = m.finish();
+                // Runs of one opacity (flat widgets) share one correction.
+                if c[3] != last {
+                    (last, corrected) = (c[3], correct_opacity(c[3], step_ratio));
+                }
+                c[3] = corrected;
+                c
+            })
+            .collect();
         Ok(Table2D {
             nv,
             ng,
@@ -869,6 +941,77 @@ mod tests {
             f.bake([0.0, 1.0], [0.0, 1.0], 1 << 14, 1 << 14, 1.0)
                 .is_err()
         );
+    }
+
+    /// Item 9: the bake goes widget by widget over the entries its support covers; every entry
+    /// still equals direct evaluation at its node bit for bit (tolerance 0), with overlapping,
+    /// opaque, falloff and triangle widgets, widgets reaching beyond the table and one outside
+    /// it, at several steps.
+    #[test]
+    fn baked_tables_equal_direct_evaluation() {
+        let mut widgets = vec![
+            boxw(
+                [100.0, 300.0],
+                [0.0, f32::MAX],
+                [20.0, 0.0],
+                [0.9, 0.5, 0.2, 0.3],
+            ),
+            boxw(
+                [250.0, 400.0],
+                [10.0, 50.0],
+                [5.0, 4.0],
+                [0.1, 0.8, 0.4, 0.6],
+            ),
+            boxw(
+                [380.0, 390.0],
+                [0.0, 30.0],
+                [0.0, 0.0],
+                [1.0, 1.0, 1.0, 1.0],
+            ),
+            tri(200.0, 120.0, [5.0, 80.0], [0.3, 0.3, 0.9, 0.8]),
+            boxw(
+                [-500.0, 20.0],
+                [40.0, 70.0],
+                [30.0, 10.0],
+                [0.5, 0.5, 0.5, 0.5],
+            ),
+            boxw(
+                [5000.0, 6000.0],
+                [0.0, 10.0],
+                [0.0, 0.0],
+                [1.0, 0.0, 0.0, 0.9],
+            ),
+        ];
+        for k in 0..40 {
+            let v = 10.0 * k as f32;
+            widgets.push(boxw(
+                [v, v + 3.0],
+                [k as f32, 90.0],
+                [1.5, 2.0],
+                [0.7, 0.2, 0.1, 0.05],
+            ));
+        }
+        let f = TransferFunction2D::new(widgets, "test").unwrap();
+        for ratio in [1.0f32, 0.5, 3.0] {
+            let (nv, ng) = (301, 77);
+            let t = f.bake([-50.0, 700.0], [0.0, 100.0], nv, ng, ratio).unwrap();
+            for j in 0..ng {
+                let g = (100.0 * j as f64 / (ng - 1) as f64) as f32;
+                let g = if j + 1 == ng { 100.0 } else { g };
+                for i in 0..nv {
+                    let v = (-50.0 + 750.0 * i as f64 / (nv - 1) as f64) as f32;
+                    let v = if i + 1 == nv { 700.0 } else { v };
+                    let mut want = f.eval(v, g);
+                    want[3] = correct_opacity(want[3], ratio);
+                    let got = t.get(i, j);
+                    assert_eq!(
+                        got.map(f32::to_bits),
+                        want.map(f32::to_bits),
+                        "ratio {ratio} entry ({i}, {j}) at ({v}, {g})"
+                    );
+                }
+            }
+        }
     }
 
     #[test]
