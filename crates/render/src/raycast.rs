@@ -1363,10 +1363,16 @@ impl<'a> Ctx<'a> {
             // value is too (the maximum, the minimum and the mean of such samples move by at most
             // as much): its pixel lies within the colours of the values that near it.
             Mode::Mip | Mode::MinIp | Mode::Average => match projected {
-                Some(v) if !v.is_nan() => {
+                // An unbounded error (±Inf data below) leaves the pixel unknown: 1. So does a
+                // range the colours cannot be told of (NaN), which `f32::max` would drop.
+                Some(v) if !v.is_nan() && st.bound.is_finite() => {
                     let e = st.bound;
                     let r = self.tf.colour_range(v - e, v + e, opts.background);
-                    r.iter().fold(0f32, |m, &c| m.max(c)).min(1.0)
+                    if r.iter().any(|c| c.is_nan()) {
+                        1.0
+                    } else {
+                        r.iter().fold(0f32, |m, &c| m.max(c)).min(1.0)
+                    }
                 }
                 // No number here at this level; level 0 may hold some.
                 _ => 1.0,

@@ -11,6 +11,7 @@ mod crash;
 mod demo;
 mod errors;
 mod histogram;
+mod hostile;
 mod info;
 mod iso;
 mod memory;

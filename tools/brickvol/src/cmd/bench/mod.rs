@@ -24,6 +24,9 @@ pub fn run(cmd: BenchCommand) -> Result<ExitCode> {
             cold,
             threads,
         } => {
+            if let Some(n) = threads {
+                crate::limits::threads("--threads", n)?;
+            }
             check_out(&out)?;
             build::run(&dataset, dims, &out, runs.max(1), sweep, cold, threads)
         }
