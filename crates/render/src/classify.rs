@@ -195,6 +195,22 @@ pub(crate) fn domain_2d(
     (lo < hi).then_some([lo, hi])
 }
 
+/// The gradient above which no visible widget of `tf` changes: a widget's finite upper end
+/// (falloff included), or for a box open to the top the start of its full band.
+fn gradient_top(tf: &crate::TransferFunction2D) -> f32 {
+    tf.widgets()
+        .iter()
+        .filter(|w| w.rgba()[3] > 0.0)
+        .map(|w| {
+            let hi = w.support()[1][1];
+            match w {
+                crate::Widget::Box(b) if hi >= f32::MAX / 2.0 => b.gradient[0],
+                _ => hi,
+            }
+        })
+        .fold(0.0f32, f32::max)
+}
+
 impl Classifier2D {
     /// Tables for the steps `2^j · step` with `used[j]`, over [`domain_2d`] and gradients from 0
     /// to the largest a field of the store's value `range` can have on a grid of `spacing`.
@@ -207,7 +223,11 @@ impl Classifier2D {
     ) -> Classifier2D {
         let [lo, hi] = domain_2d(tf, range).unwrap_or([0.0, 1.0]);
         let (dlo, dhi) = range.map_or((lo, hi), |[a, b]| (a as f32, b as f32));
-        let gmax = crate::gradient_bound([dlo, dhi], spacing).clamp(f32::MIN_POSITIVE, f32::MAX);
+        // Up to where the widgets stop changing with the gradient (beyond, the top row holds for
+        // every gradient), and no further than a field of the data's range can reach.
+        let gmax = crate::gradient_bound([dlo, dhi], spacing)
+            .min(gradient_top(tf) * (1.0 + 4.0 / TABLE_2D[1] as f32))
+            .clamp(f32::MIN_POSITIVE, f32::MAX);
         // One bake with the reference step; each step's table corrects its opacities, which is
         // what a bake at that step computes, entry for entry.
         let base = tf

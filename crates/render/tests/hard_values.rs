@@ -423,3 +423,55 @@ fn every_mode_estimates_its_error_at_a_coarse_level() {
         }
     }
 }
+
+/// Item 11 for 2D transfer functions: the table's value axis spans the widgets (clipped to the
+/// data) and its gradient axis ends where the widgets stop changing, so one voxel of 1e30 (whose
+/// neighbours' gradients reach 1e30) changes no pixel away from it (before, every ordinary value
+/// fell into the first column and every ordinary gradient into the first row). Tolerance 1e-6.
+#[test]
+fn one_huge_finite_voxel_changes_nothing_under_a_2d_function() {
+    use brickvol_render::{BoxWidget, TransferFunction2D, Widget};
+    let clean = ramp32();
+    let mut outlier = clean.clone();
+    outlier[0] = 1e30;
+    let (d1, d2) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let g = Grid::new([32, 32, 32]);
+    let a = store_of(d1.path(), g, &clean, 8);
+    let b = store_of(d2.path(), g, &outlier, 8);
+    let f1 = tf(&[[0.0, 1.0, 1.0, 1.0, 1.0]]);
+    let f2 = TransferFunction2D::new(
+        vec![Widget::Box(BoxWidget {
+            value: [300.0, 800.0],
+            gradient: [30.0, f32::MAX],
+            falloff: [50.0, 20.0],
+            rgba: [1.0, 0.6, 0.2, 0.05],
+        })],
+        "test",
+    )
+    .unwrap();
+    let cam = down_z(32);
+    let opts = RenderOptions {
+        tf2d: Some(f2),
+        shading: None,
+        ert: 0.0,
+        ..Default::default()
+    };
+    let (want, _) = render(&a, &cam, &f1, &opts).unwrap();
+    let (got, _) = render(&b, &cam, &f1, &opts).unwrap();
+    assert!(want.pixels.iter().filter(|p| p[3] > 0.05).count() > 100);
+    for (i, (p, q)) in got.pixels.iter().zip(&want.pixels).enumerate() {
+        let (x, y) = (i % 32, i / 32);
+        let near = |c: usize| c <= 2 || c >= 29;
+        if near(x) && near(y) {
+            continue;
+        }
+        for k in 0..4 {
+            assert!(
+                (p[k] - q[k]).abs() <= 1e-6,
+                "pixel ({x}, {y}) channel {k}: {} with the outlier, {} without",
+                p[k],
+                q[k]
+            );
+        }
+    }
+}
