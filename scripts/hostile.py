@@ -99,7 +99,7 @@ def main():
     view = j("view.json"); open(view, "w").write('{"size": [8, 8], "step": 0.5}')
     saved = j("saved.json"); open(saved, "w").write("mine")
     r = run(["render", sph, "-o", j("r2.png"), "--scene", view, "--save-scene", saved, "--step", "0"])
-    case(2, "--save-scene after a failed frame", clean_fail(r) and open(saved).read() == "mine")
+    case(2, "--save-scene after a failed frame", clean_fail(r) and open(saved, "rb").read() == b"mine")
     r = run(["render", sph, "-o", j("r2.png"), "--scene", view, "--save-scene", view, "--step", "0"])
     case(2, "--scene X --save-scene X --step 0", clean_fail(r) and '"step": 0.5' in open(view).read())
 
@@ -116,15 +116,15 @@ def main():
                   ["-o", j("o.png"), "--tf", soft, "--save-scene", tf]):
         case(3, " ".join(os.path.basename(str(a)) for a in extra), clean_fail(run(base + extra), "same file"))
     case(3, "histogram -o t.png --tf t.png", clean_fail(run(["histogram", sph, "-o", t_png, "--tf", t_png]), "same file"))
-    case(3, "files kept", open(tf).read() == tf_text and open(t_png).read() == "mine" and not os.path.exists(j("o.png")))
+    case(3, "files kept", open(tf, "rb").read() == tf_text.encode() and open(t_png, "rb").read() == b"mine" and not os.path.exists(j("o.png")))
 
     # 4. All outputs committed together: a full disk on --float keeps the PNG.
     small = j("small"); os.mkdir(small)
     if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs", small], stderr=subprocess.DEVNULL).returncode == 0:
         try:
-            png = os.path.join(small, "r.png"); open(png, "w").write("mine")
+            png = os.path.join(small, "r.png"); open(png, "wb").write(b"mine")
             r = run(["render", ct, "-o", png, "--size", "300x300", "--float", os.path.join(small, "r.pfm")])
-            case(4, "--float on a full disk keeps the PNG", clean_fail(r, "r.pfm") and open(png).read() == "mine")
+            case(4, "--float on a full disk keeps the PNG", clean_fail(r, "r.pfm") and open(png, "rb").read() == b"mine")
             r = run(["iso", ct, "--iso", "400", "-o", os.path.join(small, "m.ply")])
             case(18, "iso on a full disk names the output", clean_fail(r, "m.ply", "no space"))
         finally:

@@ -89,6 +89,11 @@ fn file_id(_: &std::fs::Metadata) -> Option<(u64, u64)> {
     None
 }
 
+/// The identity of the file at `path` (links followed), if it exists.
+fn id_of(path: &Path) -> Option<(u64, u64)> {
+    std::fs::metadata(path).ok().and_then(|m| file_id(&m))
+}
+
 /// What a file that is neither a regular file nor a directory is, in words.
 fn special_kind(m: &std::fs::Metadata) -> Option<&'static str> {
     let t = m.file_type();
@@ -424,14 +429,9 @@ impl Files {
     /// [`Output::prepare`], then against the inputs and the other outputs.
     pub fn output(&mut self, path: &Path, flag: &str) -> Result<Slot> {
         let out = Output::from_store(path, flag, &self.store)?;
-        let id = std::fs::metadata(&out.target)
-            .ok()
-            .and_then(|m| file_id(&m));
+        let id = id_of(&out.target);
         for o in &self.outputs {
-            let same = o.target == out.target
-                || (id.is_some()
-                    && std::fs::metadata(&o.target).ok().and_then(|m| file_id(&m)) == id);
-            if same {
+            if o.target == out.target || (id.is_some() && id_of(&o.target) == id) {
                 bail!(
                     "{flag} {} and {} {} are the same file: one would overwrite the other; give \
                      each its own path",
@@ -479,8 +479,7 @@ impl Files {
         let resolved = brickvol_store::resolve_path(path);
         let id = file_id(&m);
         for o in &self.outputs {
-            let oid = std::fs::metadata(&o.target).ok().and_then(|m| file_id(&m));
-            if o.target == resolved || (id.is_some() && oid == id) {
+            if o.target == resolved || (id.is_some() && id_of(&o.target) == id) {
                 bail!(
                     "{flag} {shown} is the same file as {} {}, which this command writes: \
                      writing it would lose it; choose another output path",
