@@ -87,10 +87,13 @@ pub struct Prefetcher {
 /// are treated as infinitely far and as 0). Nothing is rounded, so at every tier the nearest brick
 /// comes first (a float `tier·1e9 + distance` loses the distance below the first tier).
 pub fn priority_key(tier: u32, distance: f32) -> u64 {
-    let d = if distance.is_nan() {
+    // −0.0 (whose sign bit would sort it last) and negatives are 0; NaN is farthest.
+    let d = if distance > 0.0 {
+        distance
+    } else if distance.is_nan() {
         f32::INFINITY
     } else {
-        distance.max(0.0)
+        0.0
     };
     (u64::from(tier) << 32) | u64::from(d.to_bits())
 }

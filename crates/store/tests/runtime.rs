@@ -526,6 +526,7 @@ fn priority_keys_order_tier_then_exact_distance() {
     ];
     assert!(keys.windows(2).all(|w| w[0] < w[1]), "{keys:?}");
     assert_eq!(priority_key(2, -5.0), priority_key(2, 0.0));
+    assert_eq!(priority_key(2, -0.0), priority_key(2, 0.0));
 }
 
 /// Thread counts out of range are refused with the limit named, before anything is allocated.
