@@ -68,7 +68,7 @@ pub fn mib(flag: &str, n: u64) -> Result<u64> {
 /// A repetition count (`--frames`, `--repeat`): 1 to [`MAX_REPEAT`].
 pub fn repeat(flag: &str, n: usize) -> Result<usize> {
     if !(1..=MAX_REPEAT).contains(&n) {
-        bail!("{flag} {n}: give 1 to {MAX_REPEAT}");
+        bail!("{flag} {n}: give a count ≥ 1 (at most {MAX_REPEAT})");
     }
     Ok(n)
 }
