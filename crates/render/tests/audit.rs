@@ -1,43 +1,12 @@
 //! Tests a mutation audit of the ray caster asked for: each fails on a plausible one-line bug that
 //! every other test let pass.
 
-use brickvol_render::{
-    Aabb, Camera, ControlPoint, Projection, RenderOptions, TransferFunction, render,
-};
-use brickvol_store::{BuildOptions, NoProgress, Store, StoreOptions, build};
-use brickvol_volume::{Grid, MemoryReader, Scalar};
+mod common;
+use common::{store_of, tf};
+
+use brickvol_render::{Aabb, Camera, Projection, RenderOptions, render};
+use brickvol_volume::Grid;
 use glam::Vec3;
-
-fn store_of<T: Scalar>(dir: &std::path::Path, grid: Grid, values: &[T], brick: usize) -> Store {
-    let out = dir.join("v.bvol");
-    let mut r = MemoryReader::new(grid, values);
-    let opts = BuildOptions {
-        brick,
-        ..Default::default()
-    };
-    build(&mut r, &out, &opts, &NoProgress).expect("build");
-    Store::open_with(
-        &out,
-        &StoreOptions {
-            cache_bytes: 64 << 20,
-        },
-    )
-    .expect("open")
-}
-
-fn tf(points: &[[f32; 5]]) -> TransferFunction {
-    TransferFunction::new(
-        points
-            .iter()
-            .map(|p| ControlPoint {
-                value: p[0],
-                rgba: [p[1], p[2], p[3], p[4]],
-            })
-            .collect(),
-        "test",
-    )
-    .unwrap()
-}
 
 /// Empty-space skipping leaves out only what is exactly transparent: under a transfer function
 /// whose opacity is 1e-4 per voxel (every table entry far below any "nearly empty" threshold)

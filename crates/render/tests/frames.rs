@@ -1,46 +1,14 @@
 //! Frames of the ray caster against closed forms, and what its level of detail, streaming and
 //! budgets promise.
 
+mod common;
+use common::{store_cached as store_of, tf};
+
 use std::sync::Arc;
 
-use brickvol_render::{
-    Aabb, Camera, ControlPoint, Mode, Projection, RenderOptions, Renderer, TransferFunction, Wait,
-    render,
-};
-use brickvol_store::{BuildOptions, NoProgress, Store, StoreOptions, build};
-use brickvol_volume::{Grid, MemoryReader, Scalar};
+use brickvol_render::{Aabb, Camera, Mode, Projection, RenderOptions, Renderer, Wait, render};
+use brickvol_volume::Grid;
 use glam::Vec3;
-
-fn store_of<T: Scalar>(
-    dir: &std::path::Path,
-    grid: Grid,
-    values: &[T],
-    brick: usize,
-    cache: u64,
-) -> Store {
-    let out = dir.join("v.bvol");
-    let mut r = MemoryReader::new(grid, values);
-    let opts = BuildOptions {
-        brick,
-        ..Default::default()
-    };
-    build(&mut r, &out, &opts, &NoProgress).expect("build");
-    Store::open_with(&out, &StoreOptions { cache_bytes: cache }).expect("open")
-}
-
-fn tf(points: &[[f32; 5]]) -> TransferFunction {
-    TransferFunction::new(
-        points
-            .iter()
-            .map(|p| ControlPoint {
-                value: p[0],
-                rgba: [p[1], p[2], p[3], p[4]],
-            })
-            .collect(),
-        "test",
-    )
-    .unwrap()
-}
 
 /// A camera looking straight down the z axis at pixel centres on the voxel grid.
 fn down_z(size: u32, extent: f32, from_below: bool) -> Camera {

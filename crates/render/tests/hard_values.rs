@@ -1,44 +1,13 @@
 //! The ray caster on hard numbers: outliers, infinite voxels, negative data, NaN slabs; and what
 //! its error estimate promises on them.
 
-use brickvol_render::{
-    Camera, ControlPoint, FrameStats, Image, Mode, Projection, RenderOptions, TransferFunction,
-    render,
-};
-use brickvol_store::{BuildOptions, NoProgress, Store, StoreOptions, build};
-use brickvol_volume::{Grid, MemoryReader, Scalar};
+mod common;
+use common::{store_of, tf};
+
+use brickvol_render::{Camera, FrameStats, Image, Mode, Projection, RenderOptions, render};
+use brickvol_store::Store;
+use brickvol_volume::Grid;
 use glam::Vec3;
-
-fn store_of<T: Scalar>(dir: &std::path::Path, grid: Grid, values: &[T], brick: usize) -> Store {
-    let out = dir.join("v.bvol");
-    let mut r = MemoryReader::new(grid, values);
-    let opts = BuildOptions {
-        brick,
-        ..Default::default()
-    };
-    build(&mut r, &out, &opts, &NoProgress).expect("build");
-    Store::open_with(
-        &out,
-        &StoreOptions {
-            cache_bytes: 64 << 20,
-        },
-    )
-    .expect("open")
-}
-
-fn tf(points: &[[f32; 5]]) -> TransferFunction {
-    TransferFunction::new(
-        points
-            .iter()
-            .map(|p| ControlPoint {
-                value: p[0],
-                rgba: [p[1], p[2], p[3], p[4]],
-            })
-            .collect(),
-        "test",
-    )
-    .unwrap()
-}
 
 /// Looking down the z axis, orthographic, one pixel per voxel column (pixel centres on voxel
 /// centres) of an `n × n` slice.

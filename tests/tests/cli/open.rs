@@ -6,14 +6,6 @@ use std::time::Duration;
 
 use crate::common::*;
 
-fn mkfifo(path: &Path) {
-    let st = std::process::Command::new("mkfifo")
-        .arg(path)
-        .status()
-        .expect("mkfifo");
-    assert!(st.success(), "mkfifo {}", path.display());
-}
-
 /// `info` under a 20 s limit and a 2 GB address-space cap; asserts a clean exit 2 naming `hints`.
 fn info_fails_promptly(store: &Path, hints: &[&str]) {
     let o = run_limited(
