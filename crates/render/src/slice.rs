@@ -30,10 +30,10 @@
 //! within 10⁻⁶ voxel of an integer is taken as that integer, and a pixel on a voxel centre reads
 //! that voxel (not a trilinear blend with weight 0, which a NaN neighbour would poison): an
 //! axis-aligned plane through a voxel layer, with pixels one voxel apart, gives exactly the
-//! voxel values. Where the f32 interpolation of finite voxels is not finite (neighbours near
-//! ±3.4e38 of opposite signs, whose difference overflows f32), the sample is blended again in
-//! f64 from the corners of non-zero weight, so finite voxels always give finite values (and the
-//! isolines across such a boundary exist, as on an axis slice).
+//! voxel values. Finite voxels always give finite samples, even neighbours near ±3.4e38 of
+//! opposite signs whose f32 difference overflows: the store's kernel blends those in f64 (its
+//! rule for samples that are not finite), so isolines across such a boundary exist, as on an
+//! axis slice.
 //!
 //! **Out of core.** Only the bricks the samples touch are decoded (the accessor loads them on
 //! first use through the store's cache): an axis slice decodes one layer of bricks.
@@ -505,7 +505,7 @@ fn sample<T: Scalar>(store: &Store, frame: &SliceFrame) -> Result<Vec<f32>, Stor
 }
 
 /// The value at level coordinate `q`: NaN outside the voxel-centre box, the voxel on a voxel
-/// centre, the trilinear sample elsewhere (in f64 where f32 overflows: [`sample_wide`]).
+/// centre, the trilinear sample elsewhere.
 #[inline]
 fn sample_at<T: Scalar>(
     acc: &mut Accessor<'_, T>,
@@ -527,54 +527,10 @@ fn sample_at<T: Scalar>(
         q[k] = q[k].clamp(0.0, top);
     }
     if on_voxel {
-        return Ok(acc.voxel(q.map(|c| c as i64))?.to_f32());
-    }
-    let v = acc.sample(q)?;
-    if v.is_finite() {
-        Ok(v)
+        Ok(acc.voxel(q.map(|c| c as i64))?.to_f32())
     } else {
-        sample_wide(acc, q, v)
+        acc.sample(q)
     }
-}
-
-/// `kernel`, the store's sample at `q` (inside the voxel-centre box), where it is not finite:
-/// the trilinear blend in f64 when every corner of non-zero weight is finite, else `kernel`.
-/// Finite corners can give an f32 kernel a value that is not finite: `a + (b − a)·t` overflows
-/// once `b − a` exceeds f32's range (−3.4e38 beside +3.4e38 gives +Inf, and `Inf · 0` NaN where
-/// the weight is 0). The blend of finite corners lies between their smallest and largest, so it
-/// is finite in f32. A kernel that itself keeps finite corners finite never gets here with them,
-/// and its answer for non-finite corners is kept.
-#[cold]
-fn sample_wide<T: Scalar>(
-    acc: &mut Accessor<'_, T>,
-    q: [f64; 3],
-    kernel: f32,
-) -> Result<f32, StoreError> {
-    let i0: [i64; 3] = q.map(|c| c.floor() as i64);
-    let t: [f64; 3] = std::array::from_fn(|k| q[k] - q[k].floor());
-    let (mut sum, mut lo, mut hi) = (0.0f64, f64::INFINITY, f64::NEG_INFINITY);
-    for n in 0..8 {
-        let mut w = 1.0;
-        let mut c = i0;
-        for k in 0..3 {
-            if n >> k & 1 == 1 {
-                w *= t[k];
-                c[k] += 1;
-            } else {
-                w *= 1.0 - t[k];
-            }
-        }
-        if w == 0.0 {
-            continue;
-        }
-        let v = acc.voxel(c)?.to_f64();
-        if !v.is_finite() {
-            return Ok(kernel);
-        }
-        sum += w * v;
-        (lo, hi) = (lo.min(v), hi.max(v));
-    }
-    Ok(sum.clamp(lo, hi) as f32)
 }
 
 #[cfg(test)]

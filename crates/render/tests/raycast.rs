@@ -1,5 +1,8 @@
 //! The baseline ray caster against closed forms and an independent unbricked renderer.
 
+mod common;
+use common::store_of;
+
 use brickvol_render::{
     Aabb, Camera, ControlPoint, Projection, RenderOptions, TransferFunction, correct_opacity,
     lattice_range, render,
@@ -7,17 +10,6 @@ use brickvol_render::{
 use brickvol_store::{BuildOptions, NoProgress, Store, build};
 use brickvol_volume::{Grid, MemoryReader};
 use glam::Vec3;
-
-fn store_of(dir: &std::path::Path, grid: Grid, values: &[u16], brick: usize) -> Store {
-    let out = dir.join("v.bvol");
-    let mut r = MemoryReader::new(grid, values);
-    let opts = BuildOptions {
-        brick,
-        ..Default::default()
-    };
-    build(&mut r, &out, &opts, &NoProgress).expect("build");
-    Store::open(&out).expect("open")
-}
 
 /// A constant volume under a constant transfer function: every pixel is
 /// `c · A + (1 − A) · background` with `A = 1 − (1 − α_step)^n`, n the lattice samples in the box.
