@@ -13,7 +13,7 @@ use std::sync::{Arc, Mutex};
 use crate::error::{GpuError, Result};
 
 /// The optional features the renderer uses, requested where the adapter has them.
-const WANTED: wgpu::Features = wgpu::Features::TEXTURE_FORMAT_16BIT_NORM
+pub const WANTED: wgpu::Features = wgpu::Features::TEXTURE_FORMAT_16BIT_NORM
     .union(wgpu::Features::FLOAT32_FILTERABLE)
     .union(wgpu::Features::TIMESTAMP_QUERY)
     .union(wgpu::Features::TIMESTAMP_QUERY_INSIDE_ENCODERS)

@@ -1,12 +1,43 @@
-//! The groundwork of brickvol's wgpu renderer, starting with a headless device.
+//! The groundwork of brickvol's wgpu renderer: a headless device, a pool of 3D texture atlases
+//! holding decoded bricks, and the page table a shader finds them through.
 //!
 //! - [`Gpu`] ([`device`]): a device on a chosen adapter (`WGPU_BACKEND`, `--adapter NAME`;
 //!   [`list_adapters`] for `--adapter list`), what the adapter offers ([`AdapterSummary`]), and
 //!   every wgpu error as a [`GpuError`], never a panic.
+//! - [`BrickPool`] ([`pool`]): slots of `B + 2A` texels in a few 3D textures, filled from
+//!   [`brickvol_store::Brick`]s in a [`TexelFormat`] chosen from the store's type and the adapter,
+//!   within a byte budget, with CLOCK replacement and per-frame pins.
+//! - [`PageTable`] ([`page`]): one u32 per brick of every level (not resident, resident in a
+//!   slot, uniform with its value; an empty flag), in one storage buffer updated word by word.
+//! - [`shader`]: the WGSL that reads both ([`POOL_WGSL`]: `pool_sample(level, p)` samples the
+//!   brick holding `p` or its nearest resident ancestor) and its bind group ([`PoolBindings`]).
+//!
+//! ```no_run
+//! use brickvol_gpu::{BrickPool, Gpu, GpuOptions, PageTable, TexelFormat};
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
+//! let store = brickvol_store::Store::open("ct.bvol".as_ref())?;
+//! let gpu = Gpu::new(&GpuOptions::default())?; // WGPU_BACKEND, else Vulkan and GL
+//! let format = TexelFormat::choose(&gpu, store.scalar(), store.manifest().value_range)?;
+//! let mut pool = BrickPool::new(&gpu, store.layout(), format, 256 << 20)?;
+//! let mut page = PageTable::from_store(&store)?;
+//! pool.begin_frame();
+//! let key = brickvol_store::BrickKey::new(0, [0, 0, 0]);
+//! let brick = store.brick(key)?; // decoded through the store's cache
+//! let upload = pool.upload(&gpu, &brick)?;
+//! page.apply(key, upload)?;
+//! page.sync(&gpu)?; // the changed words reach the GPU
+//! # Ok(()) }
+//! ```
 #![warn(missing_docs)]
 
 pub mod device;
 mod error;
+pub mod page;
+pub mod pool;
+pub mod shader;
 
 pub use device::{AdapterSummary, Gpu, GpuOptions, list_adapters};
 pub use error::{GpuError, Result};
+pub use page::PageTable;
+pub use pool::{BrickPool, TexelFormat, Upload};
+pub use shader::{POOL_WGSL, PoolBindings};
