@@ -40,273 +40,14 @@ use std::collections::{HashMap, HashSet};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use brickvol_store::{Accessor, Brick, BrickKey, Layout, Prefetcher, Store, StoreError};
+use brickvol_frame::{
+    Aabb, Accumulator, Camera, Cancel, FramePlan, FrameStats, FrameTables, Image, LoadOrder, Mode,
+    PlanOptions, Relevance, RenderError, RenderOptions, Residency, TransferFunction, Wait,
+    bin_slopes, lattice_range,
+};
+use brickvol_store::{Accessor, Brick, BrickKey, Layout, Prefetcher, Store};
 use brickvol_volume::Scalar;
 use rayon::prelude::*;
-
-use crate::classify::Classifier;
-use crate::plan::{Plan, PlanOptions, Relevance, bin_slopes};
-use crate::{Aabb, Camera, TransferFunction, composite::Accumulator, lattice_range};
-
-/// What a ray computes.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub enum Mode {
-    /// Direct volume rendering: emission–absorption under the transfer function.
-    #[default]
-    Dvr,
-    /// Maximum intensity projection: the largest sample value, mapped by the transfer function.
-    Mip,
-    /// Minimum intensity projection: the smallest sample value.
-    MinIp,
-    /// The mean sample value (an X-ray-like average).
-    Average,
-    /// The first crossing of [`RenderOptions::iso`] along the ray (a sample at or above it after
-    /// one below it, or the first sample when it is already above), refined by bisection on the
-    /// interpolated field and shaded, in the transfer function's colour at the isovalue.
-    Iso,
-}
-
-/// Blinn–Phong coefficients: a sample of colour `c` with unit normal `n` (the negated gradient,
-/// in world units) lit by a headlight along the view `v` becomes
-/// `c · (ambient + diffuse · |n·v|) + specular · |n·v|^shininess` (two-sided; the half vector of a
-/// headlight is the view). Where the gradient vanishes (below `1e-6` of the transfer function's
-/// domain, first to last control point, per voxel; of the store's value range for a one-value
-/// function) or is not finite (next to an infinite voxel) there is no normal and the sample keeps
-/// its colour `c` (the fallback).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Shading {
-    /// Ambient weight.
-    pub ambient: f32,
-    /// Diffuse weight (`ambient + diffuse = 1` keeps a surface facing the light at its colour).
-    pub diffuse: f32,
-    /// Specular weight.
-    pub specular: f32,
-    /// Specular exponent.
-    pub shininess: f32,
-}
-
-impl Default for Shading {
-    fn default() -> Self {
-        Shading {
-            ambient: 0.3,
-            diffuse: 0.7,
-            specular: 0.2,
-            shininess: 32.0,
-        }
-    }
-}
-
-impl Shading {
-    /// The shaded colour of `c` for gradient `g` (world units) seen along unit `view`;
-    /// `min_gradient` is the magnitude below which there is no normal.
-    #[inline]
-    pub fn shade(&self, c: [f32; 3], g: [f32; 3], view: [f32; 3], min_gradient: f32) -> [f32; 3] {
-        let (mut g, mut len) = (g, (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt());
-        if !len.is_finite() {
-            // A difference across an infinite voxel (±Inf or NaN) has no direction: unshaded.
-            if !g.iter().all(|v| v.is_finite()) {
-                return c;
-            }
-            // Finite but too large to square in f32: the same direction, scaled down.
-            let m = g.iter().fold(0f32, |m, v| m.max(v.abs()));
-            g = g.map(|v| v / m);
-            len = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
-            if len * m <= min_gradient {
-                return c;
-            }
-        } else if len <= min_gradient {
-            return c;
-        }
-        let ndv = ((g[0] * view[0] + g[1] * view[1] + g[2] * view[2]) / len)
-            .abs()
-            .min(1.0);
-        let k = self.ambient + self.diffuse * ndv;
-        // An integral exponent (the usual case) by repeated multiplication, not powf.
-        let spec = self.specular
-            * if self.shininess.fract() == 0.0 && self.shininess.abs() <= 1024.0 {
-                ndv.powi(self.shininess as i32)
-            } else {
-                ndv.powf(self.shininess)
-            };
-        [c[0] * k + spec, c[1] * k + spec, c[2] * k + spec].map(|v| v.min(1.0))
-    }
-}
-
-/// How to render.
-#[derive(Clone, Debug, PartialEq)]
-pub struct RenderOptions {
-    /// What each ray computes.
-    pub mode: Mode,
-    /// Blinn–Phong shading of DVR and isosurface samples from central-difference gradients, with a
-    /// headlight (see [`Shading`]); `None` renders unshaded colours.
-    pub shading: Option<Shading>,
-    /// The finest store level drawn (0 = the data).
-    pub level: usize,
-    /// Level of detail: the pixels a voxel may project to before its brick is refined. 0 draws
-    /// every brick at `level`.
-    pub tolerance: f32,
-    /// The ray step in level-0 voxels of the finest spacing; the transfer function's opacities are
-    /// per one such voxel and are corrected for the step.
-    pub step: f32,
-    /// Early ray termination at accumulated opacity ≥ 1 − ε (0 = off); ε bounds the per-channel
-    /// error it causes.
-    pub ert: f32,
-    /// Straight RGB behind the volume.
-    pub background: [f32; 3],
-    /// Empty-space skipping: bricks that cannot show anything are neither loaded nor sampled (the
-    /// image is bit for bit the same). DVR: zero opacity over the brick's range; isosurfaces: the
-    /// brick's maximum below the isovalue; projections: all-NaN bricks.
-    pub ess: bool,
-    /// The isovalue of [`Mode::Iso`].
-    pub iso: f32,
-    /// A 2D transfer function over value × gradient magnitude for DVR, instead of the 1D one
-    /// (which still colours projections and isosurfaces). Every sample then needs its gradient;
-    /// empty-space skipping uses the function's largest opacity over a range's values at any
-    /// gradient.
-    pub tf2d: Option<crate::TransferFunction2D>,
-    /// Pre-integrated classification (Engel, Kraus & Ertl 2001) for DVR with a 1D function: each
-    /// segment between consecutive samples takes the integral of the function over the values
-    /// between its ends, for quality at large steps. Segments that begin or end in a brick or
-    /// macro-cell the function makes invisible are classified as the point sample they start
-    /// from (the same with skipping on or off).
-    pub preintegrated: bool,
-}
-
-impl Default for RenderOptions {
-    fn default() -> Self {
-        RenderOptions {
-            mode: Mode::Dvr,
-            shading: Some(Shading::default()),
-            level: 0,
-            tolerance: 0.0,
-            step: 0.5,
-            ert: 0.002,
-            background: [0.0; 3],
-            ess: true,
-            iso: 0.0,
-            tf2d: None,
-            preintegrated: false,
-        }
-    }
-}
-
-/// A rendered frame: straight RGB over the background (in [0, 1]) and the volume's opacity, row
-/// by row from the top.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Image {
-    /// Width in pixels.
-    pub width: u32,
-    /// Height in pixels.
-    pub height: u32,
-    /// `width · height` pixels, RGB over the background and the opacity of the volume.
-    pub pixels: Vec<[f32; 4]>,
-}
-
-impl Image {
-    /// 8-bit RGB (the background is composited), for PNG.
-    pub fn to_rgb8(&self) -> Vec<u8> {
-        self.pixels
-            .iter()
-            .flat_map(|p| {
-                let q = |v: f32| (v.clamp(0.0, 1.0) * 255.0).round() as u8;
-                [q(p[0]), q(p[1]), q(p[2])]
-            })
-            .collect()
-    }
-}
-
-impl Image {
-    /// The image as a PFM (portable float map: `PF`, size, `-1` for little-endian, then f32 RGB
-    /// rows from the bottom up), for measuring errors without 8-bit rounding.
-    pub fn to_pfm(&self) -> Vec<u8> {
-        let mut out = format!("PF\n{} {}\n-1.0\n", self.width, self.height).into_bytes();
-        out.reserve(self.pixels.len() * 12);
-        for row in self.pixels.chunks(self.width.max(1) as usize).rev() {
-            for p in row {
-                for c in &p[..3] {
-                    out.extend_from_slice(&c.to_le_bytes());
-                }
-            }
-        }
-        out
-    }
-}
-
-/// What a frame cost, what it drew and how far it may be from the reference.
-#[derive(Clone, Debug, Default, PartialEq)]
-pub struct FrameStats {
-    /// Samples taken over all rays.
-    pub samples: u64,
-    /// Rays that met the volume's box.
-    pub rays_in_volume: u64,
-    /// Lattice samples not taken: in bricks left out by empty-space skipping, outside the view,
-    /// or with nothing resident to draw.
-    pub samples_skipped: u64,
-    /// Lattice samples not taken because a coarser brick's longer step stands for them (DVR
-    /// takes every `2^(l − level)`-th lattice sample in a brick of level `l`).
-    pub samples_merged: u64,
-    /// Bricks in the frame's cut (each covers its part of the volume at its level).
-    pub bricks_in_cut: u64,
-    /// Bricks of the cut that are drawn.
-    pub bricks_used: u64,
-    /// Bricks of the cut left out because they cannot show anything (empty-space skipping).
-    pub bricks_skipped: u64,
-    /// Bricks of the cut outside the view.
-    pub bricks_culled: u64,
-    /// Drawn bricks not resident: drawn from a coarser ancestor, or not at all.
-    pub bricks_missing: u64,
-    /// Bricks decoded for this frame.
-    pub bricks_decoded: u64,
-    /// Stored (compressed) bytes of the bricks decoded for this frame.
-    pub bytes_read: u64,
-    /// Bytes of the bricks this frame draws (its working set).
-    pub working_set_bytes: u64,
-    /// Cache lookups that found their brick resident, over all lookups, during this frame.
-    pub cache_hit_rate: f64,
-    /// Drawn bricks per level (index = level).
-    pub bricks_per_level: Vec<u64>,
-    /// The estimate of the frame's RMS colour error against the finest level, in [0, 1], finite
-    /// in every mode (see the module documentation: first order for DVR, a bound for the
-    /// projections and isosurfaces; 0 only where every brick drawn is exact).
-    pub error_estimate: f32,
-    /// The largest ray's estimate.
-    pub error_estimate_max: f32,
-    /// The per-channel bound of early ray termination (its ε).
-    pub ert_bound: f32,
-    /// Something drawn was not resident: a later frame will be finer.
-    pub progressive: bool,
-    /// The cut was kept coarser than the tolerance asks to fit the cache.
-    pub budget_limited: bool,
-    /// Seconds choosing the cut, loading bricks, and casting rays.
-    pub seconds_plan: f64,
-    /// See `seconds_plan`.
-    pub seconds_load: f64,
-    /// See `seconds_plan`.
-    pub seconds_render: f64,
-}
-
-/// What went wrong rendering.
-#[derive(Debug, thiserror::Error)]
-pub enum RenderError {
-    /// An option is out of range.
-    #[error("render: {0}")]
-    Invalid(String),
-    /// The store could not deliver a brick (damaged data, a level that is not there).
-    #[error(transparent)]
-    Store(#[from] StoreError),
-}
-
-/// How long a [`Renderer`] frame waits for the bricks it requests.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Wait {
-    /// Draw what was resident when the frame began.
-    Nothing,
-    /// Wait for the coarsest level's bricks over what is drawn, so no part of the volume is
-    /// missing, then draw the finest of what was resident and those.
-    Coarse,
-    /// Wait until every brick of the cut is resident: a complete frame.
-    Complete,
-}
 
 /// Renders `store` under `tf` from `cam`, loading every brick the frame's cut needs first (in
 /// parallel, through the store's cache): a complete frame. Rays run in parallel on the current
@@ -317,27 +58,69 @@ pub fn render(
     tf: &TransferFunction,
     opts: &RenderOptions,
 ) -> Result<(Image, FrameStats), RenderError> {
-    frame(store, None, cam, tf, opts, Wait::Complete)
+    let mut image = Image::default();
+    let stats = frame(
+        store,
+        None,
+        &mut None,
+        cam,
+        tf,
+        opts,
+        Wait::Complete,
+        &Cancel::new(),
+        &mut image,
+    )?;
+    Ok((image, stats))
 }
 
-/// A renderer that streams: its frames request their bricks from decode threads, front to back
-/// and coarse first, and draw what is resident.
+/// A renderer that streams, for batch frames and for a viewer: its frames request their bricks
+/// from decode threads, front to back and coarse first, and draw what is resident, on the
+/// renderer's own thread pool. A frame with the camera, transfer function and options of the
+/// last one re-uses its cut; a frame can be cancelled ([`Cancel`]) and drawn into the caller's
+/// image buffer ([`Renderer::frame_into`]); [`Renderer::wait_for_bricks`] says when bricks
+/// arrive, so a progressive view knows when to draw again.
 pub struct Renderer {
     store: Arc<Store>,
     prefetcher: Prefetcher,
+    pool: rayon::ThreadPool,
+    kept: std::sync::Mutex<Option<Kept>>,
 }
 
 impl Renderer {
     /// A renderer over `store` with `threads` decode threads (1 to
-    /// [`brickvol_store::MAX_THREADS`]); fails if the threads cannot be started.
+    /// [`brickvol_store::MAX_THREADS`]) and a ray-casting pool of one thread per core; fails if
+    /// the threads cannot be started.
     pub fn new(store: Arc<Store>, threads: usize) -> Result<Renderer, RenderError> {
+        let cores = std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get);
+        Renderer::with_threads(store, threads, cores)
+    }
+
+    /// [`Renderer::new`] with `render_threads` ray-casting threads (1 to
+    /// [`brickvol_store::MAX_THREADS`]).
+    pub fn with_threads(
+        store: Arc<Store>,
+        threads: usize,
+        render_threads: usize,
+    ) -> Result<Renderer, RenderError> {
+        brickvol_store::check_threads(render_threads, "render threads")?;
         // Decode threads also compute the macro-cell ranges the rays skip by.
         let prepare: brickvol_store::Prepare = Arc::new(|b: &Brick| {
             b.macro_cells();
         });
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(render_threads)
+            .thread_name(|i| format!("brickvol-render-{i}"))
+            .build()
+            .map_err(|e| {
+                RenderError::Invalid(format!(
+                    "cannot start {render_threads} render threads: {e}; ask for fewer threads"
+                ))
+            })?;
         Ok(Renderer {
             prefetcher: Prefetcher::with_prepare(store.clone(), threads, Some(prepare))?,
             store,
+            pool,
+            kept: std::sync::Mutex::new(None),
         })
     }
 
@@ -354,7 +137,56 @@ impl Renderer {
         opts: &RenderOptions,
         wait: Wait,
     ) -> Result<(Image, FrameStats), RenderError> {
-        frame(&self.store, Some(&self.prefetcher), cam, tf, opts, wait)
+        let mut image = Image::default();
+        let stats = self.frame_into(&mut image, cam, tf, opts, wait, &Cancel::new())?;
+        Ok((image, stats))
+    }
+
+    /// One frame into `image` (its buffer re-used; resized to the camera's size), stopping with
+    /// [`RenderError::Cancelled`] as soon as `cancel` is (then `image` holds no complete frame).
+    /// One frame at a time: a second caller waits for the first.
+    pub fn frame_into(
+        &self,
+        image: &mut Image,
+        cam: &Camera,
+        tf: &TransferFunction,
+        opts: &RenderOptions,
+        wait: Wait,
+        cancel: &Cancel,
+    ) -> Result<FrameStats, RenderError> {
+        let mut guard = self.kept.lock().unwrap_or_else(|p| p.into_inner());
+        let kept: &mut Option<Kept> = &mut guard;
+        self.pool.install(|| {
+            frame(
+                &self.store,
+                Some(&self.prefetcher),
+                kept,
+                cam,
+                tf,
+                opts,
+                wait,
+                cancel,
+                image,
+            )
+        })
+    }
+
+    /// Waits up to `timeout` for requested bricks to arrive (become resident) and returns those
+    /// that did since the last frame or call (empty when the time ran out or nothing is pending):
+    /// a progressive view draws again when this is not empty.
+    pub fn wait_for_bricks(&self, timeout: Duration) -> Vec<BrickKey> {
+        let p = &self.prefetcher;
+        let got = p.completed();
+        if !got.is_empty() {
+            return got;
+        }
+        p.wait_progress(p.progress(), timeout);
+        p.completed()
+    }
+
+    /// Requests queued or being decoded.
+    pub fn pending(&self) -> usize {
+        self.prefetcher.pending()
     }
 }
 
@@ -408,129 +240,54 @@ impl Projected {
     }
 }
 
-/// Transfer-function visibility of a brick's range (DVR).
-struct Visible<'a>(&'a Classifier<'a>);
-impl Relevance for Visible<'_> {
-    fn may_show(&self, lo: f32, hi: f32) -> bool {
-        self.0.may_be_visible(lo, hi)
+/// What a [`Renderer`] keeps between frames: the last frame's cut and tables, re-used while its
+/// camera, transfer function and options are unchanged (only what is drawn is resolved again as
+/// bricks arrive).
+struct Kept {
+    cam: Camera,
+    tf: TransferFunction,
+    opts: RenderOptions,
+    plan: FramePlan,
+    tables: FrameTables,
+    load: LoadOrder,
+    seconds_plan: f64,
+}
+
+/// The bricks a frame holds for its duration, by key: the CPU renderer's [`Residency`].
+struct Held(HashMap<BrickKey, Arc<Brick>>);
+
+impl Residency for Held {
+    fn is_resident(&self, key: BrickKey) -> bool {
+        self.0.contains_key(&key)
     }
 }
 
-/// 2D transfer-function visibility of a brick's values at any gradient (DVR), by columns made
-/// once per frame (conservative; the exact bound costs a pass over every widget per query).
-struct Visible2D(crate::classify::Columns2D);
-impl Relevance for Visible2D {
-    fn may_show(&self, lo: f32, hi: f32) -> bool {
-        self.0.may_show(lo, hi)
-    }
-}
-
-/// A brick can hold the isosurface or its inside (values ≥ the isovalue).
-struct Reaches(f32);
-impl Relevance for Reaches {
-    fn may_show(&self, lo: f32, hi: f32) -> bool {
-        !(lo.is_nan() || hi.is_nan() || lo > hi) && hi >= self.0
-    }
-}
-
-/// A projection can be changed visibly by a brick: it holds a number (NaN takes no part) above
-/// the transfer function's opacity floor for MIP (below its ceiling for MinIP); without either,
-/// any number.
-struct Projects {
-    floor: Option<f32>,
-    ceiling: Option<f32>,
-}
-impl Relevance for Projects {
-    fn may_show(&self, lo: f32, hi: f32) -> bool {
-        !(lo.is_nan() || hi.is_nan() || lo > hi)
-            && self.floor.is_none_or(|f| hi > f)
-            && self.ceiling.is_none_or(|c| lo < c)
-    }
-}
-
-fn check(opts: &RenderOptions, store: &Store) -> Result<(), RenderError> {
-    if !(opts.step > 0.0 && opts.step.is_finite()) {
-        return Err(RenderError::Invalid(format!(
-            "step {}: must be a positive number of voxels",
-            opts.step
-        )));
-    }
-    if !(0.0..1.0).contains(&opts.ert) {
-        return Err(RenderError::Invalid(format!(
-            "early ray termination ε {}: must be in [0, 1) (0 turns it off)",
-            opts.ert
-        )));
-    }
-    if !(opts.tolerance >= 0.0 && opts.tolerance.is_finite()) {
-        return Err(RenderError::Invalid(format!(
-            "level-of-detail tolerance {} px: must be a finite number of pixels ≥ 0 (0 draws the \
-             finest level)",
-            opts.tolerance
-        )));
-    }
-    if opts.mode == Mode::Iso && !opts.iso.is_finite() {
-        return Err(RenderError::Invalid(format!(
-            "isovalue {}: must be a finite number",
-            opts.iso
-        )));
-    }
-    store.level(opts.level)?;
-    Ok(())
-}
-
-/// Coarse first, then front to back: what a request queue serves first is smallest. The key is
-/// exact (the level's tier, then the distance's bits), so the nearest brick comes first at every
-/// level.
-fn priority(layout: &Layout, key: BrickKey, distance: f32) -> u64 {
-    let top = layout.level_count() - 1;
-    brickvol_store::priority_key((top - key.level as usize) as u32, distance)
-}
-
-fn frame(
+/// The cut and tables of a frame: `kept`'s when it was made for the same camera, transfer
+/// function and options, else new ones (left in `kept` for the next frame).
+fn plan_frame(
     store: &Store,
-    prefetcher: Option<&Prefetcher>,
+    kept: &mut Option<Kept>,
     cam: &Camera,
     tf: &TransferFunction,
     opts: &RenderOptions,
-    wait: Wait,
-) -> Result<(Image, FrameStats), RenderError> {
-    check(opts, store)?;
+) -> bool {
+    if let Some(k) = kept
+        && k.cam == *cam
+        && k.tf == *tf
+        && k.opts == *opts
+    {
+        return true;
+    }
     let started = Instant::now();
     let layout = store.layout();
-    let grid = layout.grid();
-    let voxel = grid.spacing.iter().copied().fold(f64::INFINITY, f64::min) as f32;
-    let classify = Classifier::new(tf, opts.step);
-    let relevance: Box<dyn Relevance + '_> = match opts.mode {
-        Mode::Dvr => match &opts.tf2d {
-            Some(t) => Box::new(Visible2D(crate::classify::Columns2D::new(
-                t,
-                store.manifest().value_range,
-            ))),
-            None => Box::new(Visible(&classify)),
-        },
-        Mode::Iso => Box::new(Reaches(opts.iso)),
-        // Exact: where the ray's maximum is at most the floor it is transparent however large,
-        // and where it is above, a region at most the floor does not hold it.
-        Mode::Mip => Box::new(Projects {
-            floor: tf.opacity_floor(),
-            ceiling: None,
-        }),
-        Mode::MinIp => Box::new(Projects {
-            floor: None,
-            ceiling: tf.opacity_ceiling(),
-        }),
-        // The average takes every number.
-        _ => Box::new(Projects {
-            floor: None,
-            ceiling: None,
-        }),
-    };
+    let tables = FrameTables::new(store, tf, opts);
+    let relevance = Relevance::of_frame(opts, tf, tables.classify(), store.manifest().value_range);
     let slopes = bin_slopes(store, tf);
     let budget = store.cache().budget() / 4 * 3;
-    let mut plan = Plan::new(
+    let plan = FramePlan::new(
         store,
         cam,
-        relevance.as_ref(),
+        &relevance,
         slopes.as_deref(),
         tf,
         &PlanOptions {
@@ -540,8 +297,46 @@ fn frame(
             budget,
         },
     );
-    let needed = plan.needed(layout);
-    let seconds_plan = started.elapsed().as_secs_f64();
+    drop(relevance);
+    let load = plan.load_order(layout);
+    *kept = Some(Kept {
+        cam: *cam,
+        tf: tf.clone(),
+        opts: opts.clone(),
+        plan,
+        tables,
+        load,
+        seconds_plan: started.elapsed().as_secs_f64(),
+    });
+    false
+}
+
+/// One frame into `image` (resized to the camera's size): plan (or re-use `kept`'s plan), load
+/// as `wait` says through `prefetcher` (without one, load everything here), resolve what is
+/// drawn, cast. Stops with [`RenderError::Cancelled`] once `cancel` is.
+#[allow(clippy::too_many_arguments)]
+fn frame(
+    store: &Store,
+    prefetcher: Option<&Prefetcher>,
+    kept: &mut Option<Kept>,
+    cam: &Camera,
+    tf: &TransferFunction,
+    opts: &RenderOptions,
+    wait: Wait,
+    cancel: &Cancel,
+    image: &mut Image,
+) -> Result<FrameStats, RenderError> {
+    opts.check(store)?;
+    let started = Instant::now();
+    let layout = store.layout();
+    let reused = plan_frame(store, kept, cam, tf, opts);
+    let k = kept.as_mut().expect("planned");
+    let seconds_plan = if reused {
+        started.elapsed().as_secs_f64()
+    } else {
+        k.seconds_plan
+    };
+    let needed = &k.load.needed;
 
     let loading = Instant::now();
     let cache_before = store.cache().stats();
@@ -551,40 +346,26 @@ fn frame(
         .map(|(k, _)| *k)
         .collect();
     // The bricks this frame may draw, held for its duration.
-    let mut held: HashMap<BrickKey, Arc<Brick>> = HashMap::new();
+    let mut held = Held(HashMap::new());
     match prefetcher {
         None => {
             let got: Vec<(BrickKey, Arc<Brick>)> = needed
                 .par_iter()
                 .map(|(k, _)| store.brick(*k).map(|b| (*k, b)))
                 .collect::<Result<_, _>>()?;
-            held.extend(got);
+            held.0.extend(got);
         }
         Some(p) => {
             for k in &resident_before {
                 if let Some(b) = store.cache().peek(k) {
-                    held.insert(*k, b);
+                    held.0.insert(*k, b);
                 }
             }
-            // The coarsest-level ancestors of what is drawn: a frame with no hole.
-            let top = layout.level_count() - 1;
-            let mut tier: Vec<(BrickKey, f32)> = Vec::new();
-            let mut seen = HashSet::new();
-            for (k, d) in &needed {
-                let mut a = *k;
-                while (a.level as usize) < top {
-                    a = layout.parent(a).expect("below the top level");
-                }
-                if seen.insert(a) {
-                    tier.push((a, *d));
-                }
-            }
+            // What arrived since the last frame is resident (or was evicted): this frame looks
+            // at the cache itself. Drained, so the list never grows unread.
+            p.completed();
             p.begin_frame();
-            p.request_batch(
-                tier.iter()
-                    .chain(&needed)
-                    .map(|&(k, d)| (k, priority(layout, k, d))),
-            );
+            p.request_batch(k.load.coarse.iter().chain(needed).copied());
             let errors = |p: &Prefetcher| -> Result<(), RenderError> {
                 match p.take_errors().into_iter().next() {
                     Some((_, e)) => Err(e.into()),
@@ -594,50 +375,65 @@ fn frame(
             match wait {
                 Wait::Nothing => {}
                 Wait::Coarse => {
-                    for (k, _) in &tier {
+                    for (key, _) in &k.load.coarse {
                         loop {
-                            if let Some(b) = store.cache().peek(k) {
-                                held.insert(*k, b);
+                            let progress = p.progress();
+                            if let Some(b) = store.cache().peek(key) {
+                                held.0.insert(*key, b);
                                 break;
                             }
                             errors(p)?;
+                            cancel.check()?;
                             if p.pending() == 0 {
                                 // Evicted or never queued (resident when asked): decode here.
-                                held.insert(*k, store.brick(*k)?);
+                                held.0.insert(*key, store.brick(*key)?);
                                 break;
                             }
-                            std::thread::sleep(Duration::from_micros(200));
+                            // Woken by the next completion (or error), not by polling.
+                            p.wait_progress(progress, Duration::from_millis(50));
                         }
                     }
                 }
                 Wait::Complete => {
                     // The cut fits the cache, so what is decoded stays; whatever was evicted by
                     // another user of the cache in between is decoded here.
-                    p.wait_idle();
+                    while !p.wait_idle_for(Duration::from_millis(50)) {
+                        cancel.check()?;
+                    }
                     errors(p)?;
-                    for (k, _) in &needed {
-                        let b = match store.cache().peek(k) {
+                    for (key, _) in needed {
+                        let b = match store.cache().peek(key) {
                             Some(b) => b,
-                            None => store.brick(*k)?,
+                            None => store.brick(*key)?,
                         };
-                        held.insert(*k, b);
+                        held.0.insert(*key, b);
                     }
                 }
             }
             errors(p)?;
         }
     }
-    let missing = plan.resolve(store, &|k| held.get(&k).cloned());
+    cancel.check()?;
+    let plan = &mut k.plan;
+    let missing = plan.resolve(store, &held);
+    k.tables.prepare(store, plan, tf, opts);
+    // Per node, the bricks of its chain.
+    let bricks: Vec<Vec<Arc<Brick>>> = plan
+        .nodes
+        .iter()
+        .map(|n| n.chain.iter().map(|key| held.0[key].clone()).collect())
+        .collect();
     if opts.ess || opts.preintegrated {
         // The macro-cell ranges of what is drawn (decoded bricks already have theirs), on every
         // core before the rays need them.
-        let drawn: Vec<&Arc<Brick>> = plan.nodes.iter().filter_map(|n| n.chain.first()).collect();
+        let drawn: Vec<&Arc<Brick>> = bricks.iter().filter_map(|c| c.first()).collect();
         drawn.par_iter().for_each(|b| {
             b.macro_cells();
         });
     }
     let cache_after = store.cache().stats();
     let decoded: Vec<BrickKey> = held
+        .0
         .keys()
         .filter(|k| !resident_before.contains(k))
         .copied()
@@ -650,16 +446,21 @@ fn frame(
     let seconds_load = loading.elapsed().as_secs_f64();
 
     let rendering = Instant::now();
-    let (image, rays) = brickvol_volume::with_scalar!(store.scalar(), T => cast_all::<T>(
+    let relevance =
+        Relevance::of_frame(opts, tf, k.tables.classify(), store.manifest().value_range);
+    let rays = brickvol_volume::with_scalar!(store.scalar(), T => cast_all::<T>(
         store,
-        &plan,
-        relevance.as_ref(),
-        &classify,
+        &k.plan,
+        &bricks,
+        &relevance,
+        &k.tables,
         tf,
         cam,
         opts,
-        voxel,
+        cancel,
+        image,
     ))?;
+    let plan = &k.plan;
     let seconds_render = rendering.elapsed().as_secs_f64();
 
     let mut per_level = vec![0u64; layout.level_count()];
@@ -680,7 +481,7 @@ fn frame(
         seconds_render,
         ..Default::default()
     };
-    for n in &plan.nodes {
+    for (n, chain) in plan.nodes.iter().zip(&bricks) {
         if n.culled {
             stats.bricks_culled += 1;
         } else if !n.drawn(opts.ess) {
@@ -689,7 +490,7 @@ fn frame(
             stats.bricks_used += 1;
             if let Some(l) = n.draw_level() {
                 per_level[l] += 1;
-                stats.working_set_bytes += n.chain[0].resident_bytes() as u64;
+                stats.working_set_bytes += chain[0].resident_bytes() as u64;
             }
         }
     }
@@ -704,7 +505,7 @@ fn frame(
     let px = (image.width as u64 * image.height as u64).max(1) as f64;
     stats.error_estimate = (rays.err2 / px).sqrt() as f32;
     stats.error_estimate_max = rays.err_max;
-    Ok((image, stats))
+    Ok(stats)
 }
 
 /// Per-ray counts, summed over the frame.
@@ -737,21 +538,16 @@ const BATCH: usize = 32;
 
 /// What every ray of a frame shares.
 struct Ctx<'a> {
-    plan: &'a Plan,
+    plan: &'a FramePlan,
+    /// Per node, the bricks of its chain (`bricks[n][j]` for `plan.nodes[n].chain[j]`).
+    bricks: &'a [Vec<Arc<Brick>>],
     /// What can show anything (the cut's rule), for macro-cells.
-    relevance: &'a dyn Relevance,
+    relevance: &'a Relevance<'a>,
     /// Per node, which of its drawn brick's macro-cells can show anything (made on first use),
     /// and the largest maximum of those that cannot (−∞ if none).
     macro_vis: Vec<std::sync::OnceLock<(Vec<u8>, f32)>>,
-    classify: &'a Classifier<'a>,
-    /// `tables[j]`: the classification for a step of `2^j` lattice steps (`tables[0]` is
-    /// `classify`'s, rebuilt).
-    tables: Vec<Classifier<'a>>,
-    /// The 2D transfer function's tables, for DVR with one.
-    tables2d: Option<crate::classify::Classifier2D>,
-    /// Pre-integrated tables per step in use (`preint[j]` for `2^j` lattice steps), for DVR with
-    /// `preintegrated`.
-    preint: Option<Vec<Option<crate::PreIntegrated>>>,
+    /// The classification tables: 1D per stride, 2D, pre-integrated.
+    t: &'a FrameTables,
     tf: &'a TransferFunction,
     opts: &'a RenderOptions,
     layout: &'a Layout,
@@ -761,7 +557,6 @@ struct Ctx<'a> {
     tops: Vec<[f64; 3]>,
     level_voxel: Vec<[f64; 3]>,
     apron0: bool,
-    min_gradient: f32,
 }
 
 /// Per-thread scratch: batch buffers, and accessors for stores without an apron.
@@ -797,19 +592,21 @@ impl<T> Lane<'_, T> {
 #[allow(clippy::too_many_arguments)]
 fn cast_all<'a, T: Scalar>(
     store: &'a Store,
-    plan: &'a Plan,
-    relevance: &'a dyn Relevance,
-    classify: &'a Classifier<'a>,
+    plan: &'a FramePlan,
+    bricks: &'a [Vec<Arc<Brick>>],
+    relevance: &'a Relevance<'a>,
+    tables: &'a FrameTables,
     tf: &'a TransferFunction,
     cam: &Camera,
     opts: &'a RenderOptions,
-    voxel: f32,
-) -> Result<(Image, RayCounts), RenderError> {
-    let ctx = Ctx::new(store, plan, relevance, classify, tf, opts, voxel);
+    cancel: &Cancel,
+    image: &mut Image,
+) -> Result<RayCounts, RenderError> {
+    let ctx = Ctx::new(store, plan, bricks, relevance, tables, tf, opts);
     if plan.ess {
         // Classify the drawn bricks' macro-cells on every core before the rays start.
         (0..plan.nodes.len()).into_par_iter().for_each(|n| {
-            if let Some(b) = plan.nodes[n].chain.first() {
+            if let Some(b) = bricks[n].first() {
                 ctx.macro_skip(n, b);
             }
         });
@@ -825,6 +622,7 @@ fn cast_all<'a, T: Scalar>(
         .map_init(
             || Lane::<T>::new(ctx.tops.len()),
             |lane, &(tx, ty)| -> Result<_, RenderError> {
+                cancel.check()?;
                 let mut px = Vec::with_capacity(TILE * TILE);
                 let mut counts = RayCounts::default();
                 for y in ty as usize * TILE..(ty as usize * TILE + TILE).min(h) {
@@ -837,24 +635,20 @@ fn cast_all<'a, T: Scalar>(
             },
         )
         .collect::<Result<_, _>>()?;
-    let mut pixels = vec![[0f32; 4]; w * h];
+    // The caller's buffer, re-used when its size is right.
+    image.width = w as u32;
+    image.height = h as u32;
+    image.pixels.resize(w * h, [0.0; 4]);
     let mut counts = RayCounts::default();
     for ((tx, ty), px, c) in done {
         let (x0, y0) = (tx as usize * TILE, ty as usize * TILE);
         let tw = (x0 + TILE).min(w) - x0;
         for (i, p) in px.into_iter().enumerate() {
-            pixels[(y0 + i / tw) * w + x0 + i % tw] = p;
+            image.pixels[(y0 + i / tw) * w + x0 + i % tw] = p;
         }
         counts = counts.merge(c);
     }
-    Ok((
-        Image {
-            width: w as u32,
-            height: h as u32,
-            pixels,
-        },
-        counts,
-    ))
+    Ok(counts)
 }
 
 /// A tile's position, its pixels (row by row) and counts.
@@ -898,62 +692,29 @@ struct Pending {
 impl<'a> Ctx<'a> {
     fn new(
         store: &'a Store,
-        plan: &'a Plan,
-        relevance: &'a dyn Relevance,
-        classify: &'a Classifier<'a>,
+        plan: &'a FramePlan,
+        bricks: &'a [Vec<Arc<Brick>>],
+        relevance: &'a Relevance<'a>,
+        t: &'a FrameTables,
         tf: &'a TransferFunction,
         opts: &'a RenderOptions,
-        voxel: f32,
     ) -> Ctx<'a> {
         let layout = store.layout();
         let grid = layout.grid();
         let levels = layout.level_count();
-        let range = store.manifest().value_range;
         Ctx {
             plan,
+            bricks,
             relevance,
             macro_vis: (0..plan.nodes.len())
                 .map(|_| std::sync::OnceLock::new())
                 .collect(),
-            classify,
-            tables: (0..levels)
-                .map(|j| Classifier::new(tf, opts.step * (1u64 << j) as f32))
-                .collect(),
-            preint: (opts.preintegrated && opts.mode == Mode::Dvr && opts.tf2d.is_none()).then(
-                || {
-                    let used = strides_used(plan, levels);
-                    let r = preint_range(tf, range);
-                    used.iter()
-                        .enumerate()
-                        .map(|(j, &u)| {
-                            (u && r[0] < r[1])
-                                .then(|| {
-                                    crate::PreIntegrated::new(
-                                        tf,
-                                        r,
-                                        PREINT_ENTRIES,
-                                        opts.step * (1u64 << j) as f32,
-                                    )
-                                    .ok()
-                                })
-                                .flatten()
-                        })
-                        .collect()
-                },
-            ),
-            tables2d: opts
-                .tf2d
-                .as_ref()
-                .filter(|_| opts.mode == Mode::Dvr)
-                .map(|t| {
-                    let used = strides_used(plan, levels);
-                    crate::classify::Classifier2D::new(t, range, grid.spacing, opts.step, &used)
-                }),
+            t,
             tf,
             opts,
             layout,
             bounds: Aabb::of_grid(grid),
-            dt: opts.step * voxel,
+            dt: opts.step * brickvol_frame::finest_voxel(store),
             tops: (0..levels)
                 .map(|l| {
                     layout
@@ -967,18 +728,6 @@ impl<'a> Ctx<'a> {
                 .map(|l| std::array::from_fn(|a| grid.spacing[a] * Layout::scale(l)))
                 .collect(),
             apron0: layout.apron() == 0,
-            // No normal below a millionth of the transfer function's domain (the store's value
-            // range for a one-value function) per world unit of the finest voxel: not the data's
-            // range, which one outlier can make as wide as f32's.
-            min_gradient: {
-                let [a, b] = crate::classify::domain(tf).map(f64::from);
-                let width = if a < b {
-                    b - a
-                } else {
-                    range.map_or(0.0, |[lo, hi]| hi - lo)
-                };
-                ((width * 1e-6) as f32 / voxel).min(f32::MAX)
-            },
         }
     }
 
@@ -1065,8 +814,9 @@ impl<'a> Ctx<'a> {
         let q = Layout::level0_to_level(m, p0);
         let qm: [f64; 3] = std::array::from_fn(|a| q[a].max(0.0).min(plan.top[a]));
         let c = plan.cell_of(qm);
-        let node = &plan.nodes[plan.cells[c] as usize];
-        let Some(first) = node.chain.first() else {
+        let n = plan.cells[c] as usize;
+        let (node, chain) = (&plan.nodes[n], &self.bricks[n]);
+        let Some(first) = chain.first() else {
             return Ok(None);
         };
         let band = plan.band_of.get(c).copied().unwrap_or(u32::MAX);
@@ -1079,11 +829,11 @@ impl<'a> Ctx<'a> {
         let band = &plan.bands[band as usize];
         let lambda = plan.lambda(band, qm);
         let rel = (lambda - band.own).max(0.0);
-        let j = (rel.floor() as usize).min(node.chain.len() - 1);
+        let j = (rel.floor() as usize).min(chain.len() - 1);
         let f = rel - j as f32;
-        let v0 = self.sample_brick(store, lane, &node.chain[j], p0)?;
-        if f > 0.0 && j + 1 < node.chain.len() {
-            let v1 = self.sample_brick(store, lane, &node.chain[j + 1], p0)?;
+        let v0 = self.sample_brick(store, lane, &chain[j], p0)?;
+        if f > 0.0 && j + 1 < chain.len() {
+            let v1 = self.sample_brick(store, lane, &chain[j + 1], p0)?;
             Ok(Some((
                 blend(v0, v1, f),
                 node.sigma[j].max(node.sigma[j + 1]),
@@ -1209,13 +959,13 @@ impl<'a> Ctx<'a> {
     /// ray termination stops the ray.
     #[inline]
     fn close_segment(&self, st: &mut RayState, back: Option<f32>) -> bool {
-        let (Some(p), Some(tables)) = (st.pending.take(), &self.preint) else {
+        let (Some(p), Some(tables)) = (st.pending.take(), &self.t.preint) else {
             return false;
         };
         let (mut rgb, a) = match (back, tables.get(p.j).and_then(Option::as_ref)) {
             (Some(b), Some(t)) if p.w as u64 == 1u64 << p.j => t.lookup_straight(p.v, b),
             _ => {
-                let (c, a) = self.classify.classify(p.v);
+                let (c, a) = self.t.classify().classify(p.v);
                 (c, 1.0 - (1.0 - a).powi(p.w as i32))
             }
         };
@@ -1223,7 +973,7 @@ impl<'a> Ctx<'a> {
             return false;
         }
         if let (Some(sh), Some(g)) = (&self.opts.shading, p.g) {
-            rgb = sh.shade(rgb, g, st.view, self.min_gradient);
+            rgb = sh.shade(rgb, g, st.view, self.t.min_gradient);
         }
         st.acc.add(rgb, a);
         self.opts.ert > 0.0 && st.acc.saturated(self.opts.ert)
@@ -1242,7 +992,7 @@ impl<'a> Ctx<'a> {
         grad: impl FnOnce() -> Result<[f32; 3], RenderError>,
     ) -> Result<Step, RenderError> {
         match self.opts.mode {
-            Mode::Dvr if self.preint.is_some() => {
+            Mode::Dvr if self.t.preint.is_some() => {
                 if v.is_nan() {
                     self.close_segment(st, None);
                     return Ok(Step::Go);
@@ -1257,13 +1007,13 @@ impl<'a> Ctx<'a> {
                 st.pending = Some(Pending { v, w: 1, j: 0, g });
                 Ok(Step::Go)
             }
-            Mode::Dvr if let Some(c2) = &self.tables2d => {
+            Mode::Dvr if let Some(c2) = &self.t.table2d => {
                 let g = grad()?;
                 let gm = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
                 let (mut rgb, alpha) = c2.classify(0, v, gm);
                 if alpha > 0.0 {
                     if let Some(sh) = &self.opts.shading {
-                        rgb = sh.shade(rgb, g, view, self.min_gradient);
+                        rgb = sh.shade(rgb, g, view, self.t.min_gradient);
                     }
                     st.err += first_order(1.0 - st.acc.alpha, c2.slope(0, v, gm), sigma);
                     st.acc.add(rgb, alpha);
@@ -1274,12 +1024,12 @@ impl<'a> Ctx<'a> {
                 Ok(Step::Go)
             }
             Mode::Dvr => {
-                let (mut rgb, alpha) = self.classify.classify(v);
+                let (mut rgb, alpha) = self.t.classify().classify(v);
                 if alpha > 0.0 {
                     if let Some(sh) = &self.opts.shading {
-                        rgb = sh.shade(rgb, grad()?, view, self.min_gradient);
+                        rgb = sh.shade(rgb, grad()?, view, self.t.min_gradient);
                     }
-                    st.err += first_order(1.0 - st.acc.alpha, self.classify.slope(v), sigma);
+                    st.err += first_order(1.0 - st.acc.alpha, self.t.classify().slope(v), sigma);
                     st.acc.add(rgb, alpha);
                     if self.opts.ert > 0.0 && st.acc.saturated(self.opts.ert) {
                         return Ok(Step::Stop);
@@ -1441,7 +1191,8 @@ impl<'a> Ctx<'a> {
             } else {
                 last + 1
             };
-            let node = &plan.nodes[plan.cells[c] as usize];
+            let n = plan.cells[c] as usize;
+            let (node, chain) = (&plan.nodes[n], &self.bricks[n]);
             // A maximum (minimum) projection skips what cannot raise (lower) the ray's value:
             // the range of the coarsest brick sampled here holds every sample of the others.
             let projected_out = plan.ess
@@ -1449,9 +1200,9 @@ impl<'a> Ctx<'a> {
                 && node
                     .chain
                     .last()
-                    .and_then(|b| store.record(b.key()))
+                    .and_then(|k| store.record(*k))
                     .is_some_and(|r| st.proj.cannot_change(self.opts.mode, r.min, r.max));
-            if node.chain.is_empty() || (plan.ess && !node.visible) || projected_out {
+            if chain.is_empty() || (plan.ess && !node.visible) || projected_out {
                 counts.skipped += end - i;
                 if self.close_segment(st, None) {
                     return Ok(());
@@ -1476,7 +1227,7 @@ impl<'a> Ctx<'a> {
                     let Some((v, sigma)) = self.sample_at(store, lane, p0)? else {
                         continue;
                     };
-                    let brick = &node.chain[0];
+                    let brick = &chain[0];
                     match self.take(st, v, sigma, t, view, || {
                         self.gradient_at(store, lane, p0, brick, false)
                     })? {
@@ -1490,7 +1241,7 @@ impl<'a> Ctx<'a> {
                 }
             } else {
                 // One brick for the whole run: batches through its view.
-                let brick = &node.chain[0];
+                let brick = &chain[0];
                 let sigma = node.sigma[0];
                 let l = brick.key().level as usize;
                 let Some(bv) = brick.view::<T>() else {
@@ -1507,7 +1258,7 @@ impl<'a> Ctx<'a> {
                 // the run is conserved and every sample is still on the global lattice.
                 let dvr = self.opts.mode == Mode::Dvr;
                 let stride_log = if dvr {
-                    (l - m).min(self.tables.len() - 1)
+                    (l - m).min(self.t.strides.len() - 1)
                 } else {
                     0
                 };
@@ -1515,7 +1266,7 @@ impl<'a> Ctx<'a> {
                 // Macro-cells of the brick that cannot show anything are crossed unsampled,
                 // resuming at the first lattice sample (a stride multiple) past the cell.
                 // Pre-integration also needs to know where empty cells are without skipping.
-                let skip = if plan.ess || self.preint.is_some() {
+                let skip = if plan.ess || self.t.preint.is_some() {
                     let (dist, hidden_max) = self.macro_hidden(plan.cells[c] as usize, brick);
                     Some((brick.macro_cells(), dist.as_slice(), *hidden_max))
                 } else {
@@ -1604,12 +1355,12 @@ impl<'a> Ctx<'a> {
                         continue 'run;
                     }
                     if self.opts.mode == Mode::Dvr
-                        && (self.tables2d.is_some() || self.preint.is_some())
+                        && (self.t.table2d.is_some() || self.t.preint.is_some())
                     {
                         // 2D: every sample's gradient first (one batch of six points each, or
                         // across bricks next to the payload's edge), then classify and composite.
                         let mut grads = [[0f32; 3]; BATCH];
-                        let need = self.tables2d.is_some() || self.opts.shading.is_some();
+                        let need = self.t.table2d.is_some() || self.opts.shading.is_some();
                         self.batch_gradients(
                             store,
                             lane,
@@ -1621,7 +1372,7 @@ impl<'a> Ctx<'a> {
                             &p0_at,
                             &mut grads,
                         )?;
-                        if self.preint.is_some() {
+                        if self.t.preint.is_some() {
                             for (k, &g) in grads.iter().enumerate().take(n) {
                                 counts.samples += 1;
                                 let v = lane.vals[k];
@@ -1644,7 +1395,7 @@ impl<'a> Ctx<'a> {
                             i = j;
                             continue 'run;
                         }
-                        let c2 = self.tables2d.as_ref().expect("2D or pre-integrated");
+                        let c2 = self.t.table2d.as_ref().expect("2D or pre-integrated");
                         for (k, &g) in grads.iter().enumerate().take(n) {
                             counts.samples += 1;
                             let (v, w) = (lane.vals[k], lane.wt[k]);
@@ -1657,7 +1408,7 @@ impl<'a> Ctx<'a> {
                             };
                             if a > 0.0 {
                                 if let Some(sh) = &self.opts.shading {
-                                    rgb = sh.shade(rgb, g, view, self.min_gradient);
+                                    rgb = sh.shade(rgb, g, view, self.t.min_gradient);
                                 }
                                 st.err += first_order(
                                     1.0 - st.acc.alpha,
@@ -1677,14 +1428,14 @@ impl<'a> Ctx<'a> {
                         // Classify the batch, then the gradients of its visible samples in one
                         // batch of six points each, then composite in order.
                         let mut rgba = [[0f32; 4]; BATCH];
-                        let table = &self.tables[stride_log];
+                        let table = &self.t.strides[stride_log];
                         for (k, out) in rgba.iter_mut().enumerate().take(n) {
                             let w = lane.wt[k];
                             let (c, a) = if w as u64 == stride {
                                 table.classify(lane.vals[k])
                             } else {
                                 // A partial stride at the run's start or end.
-                                let (c, a) = self.classify.classify(lane.vals[k]);
+                                let (c, a) = self.t.classify().classify(lane.vals[k]);
                                 (c, 1.0 - (1.0 - a).powi(w as i32))
                             };
                             *out = [c[0], c[1], c[2], a];
@@ -1698,7 +1449,7 @@ impl<'a> Ctx<'a> {
                             for (k, out) in rgba.iter_mut().enumerate().take(n) {
                                 if want[k] {
                                     let c = [out[0], out[1], out[2]];
-                                    let c = sh.shade(c, grads[k], view, self.min_gradient);
+                                    let c = sh.shade(c, grads[k], view, self.t.min_gradient);
                                     out[..3].copy_from_slice(&c);
                                 }
                             }
@@ -1708,7 +1459,7 @@ impl<'a> Ctx<'a> {
                             if c[3] > 0.0 {
                                 st.err += first_order(
                                     1.0 - st.acc.alpha,
-                                    self.classify.slope(lane.vals[k]) * lane.wt[k] as f32,
+                                    self.t.classify().slope(lane.vals[k]) * lane.wt[k] as f32,
                                     sigma,
                                 );
                                 st.acc.add([c[0], c[1], c[2]], c[3]);
@@ -1786,10 +1537,9 @@ impl<'a> Ctx<'a> {
             let m = plan.min_level;
             let q = Layout::level0_to_level(m, p0);
             let qm: [f64; 3] = std::array::from_fn(|k| q[k].max(0.0).min(plan.top[k]));
-            let node = &plan.nodes[plan.cells[plan.cell_of(qm)] as usize];
-            if let Some(brick) = node.chain.first() {
+            if let Some(brick) = self.bricks[plan.cells[plan.cell_of(qm)] as usize].first() {
                 let g = self.gradient_at(store, lane, p0, brick, false)?;
-                rgb = sh.shade(rgb, g, view, self.min_gradient);
+                rgb = sh.shade(rgb, g, view, self.t.min_gradient);
             }
         }
         st.acc = Accumulator::default();
@@ -1887,37 +1637,6 @@ fn blend(v0: f32, v1: f32, f: f32) -> f32 {
     } else {
         v0
     }
-}
-
-/// Entries per axis of a pre-integrated table.
-const PREINT_ENTRIES: usize = 128;
-
-/// The values a pre-integrated table spans: the store's finite range, but no further than eight
-/// widths of the transfer function's domain beyond it on either side (one outlier of 1e30 would
-/// otherwise put every ordinary value into the table's first cell). A segment end beyond that is
-/// clamped to it, which changes only segments that cross more than eight domain widths.
-fn preint_range(tf: &TransferFunction, range: Option<[f64; 2]>) -> [f32; 2] {
-    let [a, b] = crate::classify::domain(tf).map(f64::from);
-    let w = (b - a).max(a.abs().max(b.abs()) * 1e-3).max(1e-3);
-    let (wlo, whi) = (a - 8.0 * w, b + 8.0 * w);
-    let (lo, hi) = match range {
-        Some([lo, hi]) if lo.max(wlo) < hi.min(whi) => (lo.max(wlo), hi.min(whi)),
-        _ => (wlo, whi),
-    };
-    let f = |v: f64| v.clamp(f64::from(f32::MIN), f64::from(f32::MAX)) as f32;
-    [f(lo), f(hi)]
-}
-
-/// Which strides (`2^j` lattice steps) a frame's drawn bricks use: the finest always.
-fn strides_used(plan: &Plan, levels: usize) -> Vec<bool> {
-    let mut used = vec![false; levels];
-    used[0] = true;
-    for n in &plan.nodes {
-        if let Some(l) = n.draw_level() {
-            used[l.saturating_sub(plan.min_level).min(levels - 1)] = true;
-        }
-    }
-    used
 }
 
 /// `ceil(x)` as a lattice index (0 for negative or NaN `x`), without a libm call.
@@ -2035,7 +1754,7 @@ mod tests {
         p.request_batch(
             fine.iter()
                 .chain(&coarse)
-                .map(|&(k, d)| (k, priority(layout, k, d))),
+                .map(|&(k, d)| (k, brickvol_frame::load_priority(layout, k, d))),
         );
         p.wait_idle();
         let done = p.completed();
@@ -2066,24 +1785,24 @@ mod tests {
         build(&mut r, &out, &opts, &NoProgress).unwrap();
         let store = Store::open(&out).unwrap();
         let tf = TransferFunction::preset("grey", [0.0, 700.0]).unwrap();
-        let classify = Classifier::new(&tf, 0.5);
         // Near a corner, with room for a few dozen bricks: fine there, coarse far away.
         let cam = Camera::look_at(
             Vec3::new(-6.0, -6.0, -6.0),
             Vec3::splat(24.0),
             Vec3::Z,
-            crate::Projection::Perspective { fov_y_deg: 60.0 },
+            brickvol_frame::Projection::Perspective { fov_y_deg: 60.0 },
             [64, 64],
         )
         .unwrap();
         let payload = (store.layout().payload_voxels() * 4 + 64) as u64;
-        let mut plan = Plan::new(
+        let all = Relevance::Projects {
+            floor: None,
+            ceiling: None,
+        };
+        let mut plan = FramePlan::new(
             &store,
             &cam,
-            &Projects {
-                floor: None,
-                ceiling: None,
-            },
+            &all,
             None,
             &tf,
             &PlanOptions {
@@ -2094,23 +1813,18 @@ mod tests {
             },
         );
         assert!(plan.budget_limited);
-        plan.resolve(&store, &|k| store.brick(k).ok());
+        plan.resolve(&store, &|_| true);
+        let bricks: Vec<Vec<Arc<Brick>>> = plan
+            .nodes
+            .iter()
+            .map(|n| n.chain.iter().map(|&k| store.brick(k).unwrap()).collect())
+            .collect();
         let levels: HashSet<usize> = plan.nodes.iter().filter_map(|n| n.draw_level()).collect();
         assert!(levels.len() >= 3, "levels {levels:?}");
         assert!(!plan.bands.is_empty());
         let ropts = RenderOptions::default();
-        let ctx = Ctx::new(
-            &store,
-            &plan,
-            &Projects {
-                floor: None,
-                ceiling: None,
-            },
-            &classify,
-            &tf,
-            &ropts,
-            1.0,
-        );
+        let tables = FrameTables::new(&store, &tf, &ropts);
+        let ctx = Ctx::new(&store, &plan, &bricks, &all, &tables, &tf, &ropts);
         let mut lane = Lane::<f32>::new(store.level_count());
         let mut fine = Accessor::<f32>::new(&store, 0).unwrap();
         // |∇f| ≤ 0.5·sqrt(28² + 24² + (0.5·30)²) < 20 per voxel at every level.

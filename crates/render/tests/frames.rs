@@ -6,7 +6,10 @@ use common::{store_cached as store_of, tf};
 
 use std::sync::Arc;
 
-use brickvol_render::{Aabb, Camera, Mode, Projection, RenderOptions, Renderer, Wait, render};
+use brickvol_render::{
+    Aabb, Camera, Cancel, Image, Mode, Projection, RenderError, RenderOptions, Renderer, Wait,
+    render,
+};
 use brickvol_volume::Grid;
 use glam::Vec3;
 
@@ -221,6 +224,85 @@ fn streaming_frames_refine_from_coarse_to_complete_within_the_cache() {
     assert!(st.budget_limited, "{st:?}");
     assert!(st.working_set_bytes <= 9 * brick_bytes, "{st:?}");
     assert!(small.cache().stats().resident_bytes <= 12 * brick_bytes);
+}
+
+/// What a viewer drives: a progressive frame draws what is resident and asks for the rest;
+/// [`Renderer::wait_for_bricks`] reports the bricks as they arrive (no polling), and frames drawn
+/// again as they do refine until one is complete and equals the blocking render; a frame drawn
+/// into the caller's image re-uses its buffer; a cancelled frame stops with `Cancelled`; a new
+/// camera after all that draws its own frame (the kept cut is not re-used for it).
+#[test]
+fn a_viewer_refines_progressive_frames_as_bricks_arrive_and_can_cancel() {
+    let dir = tempfile::tempdir().unwrap();
+    let n = [40usize, 36, 32];
+    let values: Vec<u16> = (0..n[0] * n[1] * n[2])
+        .map(|i| ((i % 40) * 20 + (i / 40 % 36) * 7 + (i / 1440) * 3) as u16)
+        .collect();
+    let f = tf(&[[0.0, 0.2, 0.5, 1.0, 0.0], [1200.0, 1.0, 0.6, 0.2, 0.2]]);
+    let bounds = Aabb::of_grid(&Grid::new(n));
+    let orbit = |az: f32| {
+        Camera::orbit(
+            &bounds,
+            az,
+            25.0,
+            1.0,
+            Projection::Perspective { fov_y_deg: 30.0 },
+            [32, 24],
+        )
+        .unwrap()
+    };
+    let cam = orbit(-40.0);
+    let opts = RenderOptions::default();
+    let store = Arc::new(store_of(dir.path(), Grid::new(n), &values, 8, 64 << 20));
+    let r = Renderer::with_threads(store.clone(), 1, 2).unwrap();
+    let mut image = Image::default();
+    let cancel = Cancel::new();
+    let st = r
+        .frame_into(&mut image, &cam, &f, &opts, Wait::Nothing, &cancel)
+        .unwrap();
+    assert!(st.progressive && st.bricks_missing > 0, "{st:?}");
+    let buffer = image.pixels.as_ptr();
+    let (mut frames, mut arrived, mut missing) = (1, 0, st.bricks_missing);
+    loop {
+        let got = r.wait_for_bricks(std::time::Duration::from_secs(10));
+        arrived += got.len();
+        let st = r
+            .frame_into(&mut image, &cam, &f, &opts, Wait::Nothing, &cancel)
+            .unwrap();
+        frames += 1;
+        assert!(
+            st.bricks_missing <= missing,
+            "a later frame is never coarser"
+        );
+        missing = st.bricks_missing;
+        assert_eq!(image.pixels.as_ptr(), buffer, "the image buffer is re-used");
+        if !st.progressive {
+            break;
+        }
+        assert!(
+            !got.is_empty() || r.pending() > 0,
+            "waiting for nothing: {st:?}"
+        );
+        assert!(frames < 1000, "never complete");
+    }
+    assert!(arrived > 0 && frames >= 2);
+    let (want, _) = render(&store, &cam, &f, &opts).unwrap();
+    assert_eq!(image, want, "the refined frame is the complete one");
+
+    // Cancelled before it starts, a frame draws nothing and says so.
+    let stop = Cancel::new();
+    stop.cancel();
+    let e = r
+        .frame_into(&mut image, &orbit(60.0), &f, &opts, Wait::Complete, &stop)
+        .unwrap_err();
+    assert!(matches!(e, RenderError::Cancelled), "{e}");
+    // The next camera gets its own cut and frame.
+    let other = orbit(60.0);
+    let st = r
+        .frame_into(&mut image, &other, &f, &opts, Wait::Complete, &cancel)
+        .unwrap();
+    assert!(!st.progressive);
+    assert_eq!(image, render(&store, &other, &f, &opts).unwrap().0);
 }
 
 /// Hard cases: the camera inside the volume, a one-voxel-thick volume, NaN voxels, tiny and huge

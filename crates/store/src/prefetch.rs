@@ -55,6 +55,9 @@ struct State {
     in_flight: usize,
     completed: Vec<BrickKey>,
     errors: Vec<(BrickKey, StoreError)>,
+    /// Requests served (resident or failed) since the start: what [`Prefetcher::wait_progress`]
+    /// waits to change.
+    served: u64,
     shutdown: bool,
 }
 
@@ -68,6 +71,8 @@ struct Shared {
     state: Mutex<State>,
     work: Condvar,
     idle: Condvar,
+    /// Notified when a request is served (or the queue runs dry).
+    progress: Condvar,
 }
 
 impl Shared {
@@ -120,6 +125,7 @@ impl Prefetcher {
             state: Mutex::new(State::default()),
             work: Condvar::new(),
             idle: Condvar::new(),
+            progress: Condvar::new(),
         });
         // Built up in place, so that a failed spawn drops (stops and joins) those started.
         let mut p = Prefetcher {
@@ -151,6 +157,7 @@ impl Prefetcher {
         s.epoch += 1;
         if s.in_flight == 0 {
             self.shared.idle.notify_all();
+            self.shared.progress.notify_all();
         }
         s.epoch
     }
@@ -211,6 +218,57 @@ impl Prefetcher {
         }
     }
 
+    /// [`Prefetcher::wait_idle`] for at most `timeout`: whether it is idle.
+    pub fn wait_idle_for(&self, timeout: std::time::Duration) -> bool {
+        let deadline = std::time::Instant::now() + timeout;
+        let mut s = self.shared.lock();
+        while !s.queued.is_empty() || s.in_flight > 0 {
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            if left.is_zero() {
+                return false;
+            }
+            s = self
+                .shared
+                .idle
+                .wait_timeout(s, left)
+                .unwrap_or_else(|p| p.into_inner())
+                .0;
+        }
+        true
+    }
+
+    /// How many requests have been served (made resident or failed) so far: a count to give
+    /// [`Prefetcher::wait_progress`].
+    pub fn progress(&self) -> u64 {
+        self.shared.lock().served
+    }
+
+    /// Blocks until a request is served after `progress()` returned `since`, nothing is pending,
+    /// or `timeout` passes; returns whether one was served. What a frame waiting for a brick, or
+    /// a viewer waiting to refine, sleeps on (no polling).
+    pub fn wait_progress(&self, since: u64, timeout: std::time::Duration) -> bool {
+        let deadline = std::time::Instant::now() + timeout;
+        let mut s = self.shared.lock();
+        loop {
+            if s.served != since {
+                return true;
+            }
+            if s.queued.is_empty() && s.in_flight == 0 {
+                return false;
+            }
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            if left.is_zero() {
+                return false;
+            }
+            s = self
+                .shared
+                .progress
+                .wait_timeout(s, left)
+                .unwrap_or_else(|p| p.into_inner())
+                .0;
+        }
+    }
+
     /// The requested bricks that became (or were found) resident since the last call, in the order
     /// they completed. Drain it every frame.
     pub fn completed(&self) -> Vec<BrickKey> {
@@ -249,10 +307,12 @@ fn serve(shared: &Shared) {
         });
         let mut s = shared.lock();
         s.in_flight -= 1;
+        s.served += 1;
         match result {
             Ok(()) => s.completed.push(key),
             Err(e) => s.errors.push((key, e)),
         }
+        shared.progress.notify_all();
         if s.queued.is_empty() && s.in_flight == 0 {
             shared.idle.notify_all();
         }

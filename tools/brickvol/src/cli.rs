@@ -240,9 +240,10 @@ impl From<ColormapArg> for brickvol_render::Colormap {
 
 #[derive(Args, Default)]
 pub struct RenderArgs {
-    pub store: PathBuf,
-    #[arg(short, long)]
-    pub output: PathBuf,
+    #[arg(required_unless_present = "adapter")]
+    pub store: Option<PathBuf>,
+    #[arg(short, long, required_unless_present = "adapter")]
+    pub output: Option<PathBuf>,
     /// A scene file (JSON: size, camera, mode, iso, preset or tf, step, ert, tolerance, level,
     /// background, shading, ess); the flags below override its keys.
     #[arg(long)]
@@ -296,6 +297,23 @@ pub struct RenderArgs {
     /// The default now: wait for every brick of the frame (kept so that older scripts run).
     #[arg(long, hide = true, conflicts_with = "progressive")]
     pub until_complete: bool,
+    /// Render on the GPU (wgpu: Vulkan, or GL through EGL; Mesa's software adapters work too),
+    /// with the CPU renderer's semantics: bricks stream into a pool of 3D textures within
+    /// --gpu-budget, the frames refine until nothing is missing (one frame with --progressive).
+    #[arg(long)]
+    pub gpu: bool,
+    /// The GPU adapter: `list` prints those there and exits; otherwise `vulkan`, `gl`,
+    /// `BACKEND:TEXT` or part of its name (default: a real GPU before a software one). The
+    /// WGPU_BACKEND environment variable limits the backends tried.
+    #[arg(long, value_name = "NAME|list")]
+    pub adapter: Option<String>,
+    /// GPU memory for the brick pool, in MiB.
+    #[arg(long, default_value_t = 512, value_name = "MiB")]
+    pub gpu_budget: u64,
+    /// Bytes of bricks uploaded to the GPU per frame, in MiB (a complete frame takes as many
+    /// frames as it needs).
+    #[arg(long, default_value_t = 256, value_name = "MiB")]
+    pub gpu_upload: u64,
     /// Threads decoding bricks (default: one per core).
     #[arg(long)]
     pub decode_threads: Option<usize>,

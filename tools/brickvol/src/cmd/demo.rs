@@ -51,8 +51,8 @@ pub fn run(out: &Path, dims: [usize; 3]) -> Result<ExitCode> {
     )?;
     eprintln!("5/6 render");
     super::render::run(&crate::cli::RenderArgs {
-        store: store.clone(),
-        output: out.join("render-bone.png"),
+        store: Some(store.clone()),
+        output: Some(out.join("render-bone.png")),
         preset: Some("ct-bone".into()),
         size: Some((256, 256)),
         azimuth: Some(30.0),

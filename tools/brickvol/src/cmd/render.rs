@@ -8,22 +8,27 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use std::sync::Arc;
 
-use brickvol_render::{
-    Aabb, Camera, Mode, Projection, RenderOptions, Renderer, TransferFunction, Wait,
-};
-
-use brickvol_render::{Scene, SceneCamera};
+use brickvol_render::{Mode, Renderer, Resolved, Scene, SceneCamera, TransferFunction, Wait};
 
 use crate::cli::{RenderArgs, RenderMode};
 use crate::output::Files;
 use crate::{limits, outln};
 
 pub fn run(args: &RenderArgs) -> Result<ExitCode> {
+    if args.adapter.as_deref() == Some("list") {
+        return list_adapters();
+    }
+    let (Some(store_path), Some(output)) = (&args.store, &args.output) else {
+        anyhow::bail!("render needs a STORE and -o OUT.png (only --adapter list goes without)");
+    };
+    if args.adapter.is_some() && !args.gpu {
+        anyhow::bail!("--adapter picks the GPU of --gpu; add --gpu (or drop --adapter)");
+    }
     // Every output and input first: an output that is an input or another output is refused
     // before any work, and nothing is written until the frame is done.
-    let mut files = Files::new(&args.store);
-    let png = files.output(&args.output, "-o")?;
-    let format = super::image_format(&args.output)?;
+    let mut files = Files::new(store_path);
+    let png = files.output(output, "-o")?;
+    let format = super::image_format(output)?;
     let float = match &args.float {
         Some(path) => {
             if path.extension().and_then(|e| e.to_str()) != Some("pfm") {
@@ -51,132 +56,39 @@ pub fn run(args: &RenderArgs) -> Result<ExitCode> {
         None => Scene::default(),
     };
     let scene = resolve(args, scene, &mut files)?;
-    let mode = match scene.mode.as_deref().unwrap_or("dvr") {
-        "dvr" => Mode::Dvr,
-        "mip" => Mode::Mip,
-        "minip" => Mode::MinIp,
-        "avg" => Mode::Average,
-        "iso" => Mode::Iso,
-        other => anyhow::bail!("mode '{other}': pick one of dvr, mip, minip, avg, iso"),
-    };
-    let iso = match (mode, scene.iso) {
-        (Mode::Iso, None) => {
-            anyhow::bail!("--mode iso needs the isovalue: add --iso V (in data units)")
-        }
-        (Mode::Iso, Some(v)) => {
-            let from = limits::source("--iso", args.iso.is_some(), "iso");
-            limits::finite(&from, v, "a finite isovalue in data units")?;
-            v
-        }
-        (_, Some(_)) => anyhow::bail!("--iso is the isovalue of --mode iso; add --mode iso"),
-        (_, None) => 0.0,
-    };
-    let store = super::open_store(&args.store, cache_bytes)?;
-    let level = scene.level.unwrap_or(0);
-    super::check_level(&store, &args.store, level)?;
-    let [w, h] = scene.size.unwrap_or([512, 512]);
-    check_numbers(args, &scene, &store)?;
-    let range = store.manifest().value_range.unwrap_or([0.0, 1.0]);
-    let range = [range[0] as f32, range[1] as f32];
-    // A --tf or --tf2d file was read and checked into the scene by `resolve`.
-    let named = |flag: &Option<std::path::PathBuf>, what: &str| {
-        flag.as_ref()
-            .map_or(format!("the scene's {what}"), |p| p.display().to_string())
-    };
-    let tf = match &scene.tf {
-        Some(v) => TransferFunction::from_json(&v.to_string(), &named(&args.tf, "tf"))?,
-        None => {
-            let name = scene.preset.as_deref().unwrap_or("grey");
-            TransferFunction::preset(name, range).with_context(
-                || "--preset: pick one of ct-bone, ct-soft, mri, grey, or give --tf",
-            )?
-        }
-    };
-    let tf2d = match (&scene.tf2d, &scene.preset_2d) {
-        (Some(v), _) => Some(brickvol_render::TransferFunction2D::from_json(
-            &v.to_string(),
-            &named(&args.tf2d, "tf2d"),
-        )?),
-        (None, Some(name)) => Some(
-            brickvol_render::TransferFunction2D::preset(name)
-                .with_context(|| "--preset-2d: pick one of ct-bone-surface, ct-skin-bone")?,
-        ),
-        (None, None) => None,
-    };
-    let cam_s = scene.camera.clone().unwrap_or_default();
-    let projection = if cam_s.ortho.unwrap_or(false) {
-        Projection::Orthographic { height: 1.0 }
-    } else {
-        Projection::Perspective {
-            fov_y_deg: cam_s.fov.unwrap_or(30.0),
-        }
-    };
-    let bounds = Aabb::of_grid(store.layout().grid());
-    let cam = match (cam_s.eye, cam_s.target) {
-        (Some(eye), target) => {
-            let projection = match projection {
-                // An explicit orthographic camera shows the volume's bounding sphere.
-                Projection::Orthographic { .. } => Projection::Orthographic {
-                    height: (bounds.max - bounds.min).length() / cam_s.zoom.unwrap_or(1.0),
-                },
-                p => p,
-            };
-            Camera::look_at(
-                eye.into(),
-                target.map_or(bounds.center(), Into::into),
-                cam_s.up.map_or(glam::Vec3::Z, Into::into),
-                projection,
-                [w, h],
-            )?
-        }
-        (None, Some(_)) => anyhow::bail!("the scene's camera has a target but no eye"),
-        (None, None) => Camera::orbit(
-            &bounds,
-            cam_s.azimuth.unwrap_or(0.0),
-            cam_s.elevation.unwrap_or(0.0),
-            cam_s.zoom.unwrap_or(1.0),
-            projection,
-            [w, h],
-        )?,
-    };
-    let step = scene.step.unwrap_or(0.5);
-    let ert = scene.ert.unwrap_or(0.002);
-    let tolerance = scene.tolerance.unwrap_or(1.0);
-    let ess = scene.ess.unwrap_or(true);
-    let opts = RenderOptions {
-        mode,
-        iso,
-        tolerance,
-        level,
-        step,
-        ert,
-        ess,
-        background: scene.background.unwrap_or([0.0; 3]),
-        tf2d,
-        preintegrated: scene.preintegrated.unwrap_or(false),
-        shading: scene
-            .shading
-            .unwrap_or(true)
-            .then(brickvol_render::Shading::default),
-    };
+    let store = super::open_store(store_path, cache_bytes)?;
+    // One resolution for every renderer: each number is named as the user gave it.
+    let Resolved {
+        camera: cam,
+        tf,
+        options: opts,
+    } = scene.resolve_named(&store, &|key| name(args, key))?;
     let store_bytes = std::fs::metadata(store.path().join(brickvol_store::format::DATA_FILE))
         .map_or(0, |m| m.len());
-    let renderer = Renderer::new(Arc::new(store), threads).context("--decode-threads")?;
-    // A written frame is the one asked for: complete, unless a progressive one is asked for.
-    let wait = if args.progressive {
-        Wait::Coarse
+    let store = Arc::new(store);
+    let mut gpu_json = None;
+    let (img, stats, seconds, warm) = if args.gpu {
+        let _ = (&mut gpu_json, args.gpu_budget, args.gpu_upload);
+        anyhow::bail!("--gpu: the GPU renderer is not wired to the CLI yet");
     } else {
-        Wait::Complete
-    };
-    let t = Instant::now();
-    let (mut img, mut stats) = renderer.frame(&cam, &tf, &opts, wait)?;
-    let seconds = t.elapsed().as_secs_f64();
-    let mut warm = Vec::new();
-    for _ in 1..frames {
+        let renderer = Renderer::new(store.clone(), threads).context("--decode-threads")?;
+        // A written frame is the one asked for: complete, unless a progressive one is asked for.
+        let wait = if args.progressive {
+            Wait::Coarse
+        } else {
+            Wait::Complete
+        };
         let t = Instant::now();
-        (img, stats) = renderer.frame(&cam, &tf, &opts, wait)?;
-        warm.push(t.elapsed().as_secs_f64());
-    }
+        let (mut img, mut stats) = renderer.frame(&cam, &tf, &opts, wait)?;
+        let seconds = t.elapsed().as_secs_f64();
+        let mut warm = Vec::new();
+        for _ in 1..frames {
+            let t = Instant::now();
+            (img, stats) = renderer.frame(&cam, &tf, &opts, wait)?;
+            warm.push(t.elapsed().as_secs_f64());
+        }
+        (img, stats, seconds, warm)
+    };
     let warm_median = {
         let mut w = warm.clone();
         w.sort_by(f64::total_cmp);
@@ -196,10 +108,11 @@ pub fn run(args: &RenderArgs) -> Result<ExitCode> {
         files.write(sc, |w| std::io::Write::write_all(w, text.as_bytes()))?;
     }
     files.commit()?;
-    let (level, step, ert, tolerance) = (opts.level, opts.step, opts.ert, opts.tolerance);
+    let (level, step, ert, tolerance, ess) =
+        (opts.level, opts.step, opts.ert, opts.tolerance, opts.ess);
     if args.json {
-        let j = serde_json::json!({
-            "output": args.output,
+        let mut j = serde_json::json!({
+            "output": output,
             "seconds": seconds,
             "frames": frames,
             "warm_seconds": warm_median,
@@ -236,13 +149,17 @@ pub fn run(args: &RenderArgs) -> Result<ExitCode> {
             "level": level,
             "step": step,
             "ert_epsilon": ert,
+            "renderer": if args.gpu { "gpu" } else { "cpu" },
         });
+        if let (Some(serde_json::Value::Object(g)), Some(o)) = (gpu_json, j.as_object_mut()) {
+            o.extend(g);
+        }
         outln!("{}", serde_json::to_string_pretty(&j)?);
     } else {
         eprintln!(
             "wrote {} ({}×{}, step {} voxel, ERT ε {}, tolerance {} px): {} bricks drawn ({} \
              skipped, {} outside the view), {} samples in {:.2} s ({:.2} s loading {:.1} MB)",
-            args.output.display(),
+            output.display(),
             img.width,
             img.height,
             step,
@@ -277,16 +194,13 @@ pub fn run(args: &RenderArgs) -> Result<ExitCode> {
 /// The scene with the flags given on the command line written over its keys.
 fn resolve(args: &RenderArgs, mut s: Scene, files: &mut Files) -> Result<Scene> {
     if let Some(m) = args.mode {
-        s.mode = Some(
-            match m {
-                RenderMode::Dvr => "dvr",
-                RenderMode::Mip => "mip",
-                RenderMode::Minip => "minip",
-                RenderMode::Avg => "avg",
-                RenderMode::Iso => "iso",
-            }
-            .into(),
-        );
+        s.mode = Some(match m {
+            RenderMode::Dvr => Mode::Dvr,
+            RenderMode::Mip => Mode::Mip,
+            RenderMode::Minip => Mode::MinIp,
+            RenderMode::Avg => Mode::Average,
+            RenderMode::Iso => Mode::Iso,
+        });
     }
     if args.iso.is_some() {
         s.iso = args.iso;
@@ -354,89 +268,33 @@ fn resolve(args: &RenderArgs, mut s: Scene, files: &mut Files) -> Result<Scene> 
     Ok(s)
 }
 
-/// Every number of the resolved scene, named as the user gave it (flag or scene key), before any
-/// work: the image memory, the ray step and the samples it asks for, ERT, tolerance, camera.
-fn check_numbers(args: &RenderArgs, scene: &Scene, store: &brickvol_store::Store) -> Result<()> {
-    use limits::{finite, source, within};
-    let [w, h] = scene.size.unwrap_or([512, 512]);
-    limits::image(&source("--size", args.size.is_some(), "size"), [w, h])?;
-    let dims = store.layout().grid().dims.map(|d| d as f64);
-    let diagonal = (dims[0] * dims[0] + dims[1] * dims[1] + dims[2] * dims[2]).sqrt();
-    limits::step(
-        &source("--step", args.step.is_some(), "step"),
-        scene.step.unwrap_or(0.5),
-        u64::from(w) * u64::from(h),
-        diagonal,
-    )?;
-    if let Some(e) = scene.ert {
-        let from = source("--ert", args.ert.is_some(), "ert");
-        if !(0.0..1.0).contains(&e) {
-            anyhow::bail!(
-                "{from} {}: give an early-termination ε in [0, 1) (0 turns it off)",
-                limits::num(e)
-            );
-        }
+/// Where a scene key came from, for messages: its flag when the flag was given (for `tf` and
+/// `tf2d`, the file), else the scene's key.
+fn name(args: &RenderArgs, key: &str) -> String {
+    let flag = |given: bool, flag: &str| limits::source(flag, given, key);
+    let c = |v: &Option<f32>| v.is_some();
+    let file = |p: &Option<std::path::PathBuf>| p.as_ref().map(|p| p.display().to_string());
+    match key {
+        "size" => flag(args.size.is_some(), "--size"),
+        "step" => flag(c(&args.step), "--step"),
+        "ert" => flag(c(&args.ert), "--ert"),
+        "tolerance" => flag(c(&args.tolerance), "--tolerance"),
+        "level" => flag(args.level.is_some(), "--level"),
+        "mode" => flag(args.mode.is_some(), "--mode"),
+        "iso" => flag(c(&args.iso), "--iso"),
+        "preset" => flag(args.preset.is_some(), "--preset"),
+        "preset_2d" => flag(args.preset_2d.is_some(), "--preset-2d"),
+        "tf" => file(&args.tf).unwrap_or_else(|| flag(false, "--tf")),
+        "tf2d" => file(&args.tf2d).unwrap_or_else(|| flag(false, "--tf2d")),
+        "camera.zoom" => flag(c(&args.zoom), "--zoom"),
+        "camera.fov" => flag(c(&args.fov), "--fov"),
+        "camera.azimuth" => flag(c(&args.azimuth), "--azimuth"),
+        "camera.elevation" => flag(c(&args.elevation), "--elevation"),
+        _ => flag(false, ""),
     }
-    if let Some(t) = scene.tolerance {
-        let from = source("--tolerance", args.tolerance.is_some(), "tolerance");
-        within(
-            &from,
-            t,
-            0.0,
-            1e6,
-            "a level-of-detail tolerance in pixels (0: every brick at --level)",
-        )?;
-    }
-    if let Some(b) = scene.background {
-        for c in b {
-            within("the scene's \"background\"", c, 0.0, 1.0, "RGB channels")?;
-        }
-    }
-    let c = scene.camera.clone().unwrap_or_default();
-    if let Some(z) = c.zoom {
-        within(
-            &source("--zoom", args.zoom.is_some(), "camera.zoom"),
-            z,
-            1e-4,
-            1e4,
-            "a zoom factor (1 frames the whole volume, 2 shows half as much)",
-        )?;
-    }
-    if let Some(f) = c.fov {
-        within(
-            &source("--fov", args.fov.is_some(), "camera.fov"),
-            f,
-            0.01,
-            179.0,
-            "a vertical field of view in degrees",
-        )?;
-    }
-    if let Some(a) = c.azimuth {
-        finite(
-            &source("--azimuth", args.azimuth.is_some(), "camera.azimuth"),
-            a,
-            "an azimuth in degrees",
-        )?;
-    }
-    if let Some(e) = c.elevation {
-        within(
-            &source("--elevation", args.elevation.is_some(), "camera.elevation"),
-            e,
-            -89.9,
-            89.9,
-            "an elevation in degrees (straight above or below leaves no up direction)",
-        )?;
-    }
-    for (key, v) in [
-        ("camera.eye", c.eye),
-        ("camera.target", c.target),
-        ("camera.up", c.up),
-    ] {
-        if let Some(v) = v
-            && v.iter().any(|x| !x.is_finite())
-        {
-            anyhow::bail!("the scene's \"{key}\" {v:?}: give three finite numbers (world units)");
-        }
-    }
-    Ok(())
+}
+
+/// `--adapter list`: every adapter wgpu finds.
+fn list_adapters() -> Result<ExitCode> {
+    anyhow::bail!("--adapter list: not wired yet")
 }

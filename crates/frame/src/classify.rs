@@ -9,13 +9,13 @@
 use crate::{TransferFunction, correct_opacity};
 
 /// Entries of the classification table.
-pub(crate) const TABLE: usize = 4096;
+pub const TABLE: usize = 4096;
 
 /// The transfer function as a lookup table over its domain (linear between 4096 entries; exact
 /// away from the table cells holding control points; values beyond the domain clamp to its ends),
 /// or exact evaluation where the domain is a single value (one point, or a step at one value).
-pub(crate) struct Classifier<'a> {
-    tf: &'a TransferFunction,
+pub struct Classifier {
+    tf: TransferFunction,
     ratio: f32,
     table: Vec<[f32; 4]>,
     /// Per table cell `k` (between entries `k` and `k + 1`), the largest change per data unit of a
@@ -31,14 +31,14 @@ pub(crate) struct Classifier<'a> {
 }
 
 /// The domain of `tf`: its first and last control points' values.
-pub(crate) fn domain(tf: &TransferFunction) -> [f32; 2] {
+pub fn domain(tf: &TransferFunction) -> [f32; 2] {
     let p = tf.points();
     [p[0].value, p[p.len() - 1].value]
 }
 
-impl<'a> Classifier<'a> {
-    /// `ratio` is the step in reference voxels.
-    pub(crate) fn new(tf: &'a TransferFunction, ratio: f32) -> Self {
+impl Classifier {
+    /// The classification of `tf` for a ray step of `ratio` reference voxels.
+    pub fn new(tf: &TransferFunction, ratio: f32) -> Self {
         let [lo, hi] = domain(tf);
         let table = if lo < hi {
             tf.bake(lo, hi, TABLE, ratio).unwrap_or_default()
@@ -66,7 +66,7 @@ impl<'a> Classifier<'a> {
             visible_before.push(n);
         }
         Classifier {
-            tf,
+            tf: tf.clone(),
             ratio,
             table,
             slope,
@@ -74,6 +74,18 @@ impl<'a> Classifier<'a> {
             scale,
             visible_before,
         }
+    }
+
+    /// The baked table (straight RGB and step opacity, [`TABLE`] entries from the domain's first
+    /// to its last value), empty where the domain is a single value (then [`Classifier::classify`]
+    /// evaluates exactly).
+    pub fn table(&self) -> &[[f32; 4]] {
+        &self.table
+    }
+
+    /// The table's domain as `(first value, entries per data unit)`: entry `(v − first) · scale`.
+    pub fn table_map(&self) -> (f64, f64) {
+        (self.lo, self.scale)
     }
 
     /// The table position of `v` (not NaN), unclamped: in `[0, TABLE − 1]` inside the domain.
@@ -86,7 +98,7 @@ impl<'a> Classifier<'a> {
     /// rounding) can classify to a non-zero opacity here: the table entries whose cells meet the
     /// range (a range reaching beyond the domain meets the end entry, the clamped value), or the
     /// exact function.
-    pub(crate) fn may_be_visible(&self, lo: f32, hi: f32) -> bool {
+    pub fn may_be_visible(&self, lo: f32, hi: f32) -> bool {
         if lo.is_nan() || hi.is_nan() || lo > hi {
             // Empty or NaN range: an all-NaN brick, transparent.
             return false;
@@ -117,7 +129,7 @@ impl<'a> Classifier<'a> {
 
     /// Straight colour and step opacity of value `v` (NaN: transparent).
     #[inline]
-    pub(crate) fn classify(&self, v: f32) -> ([f32; 3], f32) {
+    pub fn classify(&self, v: f32) -> ([f32; 3], f32) {
         if v.is_nan() {
             return ([0.0; 3], 0.0);
         }
@@ -137,7 +149,7 @@ impl<'a> Classifier<'a> {
     /// beyond the domain where the function is constant, or a single-valued domain): a sample off
     /// by `e` changes what it adds by about `slope · e`.
     #[inline]
-    pub(crate) fn slope(&self, v: f32) -> f32 {
+    pub fn slope(&self, v: f32) -> f32 {
         if v.is_nan() || self.slope.is_empty() {
             return 0.0;
         }
@@ -152,7 +164,7 @@ impl<'a> Classifier<'a> {
 /// A 2D transfer function as the ray caster applies it: one baked table (value × gradient
 /// magnitude) per ray step in use, all from one bake per frame (each widget over the entries its
 /// support covers, then the opacity corrected per step), and the visibility of a value range.
-pub(crate) struct Classifier2D {
+pub struct Classifier2D {
     /// `tables[j]`: the table for a step of `2^j` lattice steps, if that step is in use.
     tables: Vec<Option<crate::Table2D>>,
     /// Value per table column, for the slope.
@@ -166,10 +178,7 @@ const TABLE_2D: [usize; 2] = [512, 256];
 /// about a column, so the end columns are transparent and values beyond clamp to nothing),
 /// clipped to the store's range where they overlap (an outlier of 1e30 in the data would
 /// otherwise put every ordinary value into one column); `None` where no widget can show.
-pub(crate) fn domain_2d(
-    tf: &crate::TransferFunction2D,
-    range: Option<[f64; 2]>,
-) -> Option<[f32; 2]> {
+pub fn domain_2d(tf: &crate::TransferFunction2D, range: Option<[f64; 2]>) -> Option<[f32; 2]> {
     let (lo, hi) = tf
         .widgets()
         .iter()
@@ -214,7 +223,7 @@ fn gradient_top(tf: &crate::TransferFunction2D) -> f32 {
 impl Classifier2D {
     /// Tables for the steps `2^j · step` with `used[j]`, over [`domain_2d`] and gradients from 0
     /// to the largest a field of the store's value `range` can have on a grid of `spacing`.
-    pub(crate) fn new(
+    pub fn new(
         tf: &crate::TransferFunction2D,
         range: Option<[f64; 2]>,
         spacing: [f64; 3],
@@ -257,10 +266,15 @@ impl Classifier2D {
         }
     }
 
+    /// The baked table for a step of `2^j` lattice steps, if that step is in use.
+    pub fn table(&self, j: usize) -> Option<&crate::Table2D> {
+        self.tables.get(j)?.as_ref()
+    }
+
     /// Straight colour and step opacity of value `v` at gradient magnitude `g` for a step of
     /// `2^j` lattice steps (transparent where no table was made).
     #[inline]
-    pub(crate) fn classify(&self, j: usize, v: f32, g: f32) -> ([f32; 3], f32) {
+    pub fn classify(&self, j: usize, v: f32, g: f32) -> ([f32; 3], f32) {
         match self.tables.get(j).and_then(Option::as_ref) {
             Some(t) => {
                 let c = t.lookup(v, g);
@@ -272,7 +286,7 @@ impl Classifier2D {
 
     /// The largest change per data unit of a premultiplied channel at `(v, g)` (a one-column
     /// difference of the table).
-    pub(crate) fn slope(&self, j: usize, v: f32, g: f32) -> f32 {
+    pub fn slope(&self, j: usize, v: f32, g: f32) -> f32 {
         let pre = |(c, a): ([f32; 3], f32)| [c[0] * a, c[1] * a, c[2] * a, a];
         let (p, q) = (
             pre(self.classify(j, v, g)),
@@ -287,7 +301,7 @@ impl Classifier2D {
 /// rounding), or that it reaches below or above the domain. A range query in constant time,
 /// conservative (never false where some widget is visible), where the exact bound costs a pass
 /// over every widget per brick and per macro-cell.
-pub(crate) struct Columns2D {
+pub struct Columns2D {
     lo: f64,
     scale: f64,
     /// `before[i]`: marked columns below `i`.
@@ -299,7 +313,8 @@ pub(crate) struct Columns2D {
 const COLUMNS_2D: usize = 4096;
 
 impl Columns2D {
-    pub(crate) fn new(tf: &crate::TransferFunction2D, range: Option<[f64; 2]>) -> Columns2D {
+    /// The columns of `tf` over [`domain_2d`] (with the store's value `range`).
+    pub fn new(tf: &crate::TransferFunction2D, range: Option<[f64; 2]>) -> Columns2D {
         let n = COLUMNS_2D;
         let Some([lo, hi]) = domain_2d(tf, range) else {
             return Columns2D {
@@ -347,7 +362,7 @@ impl Columns2D {
     }
 
     /// Whether some value of `[lo, hi]` can classify to a non-zero opacity at some gradient.
-    pub(crate) fn may_show(&self, lo: f32, hi: f32) -> bool {
+    pub fn may_show(&self, lo: f32, hi: f32) -> bool {
         if lo.is_nan() || hi.is_nan() || lo > hi || self.scale == 0.0 {
             return false;
         }

@@ -281,6 +281,13 @@ impl Camera {
         }
     }
 
+    /// The camera as plain numbers for a shader that makes the same rays as [`Camera::ray`]:
+    /// `[eye, forward, right, up]` (unit vectors after the eye) and half the image height on
+    /// the plane at distance 1 (perspective) or in world units (orthographic).
+    pub fn frame(&self) -> ([Vec3; 4], f32) {
+        ([self.eye, self.forward, self.right, self.up], self.half_h)
+    }
+
     /// The side of one pixel in world units at distance `d` along the view (the same at every
     /// distance for an orthographic camera).
     pub fn pixel_size_at(&self, d: f32) -> f32 {

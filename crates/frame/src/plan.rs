@@ -27,17 +27,16 @@
 //! This is an equivalent of Ljung et al. 2006's interblock interpolation that needs only the
 //! ancestors a coarse-first streamer loads anyway.
 
-use std::cmp::Ordering;
-use std::collections::{BinaryHeap, HashSet};
-use std::sync::Arc;
-
 use brickvol_store::{Brick, BrickKey, BrickRecord, Layout, Store};
 use glam::Vec3;
+use std::cmp::Ordering;
+use std::collections::{BinaryHeap, HashSet};
 
-use crate::{Camera, TransferFunction};
+use crate::classify::{Classifier, Columns2D};
+use crate::{Camera, Mode, RenderOptions, TransferFunction};
 
 /// What the cut is asked to do.
-pub(crate) struct PlanOptions {
+pub struct PlanOptions {
     /// The finest level drawn.
     pub min_level: usize,
     /// Pixels a voxel may project to before its brick is refined (0: always the finest level).
@@ -48,14 +47,93 @@ pub(crate) struct PlanOptions {
     pub budget: u64,
 }
 
-/// How a brick's values can matter to the frame.
-pub(crate) trait Relevance: Sync {
+/// How a brick's values can matter to a frame: what empty-space skipping asks of a brick's (or a
+/// macro-cell's) `[min, max]`, per mode. Plain data, for every backend.
+pub enum Relevance<'a> {
+    /// DVR with a 1D transfer function: some value of the range classifies to a non-zero
+    /// opacity (through the renderer's table, so skipping changes no pixel).
+    Visible(&'a Classifier),
+    /// DVR with a 2D transfer function: some value of the range is visible at some gradient, by
+    /// columns made once per frame (conservative; the exact bound costs a pass over every widget
+    /// per query).
+    Visible2D(Columns2D),
+    /// Isosurfaces: the range can hold the surface or its inside (values ≥ the isovalue).
+    Reaches(f32),
+    /// Projections: the range holds a number (NaN takes no part) above the transfer function's
+    /// opacity floor for MIP (below its ceiling for MinIP); without either, any number. Exact:
+    /// where the ray's maximum is at most the floor it is transparent however large, and where it
+    /// is above, a region at most the floor does not hold it.
+    Projects {
+        /// MIP: values at most this are transparent.
+        floor: Option<f32>,
+        /// MinIP: values at least this are transparent.
+        ceiling: Option<f32>,
+    },
+}
+
+impl Relevance<'_> {
     /// Whether values in `[lo, hi]` can show anything.
-    fn may_show(&self, lo: f32, hi: f32) -> bool;
+    #[inline]
+    pub fn may_show(&self, lo: f32, hi: f32) -> bool {
+        match self {
+            Relevance::Visible(c) => c.may_be_visible(lo, hi),
+            Relevance::Visible2D(c) => c.may_show(lo, hi),
+            Relevance::Reaches(iso) => !(lo.is_nan() || hi.is_nan() || lo > hi) && hi >= *iso,
+            Relevance::Projects { floor, ceiling } => {
+                !(lo.is_nan() || hi.is_nan() || lo > hi)
+                    && floor.is_none_or(|f| hi > f)
+                    && ceiling.is_none_or(|c| lo < c)
+            }
+        }
+    }
+
+    /// The relevance of a frame of `opts` under `tf`, with the 1D classification `classify` of
+    /// its step (DVR) and the store's value `range` (2D transfer functions).
+    pub fn of_frame<'a>(
+        opts: &RenderOptions,
+        tf: &TransferFunction,
+        classify: &'a Classifier,
+        range: Option<[f64; 2]>,
+    ) -> Relevance<'a> {
+        match opts.mode {
+            Mode::Dvr => match &opts.tf2d {
+                Some(t) => Relevance::Visible2D(Columns2D::new(t, range)),
+                None => Relevance::Visible(classify),
+            },
+            Mode::Iso => Relevance::Reaches(opts.iso),
+            Mode::Mip => Relevance::Projects {
+                floor: tf.opacity_floor(),
+                ceiling: None,
+            },
+            Mode::MinIp => Relevance::Projects {
+                floor: None,
+                ceiling: tf.opacity_ceiling(),
+            },
+            // The average takes every number.
+            Mode::Average => Relevance::Projects {
+                floor: None,
+                ceiling: None,
+            },
+        }
+    }
+}
+
+/// Where a backend holds bricks' voxels (the CPU renderer: decoded bricks in the store's cache;
+/// the GPU renderer: slots of its brick pool). The plan asks only whether a brick can be drawn
+/// now, so it never knows which renderer it feeds.
+pub trait Residency {
+    /// Whether `key`'s voxels can be drawn now.
+    fn is_resident(&self, key: BrickKey) -> bool;
+}
+
+impl<F: Fn(BrickKey) -> bool> Residency for F {
+    fn is_resident(&self, key: BrickKey) -> bool {
+        self(key)
+    }
 }
 
 /// A brick of the cut.
-pub(crate) struct Node {
+pub struct Node {
     /// The brick the level of detail chose.
     pub key: BrickKey,
     /// Whether the transfer function can show anything in it.
@@ -71,8 +149,9 @@ pub(crate) struct Node {
     /// The transfer-function-space error estimate (opacity per reference step).
     pub estimate: f32,
     /// Resolved for drawing: `chain[0]` the brick drawn (the chosen one, or while it loads its
-    /// nearest resident ancestor), `chain[j]` the ancestor `j` levels above it (for seam bands).
-    pub chain: Vec<Arc<Brick>>,
+    /// nearest resident ancestor), `chain[j]` the next resident ancestor above `chain[j − 1]`
+    /// (for seam bands).
+    pub chain: Vec<BrickKey>,
     /// RMS data error (against level 0) of each brick of `chain`.
     pub sigma: Vec<f32>,
     /// The largest guaranteed data error bound (`error_max`, against level 0's interpolant) of
@@ -88,12 +167,30 @@ impl Node {
 
     /// The level drawn (after residency), if any brick is.
     pub fn draw_level(&self) -> Option<usize> {
-        self.chain.first().map(|b| b.key().level as usize)
+        self.chain.first().map(|k| k.level as usize)
     }
 }
 
+/// The bricks a frame loads, with their priorities (smaller is served sooner).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct LoadOrder {
+    /// The coarsest-level bricks over everything drawn: with these resident no part of the
+    /// volume is missing.
+    pub coarse: Vec<(BrickKey, u64)>,
+    /// Every brick a complete frame draws (the cut's bricks and the ancestors its seams sample).
+    pub needed: Vec<(BrickKey, u64)>,
+}
+
+/// Coarse first, then front to back: what a request queue serves first is smallest. The key is
+/// exact (the level's tier, then the distance's bits), so the nearest brick comes first at every
+/// level.
+pub fn load_priority(layout: &Layout, key: BrickKey, distance: f32) -> u64 {
+    let top = layout.level_count() - 1;
+    brickvol_store::priority_key((top - key.level as usize) as u32, distance)
+}
+
 /// A seam band: the coarser visible neighbours of a cell.
-pub(crate) struct Band {
+pub struct Band {
     /// The cell's own relative level.
     pub own: f32,
     /// Neighbour boxes `[lo, hi]` in level-`min_level` voxel coordinates with their relative
@@ -104,10 +201,12 @@ pub(crate) struct Band {
 }
 
 /// The working set of one frame.
-pub(crate) struct Plan {
+pub struct FramePlan {
+    /// The finest level drawn.
     pub min_level: usize,
     /// Brick edge B, and 1/B.
     pub brick: f64,
+    /// See `brick`.
     pub inv_brick: f64,
     /// Cells (bricks of `min_level`) per axis.
     pub grid: [usize; 3],
@@ -115,14 +214,17 @@ pub(crate) struct Plan {
     pub top: [f64; 3],
     /// Per cell (x fastest), the node drawing it.
     pub cells: Vec<u32>,
+    /// The bricks of the cut.
     pub nodes: Vec<Node>,
     /// Per cell, its band in `bands` or `u32::MAX`.
     pub band_of: Vec<u32>,
+    /// The seam bands (after [`FramePlan::resolve`]).
     pub bands: Vec<Band>,
     /// Half-width of the seam band in level-`min_level` voxels.
     pub band_width: f64,
     /// The cut stopped refining to stay within the budget.
     pub budget_limited: bool,
+    /// Empty-space skipping: invisible bricks are left out.
     pub ess: bool,
 }
 
@@ -166,7 +268,7 @@ fn distance_to_box(p: Vec3, lo: Vec3, hi: Vec3) -> f32 {
 }
 
 /// Per histogram bin, the transfer function's opacity Lipschitz constant over it.
-pub(crate) fn bin_slopes(store: &Store, tf: &TransferFunction) -> Option<Vec<f64>> {
+pub fn bin_slopes(store: &Store, tf: &TransferFunction) -> Option<Vec<f64>> {
     let h = store.brick_histograms()?;
     Some(
         (0..h.bins())
@@ -178,16 +280,16 @@ pub(crate) fn bin_slopes(store: &Store, tf: &TransferFunction) -> Option<Vec<f64
     )
 }
 
-impl Plan {
+impl FramePlan {
     /// The cut for this camera, relevance and options (no brick resolved yet).
-    pub(crate) fn new(
+    pub fn new(
         store: &Store,
         cam: &Camera,
-        relevance: &dyn Relevance,
+        relevance: &Relevance,
         slopes: Option<&[f64]>,
         tf: &TransferFunction,
         opts: &PlanOptions,
-    ) -> Plan {
+    ) -> FramePlan {
         let layout = store.layout();
         let grid = layout.grid();
         let max_spacing = grid.spacing.iter().copied().fold(0.0, f64::max) as f32;
@@ -319,7 +421,7 @@ impl Plan {
             cells.iter().all(|&c| c != u32::MAX),
             "the cut covers the level"
         );
-        Plan {
+        FramePlan {
             min_level: m,
             brick: layout.brick() as f64,
             inv_brick: 1.0 / layout.brick() as f64,
@@ -407,7 +509,7 @@ impl Plan {
 
     /// Every brick a complete frame draws: the chosen bricks, and the ancestors their seam bands
     /// sample, each with the distance of its nearest node.
-    pub(crate) fn needed(&self, layout: &Layout) -> Vec<(BrickKey, f32)> {
+    pub fn needed(&self, layout: &Layout) -> Vec<(BrickKey, f32)> {
         let r = self.relative_levels(false);
         let (band_of, bands) = self.bands_for(&r);
         let mut above = vec![0usize; self.nodes.len()];
@@ -436,20 +538,42 @@ impl Plan {
         out
     }
 
-    /// Resolves every drawn node to bricks through `fetch` (which answers a key with its brick if
-    /// it may be drawn now), walking up to the nearest ancestor where the chosen brick is
-    /// missing, then computes the seam bands of what is drawn and the ancestors they sample.
-    /// Returns the nodes drawn from an ancestor or not at all.
-    pub(crate) fn resolve(
-        &mut self,
-        store: &Store,
-        fetch: &dyn Fn(BrickKey) -> Option<Arc<Brick>>,
-    ) -> u64 {
+    /// What a complete frame loads and in which order: every brick of [`FramePlan::needed`],
+    /// and before them the coarsest-level ancestors of what is drawn (a frame with no hole), each
+    /// with its exact load priority ([`load_priority`]: coarse first, then front to back).
+    pub fn load_order(&self, layout: &Layout) -> LoadOrder {
+        let needed = self.needed(layout);
+        let top = layout.level_count() - 1;
+        let mut coarse = Vec::new();
+        let mut seen = HashSet::new();
+        for &(k, d) in &needed {
+            let mut a = k;
+            while (a.level as usize) < top {
+                a = layout.parent(a).expect("below the top level");
+            }
+            if seen.insert(a) {
+                coarse.push((a, load_priority(layout, a, d)));
+            }
+        }
+        LoadOrder {
+            coarse,
+            needed: needed
+                .into_iter()
+                .map(|(k, d)| (k, load_priority(layout, k, d)))
+                .collect(),
+        }
+    }
+
+    /// Resolves every drawn node to the bricks `residency` holds, walking up to the nearest
+    /// resident ancestor where the chosen brick is missing, then computes the seam bands of what
+    /// is drawn and the ancestors they sample. Returns the nodes drawn from an ancestor or not at
+    /// all. Called again as bricks arrive, the cut stays and only what is drawn changes.
+    pub fn resolve(&mut self, store: &Store, residency: &dyn Residency) -> u64 {
         let layout = store.layout();
-        let sigma = |b: &Arc<Brick>| store.record(b.key()).map_or(0.0, |r| r.error_rms);
+        let sigma = |k: BrickKey| store.record(k).map_or(0.0, |r| r.error_rms);
         // A bound that is NaN (damaged) counts as unknown: infinite.
-        let bound = |b: &Arc<Brick>| {
-            store.record(b.key()).map_or(f32::INFINITY, |r| {
+        let bound = |k: BrickKey| {
+            store.record(k).map_or(f32::INFINITY, |r| {
                 if r.error_max.is_nan() {
                     f32::INFINITY
                 } else {
@@ -457,11 +581,11 @@ impl Plan {
                 }
             })
         };
-        let up_to = |key: BrickKey| -> Option<Arc<Brick>> {
+        let up_to = |key: BrickKey| -> Option<BrickKey> {
             let mut k = Some(key);
             while let Some(key) = k {
-                if let Some(b) = fetch(key) {
-                    return Some(b);
+                if residency.is_resident(key) {
+                    return Some(key);
                 }
                 k = layout.parent(key);
             }
@@ -478,11 +602,11 @@ impl Plan {
             }
             match up_to(n.key) {
                 Some(b) => {
-                    if b.key() != n.key {
+                    if b != n.key {
                         missing += 1;
                     }
-                    n.sigma.push(sigma(&b));
-                    n.bound = n.bound.max(bound(&b));
+                    n.sigma.push(sigma(b));
+                    n.bound = n.bound.max(bound(b));
                     n.chain.push(b);
                 }
                 None => missing += 1,
@@ -498,13 +622,13 @@ impl Plan {
             let band = &bands[b as usize];
             let want = (band.max - band.own).ceil() as usize + 1;
             while n.chain.len() < want {
-                let last = n.chain.last().expect("resolved").key();
+                let last = *n.chain.last().expect("resolved");
                 let Some(parent) = layout.parent(last) else {
                     break;
                 };
                 let Some(b) = up_to(parent) else { break };
-                n.sigma.push(sigma(&b));
-                n.bound = n.bound.max(bound(&b));
+                n.sigma.push(sigma(b));
+                n.bound = n.bound.max(bound(b));
                 n.chain.push(b);
             }
         }
@@ -515,7 +639,7 @@ impl Plan {
 
     /// The cell of a clamped level-`min_level` position.
     #[inline]
-    pub(crate) fn cell_of(&self, q: [f64; 3]) -> usize {
+    pub fn cell_of(&self, q: [f64; 3]) -> usize {
         // B is a power of two: multiplying by its reciprocal is exact.
         let c: [usize; 3] =
             std::array::from_fn(|a| ((q[a] * self.inv_brick) as usize).min(self.grid[a] - 1));
@@ -524,7 +648,7 @@ impl Plan {
 
     /// The cell coordinates of cell index `i`.
     #[inline]
-    pub(crate) fn cell_coords(&self, i: usize) -> [usize; 3] {
+    pub fn cell_coords(&self, i: usize) -> [usize; 3] {
         [
             i % self.grid[0],
             i / self.grid[0] % self.grid[1],
@@ -534,7 +658,7 @@ impl Plan {
 
     /// `λ(p)` of a band at clamped level-`min_level` position `q` (relative level).
     #[inline]
-    pub(crate) fn lambda(&self, band: &Band, q: [f64; 3]) -> f32 {
+    pub fn lambda(&self, band: &Band, q: [f64; 3]) -> f32 {
         let mut l = band.own;
         for (lo, hi, r) in &band.neighbours {
             let d = (0..3)
