@@ -151,6 +151,18 @@ pub enum GpuError {
         /// Levels of the layout.
         levels: usize,
     },
+    /// The frame's options are invalid, or the store could not deliver a brick: the CPU
+    /// renderer's error, word for word.
+    #[error(transparent)]
+    Render(#[from] brickvol_frame::RenderError),
+    /// A complete frame cannot finish: rays wait for bricks that cannot be made resident.
+    #[error("the GPU frame cannot complete: {rays} rays wait for bricks; {detail}")]
+    Stalled {
+        /// Rays still waiting.
+        rays: u32,
+        /// Why, and what to do.
+        detail: String,
+    },
     /// A slot index outside the pool (or beyond what the page table can encode).
     #[error("slot {slot} is outside the brick pool ({slots} slots)")]
     NoSuchSlot {

@@ -1,5 +1,5 @@
-//! The groundwork of brickvol's wgpu renderer: a headless device, a pool of 3D texture atlases
-//! holding decoded bricks, and the page table a shader finds them through.
+//! brickvol's wgpu renderer: a headless device, a pool of 3D texture atlases holding decoded
+//! bricks, the page table a shader finds them through, and the ray caster over them.
 //!
 //! - [`Gpu`] ([`device`]): a device on a chosen adapter (`WGPU_BACKEND`, `--adapter NAME`;
 //!   [`list_adapters`] for `--adapter list`), what the adapter offers ([`AdapterSummary`]), and
@@ -9,6 +9,9 @@
 //!   within a byte budget, with CLOCK replacement and per-frame pins.
 //! - [`PageTable`] ([`page`]): one u32 per brick of every level (not resident, resident in a
 //!   slot, uniform with its value; an empty flag), in one storage buffer updated word by word.
+//! - [`GpuRenderer`] ([`render`]): the WGSL compute ray caster with the CPU renderer's semantics
+//!   over one store's pool and page table, fed by GPU feedback (rays that miss a brick ask for
+//!   it and wait; the host uploads within a per-frame budget; the next pass resumes them).
 //! - [`shader`]: the WGSL that reads both ([`POOL_WGSL`]: `pool_sample(level, p)` samples the
 //!   brick holding `p` or its nearest resident ancestor) and its bind group ([`PoolBindings`]).
 //!
@@ -34,10 +37,12 @@ pub mod device;
 mod error;
 pub mod page;
 pub mod pool;
+pub mod render;
 pub mod shader;
 
 pub use device::{AdapterSummary, Gpu, GpuOptions, list_adapters};
 pub use error::{GpuError, Result};
 pub use page::PageTable;
 pub use pool::{BrickPool, TexelFormat, Upload};
+pub use render::{GpuFrameStats, GpuRenderOptions, GpuRenderer};
 pub use shader::{POOL_WGSL, PoolBindings};
