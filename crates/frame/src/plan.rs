@@ -27,10 +27,10 @@
 //! This is an equivalent of Ljung et al. 2006's interblock interpolation that needs only the
 //! ancestors a coarse-first streamer loads anyway.
 
-use brickvol_store::{Brick, BrickKey, BrickRecord, Layout, Store};
+use brickvol_store::{Brick, BrickKey, BrickRecord, Layout, Store, box_distance, refine};
 use glam::Vec3;
 use std::cmp::Ordering;
-use std::collections::{BinaryHeap, HashSet};
+use std::collections::HashSet;
 
 use crate::classify::{Classifier, Columns2D};
 use crate::{Camera, Mode, RenderOptions, TransferFunction};
@@ -228,7 +228,8 @@ pub struct FramePlan {
     pub ess: bool,
 }
 
-struct ByProjected(f32, usize);
+/// A split's priority: the larger projected voxel first (a total order, so NaN has a place).
+struct ByProjected(f32);
 impl PartialEq for ByProjected {
     fn eq(&self, o: &Self) -> bool {
         self.cmp(o) == Ordering::Equal
@@ -242,29 +243,16 @@ impl PartialOrd for ByProjected {
 }
 impl Ord for ByProjected {
     fn cmp(&self, o: &Self) -> Ordering {
-        self.0.total_cmp(&o.0).then(o.1.cmp(&self.1))
+        self.0.total_cmp(&o.0)
     }
 }
 
-/// The world box a brick's samples can come from: its core's level-0 footprint, grown by one of
-/// its voxels, within the volume's voxel-centre box.
+/// The world box a brick's samples can come from ([`Layout::sample_box`]), in the camera's f32.
 fn world_box(layout: &Layout, key: BrickKey) -> (Vec3, Vec3) {
-    let l = key.level as usize;
-    let core = layout.core(key);
-    let s = Layout::scale(l);
-    let grid = layout.grid();
-    let top = grid.dims.map(|d| d.saturating_sub(1) as f64);
-    let lo: [f64; 3] =
-        std::array::from_fn(|a| (core.lo[a] as f64 * s - 0.5 - s).clamp(0.0, top[a]));
-    let hi: [f64; 3] =
-        std::array::from_fn(|a| (core.hi[a] as f64 * s - 0.5 + s).clamp(0.0, top[a]));
+    let (lo, hi) = layout.sample_box(key);
     let (wl, wh) = (layout.level0_to_world(lo), layout.level0_to_world(hi));
     let v = |p: [f64; 3]| Vec3::new(p[0] as f32, p[1] as f32, p[2] as f32);
     (v(wl).min(v(wh)), v(wl).max(v(wh)))
-}
-
-fn distance_to_box(p: Vec3, lo: Vec3, hi: Vec3) -> f32 {
-    (lo - p).max(p - hi).max(Vec3::ZERO).length()
 }
 
 /// Per histogram bin, the transfer function's opacity Lipschitz constant over it.
@@ -296,7 +284,7 @@ impl FramePlan {
         let payload_bytes =
             Brick::payload_resident_bytes(layout.payload_edge(), store.scalar()) as u64;
         let apron0 = layout.apron() == 0;
-        let eye = cam.eye();
+        let eye = cam.eye().to_array();
         let m = opts.min_level.min(layout.level_count() - 1);
 
         let record = |k: BrickKey| -> &BrickRecord { store.record(k).expect("keys of the layout") };
@@ -316,7 +304,7 @@ impl FramePlan {
             }
             let (lo, hi) = world_box(layout, key);
             let culled = !cam.may_see(lo, hi);
-            let distance = distance_to_box(eye, lo, hi);
+            let distance = box_distance(eye, lo.to_array(), hi.to_array(), [1.0; 3]);
             let voxel = Layout::scale(key.level as usize) as f32 * max_spacing;
             let projected = voxel / cam.pixel_size_at(distance).max(f32::MIN_POSITIVE);
             let sigma = f64::from(rec.error_rms);
@@ -365,42 +353,16 @@ impl FramePlan {
                 && (opts.tolerance <= 0.0 || (n.projected > opts.tolerance && n.estimate > 0.0))
         };
 
-        let top = layout.level_count() - 1;
-        let mut all: Vec<Node> = layout.bricks(top).map(make).collect();
-        let mut used: u64 = all.iter().map(cost).sum();
-        let mut heap: BinaryHeap<ByProjected> = all
-            .iter()
-            .enumerate()
-            .filter(|(_, n)| splits(n))
-            .map(|(i, n)| ByProjected(n.projected, i))
-            .collect();
-        let mut split = vec![false; all.len()];
-        let mut budget_limited = false;
-        while let Some(ByProjected(_, i)) = heap.pop() {
-            let kids: Vec<Node> = layout.children(all[i].key).map(make).collect();
-            let grown = kids.iter().map(cost).sum::<u64>();
-            let after = used - cost(&all[i]) + grown;
-            if after > opts.budget {
-                budget_limited = true;
-                continue;
-            }
-            used = after;
-            split[i] = true;
-            for k in kids {
-                let j = all.len();
-                if splits(&k) {
-                    heap.push(ByProjected(k.projected, j));
-                }
-                all.push(k);
-                split.push(false);
-            }
-        }
-        let nodes: Vec<Node> = all
-            .into_iter()
-            .zip(split)
-            .filter(|(_, s)| !s)
-            .map(|(n, _)| n)
-            .collect();
+        // Largest projected voxel first, each split admitted only within the budget.
+        let tree = refine(
+            layout,
+            make,
+            |_, n| splits(n).then_some(ByProjected(n.projected)),
+            cost,
+            opts.budget,
+        );
+        let budget_limited = tree.refused() > 0;
+        let nodes: Vec<Node> = tree.into_leaves().map(|(_, n)| n).collect();
 
         let shape = *layout.level(m).expect("level exists");
         let cellgrid = shape.bricks;
@@ -547,10 +509,7 @@ impl FramePlan {
         let mut coarse = Vec::new();
         let mut seen = HashSet::new();
         for &(k, d) in &needed {
-            let mut a = k;
-            while (a.level as usize) < top {
-                a = layout.parent(a).expect("below the top level");
-            }
+            let a = layout.ancestor(k, top).expect("below the top level");
             if seen.insert(a) {
                 coarse.push((a, load_priority(layout, a, d)));
             }

@@ -39,7 +39,7 @@ use std::collections::{HashMap, HashSet};
 use std::sync::Mutex;
 use std::time::Instant;
 
-use brickvol_store::{Accessor, BrickKey, Store, StoreError};
+use brickvol_store::{Accessor, BrickKey, Layout, Store, StoreError, refine};
 use brickvol_volume::{Grid, Scalar, with_scalar};
 use rayon::prelude::*;
 
@@ -94,12 +94,13 @@ fn active(store: &Store, key: BrickKey, iso: f32) -> bool {
     let Some(rec) = store.record(key) else {
         return false;
     };
-    if store.layout().apron() > 0 {
+    let layout = store.layout();
+    if layout.apron() > 0 {
         return rec.may_cross(iso);
     }
     let (mut lo, mut hi, mut any) = (f32::INFINITY, f32::NEG_INFINITY, false);
-    for d in NEIGHBOURS.iter().chain(std::iter::once(&[0, 0, 0])) {
-        if let Some(n) = offset(key, *d)
+    for d in Layout::NEIGHBOURS.iter().chain(std::iter::once(&[0, 0, 0])) {
+        if let Some(n) = layout.neighbor(key, *d)
             && let Some(r) = store.record(n)
             && !r.is_all_nan()
         {
@@ -111,95 +112,53 @@ fn active(store: &Store, key: BrickKey, iso: f32) -> bool {
     any && lo < iso && iso <= hi
 }
 
-/// The 26 neighbour offsets.
-const NEIGHBOURS: [[i32; 3]; 26] = {
-    let mut t = [[0i32; 3]; 26];
-    let (mut n, mut i) = (0, 0);
-    while i < 27 {
-        let d = [i % 3 - 1, i / 3 % 3 - 1, i / 9 - 1];
-        if !(d[0] == 0 && d[1] == 0 && d[2] == 0) {
-            t[n] = d;
-            n += 1;
-        }
-        i += 1;
-    }
-    t
-};
-
-fn offset(key: BrickKey, d: [i32; 3]) -> Option<BrickKey> {
-    let mut c = [0u32; 3];
-    for a in 0..3 {
-        c[a] = u32::try_from(i64::from(key.coord[a]) + i64::from(d[a])).ok()?;
-    }
-    Some(BrickKey::new(key.level, c))
-}
-
-/// The world distance from `point` to the box of brick `key` (0 inside).
-fn distance(layout: &brickvol_store::Layout, key: BrickKey, point: [f64; 3]) -> f64 {
-    let extent = (layout.brick() << key.level) as f64;
-    let g = layout.grid();
-    let mut d2 = 0.0;
-    for a in 0..3 {
-        let lo = f64::from(key.coord[a]) * extent;
-        let hi = (lo + extent).min(g.dims[a] as f64 - 1.0);
-        let p = (point[a] - g.origin[a]) / g.spacing[a];
-        let d = (lo - p).max(p - hi).max(0.0) * g.spacing[a];
-        d2 += d * d;
-    }
-    d2.sqrt()
+/// The leaf of `leaves` that covers `key` (`key` itself or an ancestor), if any.
+fn leaf_over(layout: &Layout, leaves: &HashSet<BrickKey>, key: BrickKey) -> Option<BrickKey> {
+    (key.level as usize..layout.level_count())
+        .filter_map(|m| layout.ancestor(key, m))
+        .find(|k| leaves.contains(k))
 }
 
 /// The balanced cut for `iso` under `select` (see the module's documentation).
 pub fn lod_cut(store: &Store, iso: f32, select: LodSelect) -> LodCut {
     let layout = store.layout();
-    let top = layout.level_count() - 1;
-    let mut records_read = 0u64;
-    let mut leaves = Vec::new();
-    let mut stack: Vec<BrickKey> = layout.bricks(top).collect();
-    stack.reverse();
-    while let Some(key) = stack.pop() {
-        records_read += 1;
+    let fine = |key: BrickKey| {
         let l = key.level as usize;
-        let fine = l == 0
-            || !active(store, key, iso)
+        !active(store, key, iso)
             || match select {
                 LodSelect::Tolerance(e) => store
                     .record(key)
                     .is_some_and(|r| f64::from(r.error_max) <= e),
                 LodSelect::Level(level) => l <= level,
                 LodSelect::Focus { point, radius } => {
-                    distance(layout, key, point) >= radius * (1u64 << (l - 1)) as f64
+                    let (lo, hi) = layout.lattice_box(key);
+                    let d = layout.distance(point, lo.map(|v| v as f64), hi.map(|v| v as f64));
+                    d >= radius * (1u64 << (l - 1)) as f64
                 }
-            };
-        if fine {
-            leaves.push(key);
-        } else {
-            let mut kids: Vec<BrickKey> = layout.children(key).collect();
-            kids.reverse();
-            stack.extend(kids);
-        }
-    }
+            }
+    };
+    let tree = refine(
+        layout,
+        |_| (),
+        |k, _| (!fine(k)).then_some(()),
+        |_| 0,
+        u64::MAX,
+    );
+    let records_read = tree.made();
+    let leaves: Vec<BrickKey> = tree.depth_first().map(|(k, _)| k).collect();
     let mut set: HashSet<BrickKey> = leaves.iter().copied().collect();
     // Balance: no leaf may touch one two or more levels finer. Splitting a leaf can unbalance
     // its own neighbours, so the children go back on the work list.
-    let mut work = leaves.clone();
-    let containing = |set: &HashSet<BrickKey>, key: BrickKey| -> Option<BrickKey> {
-        (key.level as usize..=top)
-            .map(|m| {
-                let up = m as u32 - key.level;
-                BrickKey::new(m as u32, key.coord.map(|c| c >> up))
-            })
-            .find(|k| set.contains(k))
-    };
+    let mut work = leaves;
     while let Some(f) = work.pop() {
         if !set.contains(&f) {
             continue;
         }
-        for d in NEIGHBOURS {
-            let Some(n) = offset(f, d).filter(|&n| layout.contains(n)) else {
+        for d in Layout::NEIGHBOURS {
+            let Some(n) = layout.neighbor(f, d) else {
                 continue;
             };
-            while let Some(a) = containing(&set, n) {
+            while let Some(a) = leaf_over(layout, &set, n) {
                 if a.level < f.level + 2 {
                     break;
                 }
@@ -212,20 +171,19 @@ pub fn lod_cut(store: &Store, iso: f32, select: LodSelect) -> LodCut {
         }
     }
     // The leaves in depth-first order from the top (a fixed order for the merge).
-    let mut ordered = Vec::with_capacity(set.len());
-    let mut stack: Vec<BrickKey> = layout.bricks(top).collect();
-    stack.reverse();
-    while let Some(key) = stack.pop() {
-        if set.contains(&key) {
-            ordered.push(key);
-        } else {
-            let mut kids: Vec<BrickKey> = layout.children(key).collect();
-            kids.reverse();
-            stack.extend(kids);
-        }
-    }
+    let ordered = refine(
+        layout,
+        |_| (),
+        |k, _| (!set.contains(&k)).then_some(()),
+        |_| 0,
+        u64::MAX,
+    );
     LodCut {
-        leaves: ordered,
+        leaves: ordered
+            .depth_first()
+            .map(|(k, _)| k)
+            .filter(|k| set.contains(k))
+            .collect(),
         set,
         records_read,
     }
@@ -934,28 +892,19 @@ fn leaf_mesh<T: Scalar>(
 ) -> Result<(), StoreError> {
     let layout = store.layout();
     let level = key.level as usize;
-    let top = layout.level_count() - 1;
     let step = 1i64 << level;
     let extent = layout.brick() as i64 * step;
     let d0 = grid.dims;
-    let lo: [i64; 3] = std::array::from_fn(|a| i64::from(key.coord[a]) * extent);
-    let hi: [i64; 3] = std::array::from_fn(|a| (lo[a] + extent).min(d0[a] as i64 - 1));
+    let (lo, hi) = layout.lattice_box(key);
     if (0..3).any(|a| lo[a] >= hi[a]) {
         return Ok(());
     }
+    // Per neighbour slot (z slowest, the centre unused), whether finer leaves lie across it.
     let mut split = [false; 27];
-    for (i, s) in split.iter_mut().enumerate() {
-        let d = [i as i32 % 3 - 1, i as i32 / 3 % 3 - 1, i as i32 / 9 - 1];
-        if d == [0, 0, 0] {
-            continue;
-        }
-        if let Some(n) = offset(key, d).filter(|&n| layout.contains(n)) {
-            *s = !(level..=top).any(|m| {
-                cut.contains(BrickKey::new(
-                    m as u32,
-                    n.coord.map(|c| c >> (m - level) as u32),
-                ))
-            });
+    for d in Layout::NEIGHBOURS {
+        if let Some(n) = layout.neighbor(key, d) {
+            let slot = ((d[2] + 1) * 9 + (d[1] + 1) * 3 + d[0] + 1) as usize;
+            split[slot] = leaf_over(layout, &cut.set, n).is_none();
         }
     }
     let coords: [Vec<i64>; 3] = std::array::from_fn(|a| {

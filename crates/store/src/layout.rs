@@ -295,12 +295,71 @@ impl Layout {
         })
     }
 
-    /// The face neighbour along `axis` (0, 1, 2) in direction `step` (−1 or +1), if it exists.
-    pub fn neighbor(&self, key: BrickKey, axis: usize, step: i32) -> Option<BrickKey> {
+    /// The brick of the same level `step` bricks away (a face, edge or corner neighbour for a
+    /// step of [`Layout::NEIGHBOURS`]), if it exists.
+    pub fn neighbor(&self, key: BrickKey, step: [i32; 3]) -> Option<BrickKey> {
         let mut c = key.coord;
-        c[axis] = c[axis].checked_add_signed(step)?;
+        for a in 0..3 {
+            c[a] = c[a].checked_add_signed(step[a])?;
+        }
         let k = BrickKey::new(key.level, c);
         self.contains(k).then_some(k)
+    }
+
+    /// The steps to the 26 bricks that touch a brick by a face, an edge or a corner (z slowest,
+    /// x fastest, each from −1 to 1).
+    pub const NEIGHBOURS: [[i32; 3]; 26] = {
+        let mut t = [[0i32; 3]; 26];
+        let (mut n, mut i) = (0, 0);
+        while i < 27 {
+            let d = [i % 3 - 1, i / 3 % 3 - 1, i / 9 - 1];
+            if !(d[0] == 0 && d[1] == 0 && d[2] == 0) {
+                t[n] = d;
+                n += 1;
+            }
+            i += 1;
+        }
+        t
+    };
+
+    /// The brick of `level` whose core covers this one's (the brick itself at its own level), if
+    /// the brick and the level exist.
+    pub fn ancestor(&self, key: BrickKey, level: usize) -> Option<BrickKey> {
+        let up = (level as u32).checked_sub(key.level)?;
+        let a = BrickKey::new(
+            level as u32,
+            key.coord.map(|c| c.checked_shr(up).unwrap_or(0)),
+        );
+        (self.contains(key) && self.contains(a)).then_some(a)
+    }
+
+    /// The level-0 box `[lo, hi]` a brick's samples can come from: its core's level-0 footprint
+    /// grown by one of its voxels (a sample between its first voxel and the previous brick's last
+    /// still reads it), within the volume's voxel-centre box `[0, dims − 1]`.
+    pub fn sample_box(&self, key: BrickKey) -> ([f64; 3], [f64; 3]) {
+        let core = self.core(key);
+        let s = Self::scale(key.level as usize);
+        let top = self.grid.dims.map(|d| d.saturating_sub(1) as f64);
+        let lo = std::array::from_fn(|a| (core.lo[a] as f64 * s - 0.5 - s).clamp(0.0, top[a]));
+        let hi = std::array::from_fn(|a| (core.hi[a] as f64 * s - 0.5 + s).clamp(0.0, top[a]));
+        (lo, hi)
+    }
+
+    /// The level-0 box `[lo, hi]` a brick spans on the vertex-nested lattice of its level (the
+    /// level-0 points at multiples of `2^l`, as mixed-level isosurfaces polygonise it): from its
+    /// core's first level-0 voxel to the next brick's first, or the volume's last voxel.
+    pub fn lattice_box(&self, key: BrickKey) -> ([i64; 3], [i64; 3]) {
+        let extent = (self.brick as i64) << key.level;
+        let d0 = self.grid.dims;
+        let lo: [i64; 3] = std::array::from_fn(|a| i64::from(key.coord[a]) * extent);
+        let hi = std::array::from_fn(|a| (lo[a] + extent).min(d0[a] as i64 - 1));
+        (lo, hi)
+    }
+
+    /// The world distance from world point `w` to the level-0 box `[lo, hi]` (0 inside): the gap
+    /// along each axis in level-0 voxels, times the spacing ([`box_distance`]).
+    pub fn distance(&self, w: [f64; 3], lo: [f64; 3], hi: [f64; 3]) -> f64 {
+        box_distance(self.world_to_level0(w), lo, hi, self.grid.spacing)
     }
 
     /// Every brick of level `l` in dense order (x fastest); empty when the level does not exist.
@@ -318,6 +377,47 @@ impl Layout {
     fn dims_of(&self, key: BrickKey) -> [usize; 3] {
         self.level(key.level as usize).map_or([0; 3], |s| s.dims)
     }
+}
+
+/// A float that distances to boxes are measured in: `f64` for the layout's geometry, `f32` for a
+/// renderer's camera (which must keep its own rounding: a split order depends on it).
+pub trait Real:
+    Copy
+    + PartialOrd
+    + std::ops::Add<Output = Self>
+    + std::ops::Sub<Output = Self>
+    + std::ops::Mul<Output = Self>
+{
+    /// 0.
+    const ZERO: Self;
+    /// The square root.
+    fn sqrt(self) -> Self;
+}
+
+impl Real for f32 {
+    const ZERO: f32 = 0.0;
+    fn sqrt(self) -> f32 {
+        f32::sqrt(self)
+    }
+}
+
+impl Real for f64 {
+    const ZERO: f64 = 0.0;
+    fn sqrt(self) -> f64 {
+        f64::sqrt(self)
+    }
+}
+
+/// The distance from `p` to the box `[lo, hi]` (0 inside): each axis's gap times its `scale`
+/// (1 where the box is in the point's units), summed in x, y, z order. A NaN gap counts as 0.
+pub fn box_distance<R: Real>(p: [R; 3], lo: [R; 3], hi: [R; 3], scale: [R; 3]) -> R {
+    let larger = |a: R, b: R| if a > b { a } else { b };
+    let mut d2 = R::ZERO;
+    for a in 0..3 {
+        let d = larger(larger(lo[a] - p[a], p[a] - hi[a]), R::ZERO) * scale[a];
+        d2 = d2 + d * d;
+    }
+    d2.sqrt()
 }
 
 /// Interleaves the low 21 bits of x, y, z (x in bit 0): the order of records inside a level.
@@ -514,12 +614,68 @@ mod tests {
         // Every level-0 brick is the child of exactly its parent.
         let all: usize = lay.bricks(1).map(|p| lay.children(p).count()).sum();
         assert_eq!(all, lay.level(0).unwrap().brick_count());
-        assert_eq!(lay.neighbor(k, 0, -1), Some(BrickKey::new(0, [1, 1, 1])));
-        assert_eq!(lay.neighbor(k, 0, 1), None);
-        assert_eq!(lay.neighbor(BrickKey::new(0, [0, 0, 0]), 2, -1), None);
+        assert_eq!(
+            lay.neighbor(k, [-1, 0, 0]),
+            Some(BrickKey::new(0, [1, 1, 1]))
+        );
+        assert_eq!(lay.neighbor(k, [1, 0, 0]), None);
+        assert_eq!(lay.neighbor(BrickKey::new(0, [0, 0, 0]), [0, 0, -1]), None);
+        assert_eq!(
+            lay.neighbor(k, [-1, -1, -1]),
+            Some(BrickKey::new(0, [1, 0, 0]))
+        );
+        assert_eq!(lay.neighbor(k, [0, 0, 0]), Some(k));
+        // The 26 steps are distinct, none is 0, and each axis takes every value.
+        let steps: std::collections::HashSet<_> = Layout::NEIGHBOURS.iter().collect();
+        assert_eq!(steps.len(), 26);
+        assert!(!steps.contains(&[0, 0, 0]));
+        assert!(
+            Layout::NEIGHBOURS
+                .iter()
+                .all(|d| d.iter().all(|v| (-1..=1).contains(v)))
+        );
+        // Ancestors: the brick itself at its level, its parent one up, nothing below or above.
+        assert_eq!(lay.ancestor(k, 0), Some(k));
+        assert_eq!(lay.ancestor(k, 1), lay.parent(k));
+        assert_eq!(lay.ancestor(k, 2), Some(BrickKey::new(2, [0, 0, 0])));
+        assert_eq!(lay.ancestor(k, 3), None);
+        assert_eq!(lay.ancestor(BrickKey::new(1, [1, 0, 0]), 0), None);
+        assert_eq!(lay.ancestor(BrickKey::new(0, [3, 0, 0]), 1), None);
         for (i, key) in lay.bricks(0).enumerate() {
             assert_eq!(lay.level(0).unwrap().dense_index(key.coord), Some(i));
         }
+    }
+
+    #[test]
+    fn boxes_and_distances() {
+        let lay = layout();
+        // Level-1 brick (1,0,0): core voxels 8..10 → level-0 16..20, grown by 2, top 19.
+        let k1 = BrickKey::new(1, [1, 0, 0]);
+        assert_eq!(lay.sample_box(k1), ([13.5, 0.0, 0.0], [19.0, 12.0, 8.0]));
+        let k0 = BrickKey::new(0, [1, 1, 0]);
+        assert_eq!(lay.sample_box(k0), ([6.5, 6.5, 0.0], [16.5, 12.0, 8.0]));
+        // The lattice box ends at the next brick's first voxel, or the last voxel.
+        assert_eq!(lay.lattice_box(k0), ([8, 8, 0], [16, 12, 8]));
+        assert_eq!(lay.lattice_box(k1), ([16, 0, 0], [19, 12, 8]));
+        assert_eq!(
+            lay.lattice_box(BrickKey::new(2, [0, 0, 0])),
+            ([0, 0, 0], [19, 12, 8])
+        );
+        // Inside: 0; outside: the gap per axis in world units (spacing 0.5, 1, 2).
+        let (lo, hi) = ([8.0, 8.0, 0.0], [16.0, 12.0, 8.0]);
+        assert_eq!(
+            lay.distance(lay.level0_to_world([10.0, 9.0, 1.0]), lo, hi),
+            0.0
+        );
+        let w = lay.level0_to_world([2.0, 16.0, 8.0]);
+        assert_eq!(lay.distance(w, lo, hi), (3.0f64 * 3.0 + 4.0 * 4.0).sqrt());
+        // The same in f32 world units, and NaN counts as inside.
+        let one = [1.0f32; 3];
+        assert_eq!(
+            box_distance([0.0, 6.0, 1.0], [3.0, 1.0, 0.0], [4.0, 2.0, 2.0], one),
+            5.0
+        );
+        assert_eq!(box_distance([f32::NAN; 3], [0.0; 3], [1.0; 3], one), 0.0);
     }
 
     #[test]

@@ -84,11 +84,11 @@ pub use build::{
     partial_path, resolve_path,
 };
 pub use cache::{BrickCache, CacheStats};
-pub use cut::{Cut, Visit};
+pub use cut::{Cut, Refinement, Visit, refine};
 pub use error::{Result, StoreError};
 pub use format::{BrickRecord, Filter, Histogram, LevelInfo, Manifest};
 pub use kernel::lerp;
-pub use layout::{BrickKey, Layout, LevelShape};
+pub use layout::{BrickKey, Layout, LevelShape, Real, box_distance};
 pub use prefetch::{Prefetcher, Prepare, priority_key};
 pub use store::{BrickHistograms, LevelTable, Store, StoreOptions};
 pub use verify::{Problem, VerifyReport, verify};
