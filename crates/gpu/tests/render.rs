@@ -172,6 +172,12 @@ fn compare(
 
 /// A test scene: store, camera, transfer function, options, and the largest channel error
 /// allowed (besides PSNR ≥ 40 dB).
+///
+/// The bounds: 0.05 where the GPU takes the CPU's samples (measured ≤ 3e-4 on llvmpipe and
+/// lavapipe; the margin is for adapters that filter with 8-bit weights, about 2⁻⁹ of a corner
+/// range per sample); 0.15 for pre-integration, where the CPU classifies segments that touch an
+/// invisible macro-cell as point samples and the GPU does not skip macro-cells (measured 0.09);
+/// 1.0 for the isosurface, where a silhouette pixel may hit or miss (PSNR bounds the rest).
 struct Scene {
     name: &'static str,
     store: Arc<Store>,
@@ -255,7 +261,7 @@ fn ct_phantom_dvr_shaded_unshaded_and_preintegrated_equal_the_cpu() {
                 cam,
                 tf: bone.clone(),
                 opts: shaded,
-                max_err: 0.25,
+                max_err: 0.05,
             },
             Scene {
                 name: "ct-dvr-unshaded",
@@ -263,7 +269,7 @@ fn ct_phantom_dvr_shaded_unshaded_and_preintegrated_equal_the_cpu() {
                 cam,
                 tf: soft,
                 opts: unshaded,
-                max_err: 0.25,
+                max_err: 0.05,
             },
             Scene {
                 name: "ct-dvr-preintegrated",
@@ -271,7 +277,7 @@ fn ct_phantom_dvr_shaded_unshaded_and_preintegrated_equal_the_cpu() {
                 cam,
                 tf: bone,
                 opts: preint,
-                max_err: 0.25,
+                max_err: 0.15,
             },
         ],
     );
@@ -295,7 +301,7 @@ fn ct_phantom_mip_iso_and_2d_equal_the_cpu() {
                     mode: Mode::Mip,
                     ..RenderOptions::default()
                 },
-                max_err: 0.1,
+                max_err: 0.05,
             },
             Scene {
                 name: "ct-iso",
@@ -318,7 +324,7 @@ fn ct_phantom_mip_iso_and_2d_equal_the_cpu() {
                     tf2d: Some(TransferFunction2D::preset("ct-bone-surface").unwrap()),
                     ..RenderOptions::default()
                 },
-                max_err: 0.25,
+                max_err: 0.05,
             },
         ],
     );
@@ -327,13 +333,14 @@ fn ct_phantom_mip_iso_and_2d_equal_the_cpu() {
 #[test]
 fn a_mixed_lod_cut_and_a_sparse_dataset_equal_the_cpu() {
     let dir = tempfile::tempdir().unwrap();
-    // A cache of a quarter of the level-0 bricks: the cut is budget-limited, levels mix.
+    // A cache of about 40 level-0 payloads (18³ i16), of which the cut may use 3/4: about half
+    // of the 78 visible level-0 bricks, so the cut is budget-limited and levels mix.
     let ct = synthetic(
         dir.path(),
         "ct-phantom",
         [64, 64, 96],
         16,
-        24 * 16 * 16 * 18 * 18 * 2,
+        40 * 18 * 18 * 18 * 2,
     );
     let bone = TransferFunction::preset("ct-bone", range(&ct)).unwrap();
     let cam = camera(&ct, 60.0, 10.0, 80);
@@ -357,7 +364,7 @@ fn a_mixed_lod_cut_and_a_sparse_dataset_equal_the_cpu() {
                 cam,
                 tf: bone,
                 opts: lod,
-                max_err: 0.25,
+                max_err: 0.05,
             },
             Scene {
                 name: "sparse-dvr",
@@ -365,7 +372,7 @@ fn a_mixed_lod_cut_and_a_sparse_dataset_equal_the_cpu() {
                 cam: scam,
                 tf: grey,
                 opts: RenderOptions::default(),
-                max_err: 0.25,
+                max_err: 0.05,
             },
         ],
     );
@@ -423,9 +430,11 @@ fn a_pool_far_below_the_cut_renders_completely_and_equals_the_unconstrained_fram
             all.bricks_uploaded
         );
         assert!(st.frames > 1 && !st.frame.progressive);
-        // The same samples in the same order: the same image, to the last bit.
-        let (psnr, max) = compare("small-pool", &label, &got, &want, f64::INFINITY, 0.0);
-        assert!(psnr.is_infinite() && max == 0.0);
+        // The same samples in the same order; only the slots differ, and with them the atlas
+        // extents the texture unit normalizes coordinates by: its rounding moves a filtered
+        // sample by about 2⁻¹⁵ of its corners' range (crates/gpu/src/pool.rs, measured there).
+        // Measured here: 113.8 dB, 6.2e-5 on lavapipe/llvmpipe.
+        compare("small-pool", &label, &got, &want, 90.0, 1e-3);
     }
 }
 
