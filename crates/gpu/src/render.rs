@@ -247,7 +247,19 @@ impl GpuRenderer {
         // rounded to 8 bits, where the CPU kernel blends in f32.
         let format =
             TexelFormat::choose_precise(&gpu, store.scalar(), store.manifest().value_range)?;
-        let pool = BrickPool::new(&gpu, layout, format, opts.budget_bytes)?;
+        // No more slots than the store has bricks with a payload: a small store on a large
+        // budget takes what it can use, not the budget (on a software adapter that is RAM).
+        let payload_bricks = (0..layout.level_count())
+            .flat_map(|l| layout.bricks(l))
+            .filter(|&k| store.record(k).is_some_and(|r| !r.is_uniform()))
+            .count() as u64;
+        let slot_bytes = (layout.payload_edge() as u64)
+            .saturating_pow(3)
+            .saturating_mul(format.texel_bytes() as u64);
+        let budget = opts
+            .budget_bytes
+            .min(payload_bricks.max(1).saturating_mul(slot_bytes));
+        let pool = BrickPool::new(&gpu, layout, format, budget)?;
         let mut page = PageTable::from_store(&store)?;
         let bindings = PoolBindings::new(&gpu, &pool, &mut page)?;
         let layout1 = frame_layout(&gpu)?;

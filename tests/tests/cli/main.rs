@@ -10,6 +10,7 @@ mod contour;
 mod crash;
 mod demo;
 mod errors;
+mod gpu;
 mod histogram;
 mod hostile;
 mod info;

@@ -68,8 +68,42 @@ pub fn run(args: &RenderArgs) -> Result<ExitCode> {
     let store = Arc::new(store);
     let mut gpu_json = None;
     let (img, stats, seconds, warm) = if args.gpu {
-        let _ = (&mut gpu_json, args.gpu_budget, args.gpu_upload);
-        anyhow::bail!("--gpu: the GPU renderer is not wired to the CLI yet");
+        let gpu_budget = limits::mib("--gpu-budget", args.gpu_budget)?;
+        let gpu_upload = limits::mib("--gpu-upload", args.gpu_upload)?;
+        let gpu = brickvol_gpu::Gpu::new(&brickvol_gpu::GpuOptions {
+            adapter: args.adapter.clone(),
+            ..Default::default()
+        })?;
+        let mut r = brickvol_gpu::GpuRenderer::new(
+            gpu,
+            store.clone(),
+            brickvol_gpu::GpuRenderOptions {
+                budget_bytes: gpu_budget,
+                upload_bytes_per_frame: gpu_upload,
+            },
+        )?;
+        let complete = !args.progressive;
+        let t = Instant::now();
+        let (mut img, mut g) = r.frame(&cam, &tf, &opts, complete)?;
+        let seconds = t.elapsed().as_secs_f64();
+        let mut warm = Vec::new();
+        for _ in 1..frames {
+            let t = Instant::now();
+            (img, g) = r.frame(&cam, &tf, &opts, complete)?;
+            warm.push(t.elapsed().as_secs_f64());
+        }
+        gpu_json = Some(serde_json::json!({
+            "gpu_seconds": g.gpu_seconds,
+            "gpu_frames": g.frames,
+            "bricks_requested": g.bricks_requested,
+            "bricks_uploaded": g.bricks_uploaded,
+            "bytes_uploaded": g.bytes_uploaded,
+            "pool_bytes": g.pool_bytes,
+            "pool_slots": g.pool_slots,
+            "gpu_budget_bytes": gpu_budget,
+            "adapter": g.adapter,
+        }));
+        (img, g.frame, seconds, warm)
     } else {
         let renderer = Renderer::new(store.clone(), threads).context("--decode-threads")?;
         // A written frame is the one asked for: complete, unless a progressive one is asked for.
@@ -294,7 +328,15 @@ fn name(args: &RenderArgs, key: &str) -> String {
     }
 }
 
-/// `--adapter list`: every adapter wgpu finds.
+/// `--adapter list`: every adapter wgpu finds (under WGPU_BACKEND), with what it offers.
 fn list_adapters() -> Result<ExitCode> {
-    anyhow::bail!("--adapter list: not wired yet")
+    let all = brickvol_gpu::list_adapters(&brickvol_gpu::GpuOptions::default());
+    if all.is_empty() {
+        // The device's own error: no adapter, with the fix.
+        brickvol_gpu::Gpu::new(&brickvol_gpu::GpuOptions::default())?;
+    }
+    for a in all {
+        outln!("{}", a.describe());
+    }
+    Ok(ExitCode::SUCCESS)
 }
