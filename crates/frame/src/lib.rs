@@ -17,6 +17,7 @@
 //! |---|---|
 //! | [`Scene`], [`SceneCamera`], [`Resolved`], [`SceneError`] | a frame's settings as a JSON scene file, and their one resolution against a store into camera, transfer function and options, every number checked with its source named |
 //! | [`Mode`], [`Shading`], [`RenderOptions`], [`Wait`], [`Image`], [`FrameStats`], [`RenderError`], [`Cancel`] | what a frame is asked to be and what it reports, for every renderer |
+//! | [`PlannedFrame`] | a frame's cut, tables and load order as a renderer keeps them while camera, transfer function and options stay |
 //! | [`FramePlan`], [`PlanOptions`], [`Node`], [`Band`], [`LoadOrder`], [`load_priority`], [`Relevance`], [`Residency`] | the frame's cut (bricks, levels, the seam level field), what each brick needs, the exact load order, and where a backend holds bricks |
 //! | [`FrameTables`], [`Classifier`], [`Classifier2D`], [`Columns2D`], [`TABLE`] | the classification tables of a frame: 1D per ray stride, 2D, pre-integrated, as plain data |
 //! | [`TransferFunction`], [`ControlPoint`], [`PRESETS`], [`TfError`], [`correct_opacity`] | 1D piecewise-linear RGBA over data values: lookup, baked tables, presets, window/level, JSON |
@@ -32,6 +33,7 @@ mod composite;
 pub mod limits;
 mod options;
 mod plan;
+mod planned;
 mod preint;
 mod scene;
 mod tables;
@@ -45,6 +47,7 @@ pub use options::{Cancel, FrameStats, Image, Mode, RenderError, RenderOptions, S
 pub use plan::{
     Band, FramePlan, LoadOrder, Node, PlanOptions, Relevance, Residency, bin_slopes, load_priority,
 };
+pub use planned::PlannedFrame;
 pub use preint::{MAX_PREINT_ENTRIES, PreIntegrated};
 pub use scene::{DEFAULT_SIZE, Resolved, Scene, SceneCamera, SceneError};
 pub use tables::{FrameTables, PREINT_ENTRIES, finest_voxel};

@@ -57,9 +57,8 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use brickvol_frame::{
-    Aabb, Camera, FramePlan, FrameStats, FrameTables, Image, LoadOrder, Mode, PlanOptions,
-    Projection, Relevance, RenderOptions, TABLE, TransferFunction, bin_slopes, finest_voxel,
-    load_priority,
+    Aabb, Camera, FramePlan, FrameStats, Image, Mode, PlannedFrame, Projection, RenderOptions,
+    TABLE, TransferFunction, finest_voxel, load_priority,
 };
 use brickvol_store::{Brick, BrickKey, Store};
 use rayon::prelude::*;
@@ -167,17 +166,6 @@ const _: () = assert!(size_of::<Params>() == 17 * 16 + 5 * 16 * MAX_LEVELS);
 /// Bytes of one ray's state (`RayState` in `raycast.wgsl`).
 const RAY_STATE_BYTES: u64 = 96;
 
-/// A frame's cut and tables, kept while camera, transfer function and options stay.
-struct Kept {
-    cam: Camera,
-    tf: TransferFunction,
-    opts: RenderOptions,
-    plan: FramePlan,
-    tables: FrameTables,
-    load: LoadOrder,
-    seconds_plan: f64,
-}
-
 /// Timestamp queries around each pass.
 struct Timestamps {
     set: wgpu::QuerySet,
@@ -215,7 +203,7 @@ pub struct GpuRenderer {
     layout1: wgpu::BindGroupLayout,
     pipeline: wgpu::ComputePipeline,
     timestamps: Option<Timestamps>,
-    kept: Option<Kept>,
+    kept: Option<PlannedFrame>,
     /// What the last progressive frame's shader asked for, with priorities.
     requested: Vec<(BrickKey, u64)>,
 }
@@ -355,53 +343,18 @@ impl GpuRenderer {
     /// Makes (or keeps) the cut and tables for this camera, function and options; whether the
     /// last frame's were kept.
     fn plan(&mut self, cam: &Camera, tf: &TransferFunction, opts: &RenderOptions) -> bool {
-        if let Some(k) = &self.kept
-            && k.cam == *cam
-            && k.tf == *tf
-            && k.opts == *opts
-        {
-            return true;
+        // The CPU renderer's cut, within the same budget, so that both draw the same frame (the
+        // pool need not hold it: rays resume across passes).
+        let reused = PlannedFrame::keep(&mut self.kept, &self.store, cam, tf, opts);
+        if !reused {
+            self.requested.clear();
         }
-        let started = Instant::now();
-        let store = &*self.store;
-        let tables = FrameTables::new(store, tf, opts);
-        let relevance =
-            Relevance::of_frame(opts, tf, tables.classify(), store.manifest().value_range);
-        let slopes = bin_slopes(store, tf);
-        // The CPU renderer's budget, so that both draw the same cut (the pool need not hold it:
-        // rays resume across passes).
-        let budget = store.cache().budget() / 4 * 3;
-        let plan = FramePlan::new(
-            store,
-            cam,
-            &relevance,
-            slopes.as_deref(),
-            tf,
-            &PlanOptions {
-                min_level: opts.level,
-                tolerance: opts.tolerance,
-                ess: opts.ess,
-                budget,
-            },
-        );
-        drop(relevance);
-        let load = plan.load_order(store.layout());
-        self.kept = Some(Kept {
-            cam: *cam,
-            tf: tf.clone(),
-            opts: opts.clone(),
-            plan,
-            tables,
-            load,
-            seconds_plan: started.elapsed().as_secs_f64(),
-        });
-        self.requested.clear();
-        false
+        reused
     }
 
     fn draw(
         &mut self,
-        k: &mut Kept,
+        k: &mut PlannedFrame,
         tf: &TransferFunction,
         opts: &RenderOptions,
         until_complete: bool,
@@ -663,7 +616,7 @@ impl GpuRenderer {
     /// requests. `standin(n)`: node `n` is drawn from other bricks than its own.
     fn frame_gpu(
         &self,
-        k: &Kept,
+        k: &PlannedFrame,
         tf: &TransferFunction,
         opts: &RenderOptions,
         standin: &dyn Fn(usize) -> bool,

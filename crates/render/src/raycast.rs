@@ -41,9 +41,9 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use brickvol_frame::{
-    Aabb, Accumulator, Camera, Cancel, FramePlan, FrameStats, FrameTables, Image, LoadOrder, Mode,
-    PlanOptions, Relevance, RenderError, RenderOptions, Residency, TransferFunction, Wait,
-    bin_slopes, lattice_range,
+    Aabb, Accumulator, Camera, Cancel, FramePlan, FrameStats, FrameTables, Image, Mode,
+    PlannedFrame, Relevance, RenderError, RenderOptions, Residency, TransferFunction, Wait,
+    lattice_range,
 };
 use brickvol_store::{Accessor, Brick, BrickKey, Layout, Prefetcher, Store};
 use brickvol_volume::Scalar;
@@ -83,7 +83,7 @@ pub struct Renderer {
     store: Arc<Store>,
     prefetcher: Prefetcher,
     pool: rayon::ThreadPool,
-    kept: std::sync::Mutex<Option<Kept>>,
+    kept: std::sync::Mutex<Option<PlannedFrame>>,
 }
 
 impl Renderer {
@@ -155,7 +155,7 @@ impl Renderer {
         cancel: &Cancel,
     ) -> Result<FrameStats, RenderError> {
         let mut guard = self.kept.lock().unwrap_or_else(|p| p.into_inner());
-        let kept: &mut Option<Kept> = &mut guard;
+        let kept: &mut Option<PlannedFrame> = &mut guard;
         self.pool.install(|| {
             frame(
                 &self.store,
@@ -240,19 +240,6 @@ impl Projected {
     }
 }
 
-/// What a [`Renderer`] keeps between frames: the last frame's cut and tables, re-used while its
-/// camera, transfer function and options are unchanged (only what is drawn is resolved again as
-/// bricks arrive).
-struct Kept {
-    cam: Camera,
-    tf: TransferFunction,
-    opts: RenderOptions,
-    plan: FramePlan,
-    tables: FrameTables,
-    load: LoadOrder,
-    seconds_plan: f64,
-}
-
 /// The bricks a frame holds for its duration, by key: the CPU renderer's [`Residency`].
 struct Held(HashMap<BrickKey, Arc<Brick>>);
 
@@ -262,55 +249,6 @@ impl Residency for Held {
     }
 }
 
-/// The cut and tables of a frame: `kept`'s when it was made for the same camera, transfer
-/// function and options, else new ones (left in `kept` for the next frame).
-fn plan_frame(
-    store: &Store,
-    kept: &mut Option<Kept>,
-    cam: &Camera,
-    tf: &TransferFunction,
-    opts: &RenderOptions,
-) -> bool {
-    if let Some(k) = kept
-        && k.cam == *cam
-        && k.tf == *tf
-        && k.opts == *opts
-    {
-        return true;
-    }
-    let started = Instant::now();
-    let layout = store.layout();
-    let tables = FrameTables::new(store, tf, opts);
-    let relevance = Relevance::of_frame(opts, tf, tables.classify(), store.manifest().value_range);
-    let slopes = bin_slopes(store, tf);
-    let budget = store.cache().budget() / 4 * 3;
-    let plan = FramePlan::new(
-        store,
-        cam,
-        &relevance,
-        slopes.as_deref(),
-        tf,
-        &PlanOptions {
-            min_level: opts.level,
-            tolerance: opts.tolerance,
-            ess: opts.ess,
-            budget,
-        },
-    );
-    drop(relevance);
-    let load = plan.load_order(layout);
-    *kept = Some(Kept {
-        cam: *cam,
-        tf: tf.clone(),
-        opts: opts.clone(),
-        plan,
-        tables,
-        load,
-        seconds_plan: started.elapsed().as_secs_f64(),
-    });
-    false
-}
-
 /// One frame into `image` (resized to the camera's size): plan (or re-use `kept`'s plan), load
 /// as `wait` says through `prefetcher` (without one, load everything here), resolve what is
 /// drawn, cast. Stops with [`RenderError::Cancelled`] once `cancel` is.
@@ -318,7 +256,7 @@ fn plan_frame(
 fn frame(
     store: &Store,
     prefetcher: Option<&Prefetcher>,
-    kept: &mut Option<Kept>,
+    kept: &mut Option<PlannedFrame>,
     cam: &Camera,
     tf: &TransferFunction,
     opts: &RenderOptions,
@@ -329,7 +267,7 @@ fn frame(
     opts.check(store)?;
     let started = Instant::now();
     let layout = store.layout();
-    let reused = plan_frame(store, kept, cam, tf, opts);
+    let reused = PlannedFrame::keep(kept, store, cam, tf, opts);
     let k = kept.as_mut().expect("planned");
     let seconds_plan = if reused {
         started.elapsed().as_secs_f64()
@@ -1666,6 +1604,7 @@ fn morton2(x: u32, y: u32) -> u64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use brickvol_frame::PlanOptions;
     use brickvol_store::{BuildOptions, NoProgress, build};
     use brickvol_volume::{Grid, MemoryReader};
     use glam::Vec3;
