@@ -133,6 +133,8 @@ fn gpu_frames_equal_the_cpu_frames_on_every_adapter() {
                 assert!(j.get(key).is_some(), "{key} missing on {backend}: {j}");
             }
             assert_eq!(j["renderer"], "gpu");
+            // Every brick at level 0: the estimate is exactly 0.
+            assert_eq!(j["error_estimate"], 0.0, "{j}");
             assert_eq!(j["progressive"], false, "{j}");
             assert!(j["pool_bytes"].as_u64().unwrap() <= j["gpu_budget_bytes"].as_u64().unwrap());
             let (a, b) = (pfm(&cpu_pfm), pfm(&gpu_pfm));
@@ -144,6 +146,51 @@ fn gpu_frames_equal_the_cpu_frames_on_every_adapter() {
             );
         }
     }
+}
+
+/// Over coarser bricks the GPU frame's error is unknown (it estimates none yet): null, not 0.
+#[test]
+fn a_coarse_gpu_frame_reports_its_error_as_unknown() {
+    let Some(backend) = backends().first().copied() else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("ct.bvol");
+    ok(&[
+        "build",
+        "synthetic:ct-phantom",
+        "--dims",
+        "48,48,64",
+        "--brick",
+        "16",
+        "-o",
+        s(&store),
+    ]);
+    let png = dir.path().join("r.png");
+    let o = ok(&[
+        "render",
+        s(&store),
+        "-o",
+        s(&png),
+        "--size",
+        "40x32",
+        "--tolerance",
+        "8",
+        "--gpu",
+        "--adapter",
+        backend,
+        "--json",
+    ]);
+    let j: serde_json::Value = serde_json::from_str(&o.stdout).unwrap();
+    let coarse: u64 = j["bricks_per_level"].as_array().unwrap()[1..]
+        .iter()
+        .map(|v| v.as_u64().unwrap())
+        .sum();
+    assert!(coarse > 0, "a coarse cut: {j}");
+    assert!(
+        j["error_estimate"].is_null() && j["error_estimate_max"].is_null(),
+        "{j}"
+    );
 }
 
 /// Adapters are listed; a bad scene gets the CPU renderer's error word for word; an unknown

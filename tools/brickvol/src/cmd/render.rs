@@ -187,6 +187,12 @@ pub fn run(args: &RenderArgs) -> Result<ExitCode> {
         });
         if let (Some(serde_json::Value::Object(g)), Some(o)) = (gpu_json, j.as_object_mut()) {
             o.extend(g);
+            // The GPU renderer does not estimate its error yet: 0 is exact only where every
+            // brick drawn is level 0; over coarser ones the estimate is unknown, not 0.
+            if stats.bricks_per_level.iter().skip(1).any(|&n| n > 0) {
+                o.insert("error_estimate".into(), serde_json::Value::Null);
+                o.insert("error_estimate_max".into(), serde_json::Value::Null);
+            }
         }
         outln!("{}", serde_json::to_string_pretty(&j)?);
     } else {
