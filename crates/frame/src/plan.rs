@@ -33,7 +33,7 @@ use std::cmp::Ordering;
 use std::collections::HashSet;
 
 use crate::classify::{Classifier, Columns2D};
-use crate::{Camera, Mode, RenderOptions, TransferFunction};
+use crate::{Camera, FrameStats, Mode, RenderOptions, TransferFunction};
 
 /// What the cut is asked to do.
 pub struct PlanOptions {
@@ -627,5 +627,34 @@ impl FramePlan {
             l = l.max(r * w);
         }
         l
+    }
+}
+
+impl FrameStats {
+    /// The brick counts of a frame over `plan` (resolved): bricks culled, skipped by empty-space
+    /// skipping (`ess`) and drawn, drawn bricks per level, and the working set, each drawn node's
+    /// `resident(index, node)` bytes (how a backend holds what it draws).
+    pub fn count_bricks(
+        &mut self,
+        plan: &FramePlan,
+        ess: bool,
+        levels: usize,
+        resident: impl Fn(usize, &Node) -> u64,
+    ) {
+        let mut per_level = vec![0u64; levels];
+        for (i, n) in plan.nodes.iter().enumerate() {
+            if n.culled {
+                self.bricks_culled += 1;
+            } else if !n.drawn(ess) {
+                self.bricks_skipped += 1;
+            } else {
+                self.bricks_used += 1;
+                if let Some(l) = n.draw_level() {
+                    per_level[l] += 1;
+                    self.working_set_bytes += resident(i, n);
+                }
+            }
+        }
+        self.bricks_per_level = per_level;
     }
 }

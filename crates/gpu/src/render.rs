@@ -486,7 +486,6 @@ impl GpuRenderer {
         }
 
         let plan = &k.plan;
-        let mut per_level = vec![0u64; layout.level_count()];
         let mut f = FrameStats {
             samples,
             rays_in_volume: rays,
@@ -505,27 +504,15 @@ impl GpuRenderer {
         };
         let slot_bytes =
             u64::from(self.pool.edge()).pow(3) * self.pool.format().texel_bytes() as u64;
-        for n in &plan.nodes {
-            if n.culled {
-                f.bricks_culled += 1;
-            } else if !n.drawn(opts.ess) {
-                f.bricks_skipped += 1;
-            } else {
-                f.bricks_used += 1;
-                if let Some(l) = n.draw_level() {
-                    per_level[l] += 1;
-                    let uniform = n
-                        .chain
-                        .first()
-                        .and_then(|c| store.record(*c))
-                        .is_some_and(|r| r.is_uniform());
-                    if !uniform {
-                        f.working_set_bytes += slot_bytes;
-                    }
-                }
-            }
-        }
-        f.bricks_per_level = per_level;
+        f.count_bricks(plan, opts.ess, layout.level_count(), |_, n| {
+            // A uniform brick takes no slot.
+            let uniform = n
+                .chain
+                .first()
+                .and_then(|c| store.record(*c))
+                .is_some_and(|r| r.is_uniform());
+            if uniform { 0 } else { slot_bytes }
+        });
         stats.frame = f;
         let pool_after = self.pool.stats();
         stats.bricks_uploaded = pool_after.uploads - pool_before.uploads;

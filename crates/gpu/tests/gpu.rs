@@ -6,48 +6,18 @@
 //! Adapters are found at run time. None found: under `CI=true` every test fails with the
 //! device's message (which names the fix); elsewhere it says why it skipped and passes.
 
-use std::sync::Mutex;
+mod common;
+use common::{SERIAL, adapters};
 
-use brickvol_gpu::device::backend_name;
 use brickvol_gpu::page::{Resolved, State};
 use brickvol_gpu::pool::Encoding;
 use brickvol_gpu::{
-    AdapterSummary, BrickPool, Gpu, GpuError, GpuOptions, POOL_WGSL, PageTable, PoolBindings,
-    TexelFormat, Upload, list_adapters,
+    BrickPool, Gpu, GpuError, GpuOptions, POOL_WGSL, PageTable, PoolBindings, TexelFormat, Upload,
 };
 use brickvol_store::{
     Brick, BrickKey, BuildOptions, Layout, NoProgress, Store, StoreOptions, build,
 };
 use brickvol_volume::{Grid, MemoryReader, Scalar, ScalarType, with_scalar};
-
-/// One GPU test at a time: the software adapters share the machine's two cores, and GL contexts
-/// are happier unshared.
-static SERIAL: Mutex<()> = Mutex::new(());
-
-/// The adapters to test on, each with the options that open it. Empty: skipped (or, under
-/// `CI=true`, a failure naming the fix).
-fn adapters(test: &str) -> Vec<(AdapterSummary, GpuOptions)> {
-    let all = list_adapters(&GpuOptions::default());
-    if all.is_empty() {
-        let why = Gpu::new(&GpuOptions::default())
-            .err()
-            .map_or_else(|| "no adapter".to_owned(), |e| e.to_string());
-        if std::env::var("CI").is_ok_and(|v| v == "true") {
-            panic!("{test}: {why}");
-        }
-        eprintln!("{test}: skipped, {why}");
-        return Vec::new();
-    }
-    all.into_iter()
-        .map(|a| {
-            let options = GpuOptions {
-                backends: Some(a.backend.into()),
-                adapter: Some(format!("{}:{}", backend_name(a.backend), a.name)),
-            };
-            (a, options)
-        })
-        .collect()
-}
 
 /// xorshift64*: deterministic points without a dependency.
 struct Rng(u64);

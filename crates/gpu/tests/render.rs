@@ -9,42 +9,18 @@
 //! `target/gpu-test-failures/` and names them. Adapters are found at run time. None found:
 //! under `CI=true` every test fails with the device's message; elsewhere it says why it skipped.
 
-use std::path::PathBuf;
-use std::sync::{Arc, Mutex};
+mod common;
+use common::{SERIAL, adapters};
 
-use brickvol_gpu::device::backend_name;
-use brickvol_gpu::{AdapterSummary, Gpu, GpuOptions, GpuRenderOptions, GpuRenderer, list_adapters};
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use brickvol_gpu::{Gpu, GpuRenderOptions, GpuRenderer};
 use brickvol_render::{
     Aabb, Camera, Image, Mode, Projection, RenderOptions, Shading, TransferFunction,
     TransferFunction2D,
 };
 use brickvol_store::{BuildOptions, NoProgress, Store, StoreOptions, build};
-
-/// One GPU test at a time: the software adapters share the machine's cores.
-static SERIAL: Mutex<()> = Mutex::new(());
-
-fn adapters(test: &str) -> Vec<(AdapterSummary, GpuOptions)> {
-    let all = list_adapters(&GpuOptions::default());
-    if all.is_empty() {
-        let why = Gpu::new(&GpuOptions::default())
-            .err()
-            .map_or_else(|| "no adapter".to_owned(), |e| e.to_string());
-        if std::env::var("CI").is_ok_and(|v| v == "true") {
-            panic!("{test}: {why}");
-        }
-        eprintln!("{test}: skipped, {why}");
-        return Vec::new();
-    }
-    all.into_iter()
-        .map(|a| {
-            let options = GpuOptions {
-                backends: Some(a.backend.into()),
-                adapter: Some(format!("{}:{}", backend_name(a.backend), a.name)),
-            };
-            (a, options)
-        })
-        .collect()
-}
 
 /// A synthetic dataset's store with bricks of `brick` and a cache of `cache` bytes.
 fn synthetic(

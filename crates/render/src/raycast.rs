@@ -401,7 +401,6 @@ fn frame(
     let plan = &k.plan;
     let seconds_render = rendering.elapsed().as_secs_f64();
 
-    let mut per_level = vec![0u64; layout.level_count()];
     let mut stats = FrameStats {
         samples: rays.samples,
         rays_in_volume: rays.rays,
@@ -419,20 +418,9 @@ fn frame(
         seconds_render,
         ..Default::default()
     };
-    for (n, chain) in plan.nodes.iter().zip(&bricks) {
-        if n.culled {
-            stats.bricks_culled += 1;
-        } else if !n.drawn(opts.ess) {
-            stats.bricks_skipped += 1;
-        } else {
-            stats.bricks_used += 1;
-            if let Some(l) = n.draw_level() {
-                per_level[l] += 1;
-                stats.working_set_bytes += chain[0].resident_bytes() as u64;
-            }
-        }
-    }
-    stats.bricks_per_level = per_level;
+    stats.count_bricks(plan, opts.ess, layout.level_count(), |i, _| {
+        bricks[i][0].resident_bytes() as u64
+    });
     let lookups = (cache_after.hits + cache_after.misses)
         .saturating_sub(cache_before.hits + cache_before.misses);
     stats.cache_hit_rate = if lookups == 0 {

@@ -46,6 +46,22 @@ fn pfm(path: &std::path::Path) -> (usize, usize, Vec<f32>) {
     (dims[0], dims[1], px)
 }
 
+/// A small CT phantom store (48×48×64, 16³ bricks) in `dir`.
+fn ct_store(dir: &std::path::Path) -> std::path::PathBuf {
+    let store = dir.join("ct.bvol");
+    ok(&[
+        "build",
+        "synthetic:ct-phantom",
+        "--dims",
+        "48,48,64",
+        "--brick",
+        "16",
+        "-o",
+        s(&store),
+    ]);
+    store
+}
+
 /// PSNR (dB, peak 1) and the largest channel difference of two float images.
 fn psnr(a: &[f32], b: &[f32]) -> (f64, f32) {
     assert_eq!(a.len(), b.len());
@@ -72,17 +88,7 @@ fn gpu_frames_equal_the_cpu_frames_on_every_adapter() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
-    let store = dir.path().join("ct.bvol");
-    ok(&[
-        "build",
-        "synthetic:ct-phantom",
-        "--dims",
-        "48,48,64",
-        "--brick",
-        "16",
-        "-o",
-        s(&store),
-    ]);
+    let store = ct_store(dir.path());
     let (png, cpu_pfm, gpu_pfm) = (
         dir.path().join("r.png"),
         dir.path().join("cpu.pfm"),
@@ -155,17 +161,7 @@ fn a_coarse_gpu_frame_reports_its_error_as_unknown() {
         return;
     };
     let dir = tempfile::tempdir().unwrap();
-    let store = dir.path().join("ct.bvol");
-    ok(&[
-        "build",
-        "synthetic:ct-phantom",
-        "--dims",
-        "48,48,64",
-        "--brick",
-        "16",
-        "-o",
-        s(&store),
-    ]);
+    let store = ct_store(dir.path());
     let png = dir.path().join("r.png");
     let o = ok(&[
         "render",
