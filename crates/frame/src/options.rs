@@ -6,7 +6,7 @@
 use brickvol_store::{Store, StoreError};
 
 /// What a ray computes.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
 pub enum Mode {
     /// Direct volume rendering: emission–absorption under the transfer function.
     #[default]

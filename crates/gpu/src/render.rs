@@ -53,7 +53,7 @@
 //! - The frame's error estimate (`error_estimate`, `error_estimate_max`) is not computed (0).
 
 use std::collections::{HashMap, HashSet};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use brickvol_frame::{
@@ -84,9 +84,6 @@ const NB_WORDS: usize = 7;
 const NODE_WORDS: usize = 4;
 const NONE: u32 = u32::MAX;
 
-const F_SHADE: u32 = 1;
-const F_PREINT: u32 = 2;
-const F_T2D: u32 = 4;
 const N_VISIBLE: u32 = 1;
 const N_STANDIN: u32 = 2;
 
@@ -173,8 +170,39 @@ struct Timestamps {
     period_ns: f32,
 }
 
+/// The ray caster's code for one frame: its mode and options, as the shader's override
+/// constants. Each is its own pipeline, so that a frame runs only its own code: on a software
+/// adapter (SIMD lanes under a mask) the branches of other modes cost as much as taken ones.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+struct Variant {
+    mode: Mode,
+    shade: bool,
+    preint: bool,
+    t2d: bool,
+}
+
+impl Variant {
+    fn constants(&self) -> [(&'static str, f64); 4] {
+        let mode = match self.mode {
+            Mode::Dvr => 0,
+            Mode::Mip => 1,
+            Mode::MinIp => 2,
+            Mode::Average => 3,
+            Mode::Iso => 4,
+        };
+        let b = |x: bool| if x { 1.0 } else { 0.0 };
+        [
+            ("MODE", f64::from(mode)),
+            ("SHADE", b(self.shade)),
+            ("PREINT", b(self.preint)),
+            ("T2D", b(self.t2d)),
+        ]
+    }
+}
+
 /// A frame's GPU resources (bind group 1) and what the host reads back.
 struct FrameGpu {
+    pipeline: wgpu::ComputePipeline,
     group: wgpu::BindGroup,
     out: wgpu::Buffer,
     req: wgpu::Buffer,
@@ -201,7 +229,10 @@ pub struct GpuRenderer {
     page: PageTable,
     bindings: PoolBindings,
     layout1: wgpu::BindGroupLayout,
-    pipeline: wgpu::ComputePipeline,
+    module: wgpu::ShaderModule,
+    pipeline_layout: wgpu::PipelineLayout,
+    /// One pipeline per [`Variant`] drawn so far.
+    pipelines: Mutex<HashMap<Variant, wgpu::ComputePipeline>>,
     timestamps: Option<Timestamps>,
     kept: Option<PlannedFrame>,
     /// What the last progressive frame's shader asked for, with priorities.
@@ -252,7 +283,7 @@ impl GpuRenderer {
         let bindings = PoolBindings::new(&gpu, &pool, &mut page)?;
         let layout1 = frame_layout(&gpu)?;
         let source = format!("{POOL_WGSL}\n{RAYCAST_WGSL}");
-        let pipeline = gpu.scoped("compiling the ray caster", |d| {
+        let (module, pipeline_layout) = gpu.scoped("compiling the ray caster", |d| {
             let module = d.create_shader_module(wgpu::ShaderModuleDescriptor {
                 label: Some("raycast"),
                 source: wgpu::ShaderSource::Wgsl(source.into()),
@@ -262,14 +293,7 @@ impl GpuRenderer {
                 bind_group_layouts: &[Some(&bindings.layout), Some(&layout1)],
                 immediate_size: 0,
             });
-            d.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                label: Some("raycast"),
-                layout: Some(&pl),
-                module: &module,
-                entry_point: Some("main"),
-                compilation_options: Default::default(),
-                cache: None,
-            })
+            (module, pl)
         })?;
         let timestamps = if gpu.summary().has_timestamps() {
             let period_ns = gpu.queue().get_timestamp_period();
@@ -298,7 +322,9 @@ impl GpuRenderer {
             page,
             bindings,
             layout1,
-            pipeline,
+            module,
+            pipeline_layout,
+            pipelines: Mutex::new(HashMap::new()),
             timestamps,
             kept: None,
             requested: Vec::new(),
@@ -599,6 +625,30 @@ impl GpuRenderer {
         Ok(up)
     }
 
+    /// The pipeline of `variant`, compiled on its first frame.
+    fn pipeline(&self, variant: Variant) -> Result<wgpu::ComputePipeline> {
+        let mut cache = self.pipelines.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(p) = cache.get(&variant) {
+            return Ok(p.clone());
+        }
+        let constants = variant.constants();
+        let p = self.gpu.scoped("compiling the ray caster", |d| {
+            d.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some("raycast"),
+                layout: Some(&self.pipeline_layout),
+                module: &self.module,
+                entry_point: Some("main"),
+                compilation_options: wgpu::PipelineCompilationOptions {
+                    constants: &constants,
+                    ..Default::default()
+                },
+                cache: None,
+            })
+        })?;
+        cache.insert(variant, p.clone());
+        Ok(p)
+    }
+
     /// The frame's buffers and bind group 1: parameters, tables, the cut, ray states, image and
     /// requests. `standin(n)`: node `n` is drawn from other bricks than its own.
     fn frame_gpu(
@@ -648,17 +698,16 @@ impl GpuRenderer {
             opts.background[2],
             0.0,
         ];
-        let mut flags = 0;
         if let Some(s) = &opts.shading {
-            flags |= F_SHADE;
             p.shading = [s.ambient, s.diffuse, s.specular, s.shininess];
         }
-        if t.preint.is_some() {
-            flags |= F_PREINT;
-        }
-        if t.table2d.is_some() {
-            flags |= F_T2D;
-        }
+        let variant = Variant {
+            mode: opts.mode,
+            shade: opts.shading.is_some(),
+            preint: t.preint.is_some(),
+            t2d: t.table2d.is_some(),
+        };
+        let pipeline = self.pipeline(variant)?;
         p.top = [
             plan.top[0] as f32,
             plan.top[1] as f32,
@@ -666,14 +715,7 @@ impl GpuRenderer {
             0.0,
         ];
         let [w, h] = cam.size();
-        let mode = match opts.mode {
-            Mode::Dvr => 0,
-            Mode::Mip => 1,
-            Mode::MinIp => 2,
-            Mode::Average => 3,
-            Mode::Iso => 4,
-        };
-        p.size = [w, h, mode, flags];
+        p.size = [w, h, 0, 0];
         p.grid = [
             plan.grid[0] as u32,
             plan.grid[1] as u32,
@@ -892,6 +934,7 @@ impl GpuRenderer {
                 entries: &entries,
             });
             FrameGpu {
+                pipeline,
                 group,
                 out,
                 req,
@@ -924,7 +967,7 @@ impl GpuRenderer {
                     label: Some("raycast"),
                     timestamp_writes: tw,
                 });
-                pass.set_pipeline(&self.pipeline);
+                pass.set_pipeline(&fg.pipeline);
                 pass.set_bind_group(0, &self.bindings.bind_group, &[]);
                 pass.set_bind_group(1, &fg.group, &[]);
                 pass.dispatch_workgroups(w.div_ceil(WORKGROUP), h.div_ceil(WORKGROUP), 1);

@@ -36,9 +36,14 @@ fn page_word(level: u32, brick: vec3<u32>) -> u32 {
     return page[h] + (brick.z * page[h + 2u] + brick.y) * page[h + 1u] + brick.x;
 }
 
-// Trilinear sample of slot `slot` at payload-local point `q` (payload voxel centres at integers),
-// clamped into the slot so that the filter never reads a neighbouring slot.
-fn pool_sample_slot(slot: u32, q: vec3<f32>) -> f32 {
+// Where slot `slot` lies: its atlas and the texture coordinate of its texel (0, 0, 0)'s corner.
+struct SlotPlace {
+    atlas: u32,
+    corner: vec3<f32>, // texel coordinates of the slot's first texel, + 0.5 (texel centres)
+    inv: vec3<f32>,    // 1 / the atlas's texel extent
+}
+
+fn slot_place(slot: u32) -> SlotPlace {
     var a = 0u;
     for (var i = 1u; i < pool.atlas_count; i++) {
         if (slot >= pool.atlases[i].first_slot) {
@@ -48,16 +53,26 @@ fn pool_sample_slot(slot: u32, q: vec3<f32>) -> f32 {
     let info = pool.atlases[a];
     let s = slot - info.first_slot;
     let c = vec3<u32>(s % info.grid.x, (s / info.grid.x) % info.grid.y, s / (info.grid.x * info.grid.y));
+    return SlotPlace(a, vec3<f32>(c * pool.edge) + 0.5, info.inv_extent);
+}
+
+// Trilinear sample of the slot at `at` at payload-local point `q` (payload voxel centres at
+// integers), clamped into the slot so that the filter never reads a neighbouring slot.
+fn slot_fetch(at: SlotPlace, q: vec3<f32>) -> f32 {
     let top = f32(pool.edge - 1u);
-    let t = (vec3<f32>(c * pool.edge) + clamp(q, vec3<f32>(0.0), vec3<f32>(top)) + 0.5) * info.inv_extent;
+    let t = (at.corner + clamp(q, vec3<f32>(0.0), vec3<f32>(top))) * at.inv;
     var texel = 0.0;
-    switch a {
+    switch at.atlas {
         case 0u: { texel = textureSampleLevel(atlas0, pool_sampler, t, 0.0).r; }
         case 1u: { texel = textureSampleLevel(atlas1, pool_sampler, t, 0.0).r; }
         case 2u: { texel = textureSampleLevel(atlas2, pool_sampler, t, 0.0).r; }
         default: { texel = textureSampleLevel(atlas3, pool_sampler, t, 0.0).r; }
     }
     return texel * pool.scale + pool.offset;
+}
+
+fn pool_sample_slot(slot: u32, q: vec3<f32>) -> f32 {
+    return slot_fetch(slot_place(slot), q);
 }
 
 struct PoolSample {

@@ -27,7 +27,7 @@ struct Params {
     background: vec4<f32>,
     shading: vec4<f32>,    // ambient, diffuse, specular, shininess
     top: vec4<f32>,        // dims − 1 of level m (where positions clamp)
-    size: vec4<u32>,       // width, height, mode, flags
+    size: vec4<u32>,       // width, height, 0, 0 (mode and options are override constants)
     grid: vec4<u32>,       // cells per axis, m (the finest level drawn)
     counts: vec4<u32>,     // levels, strides, transfer-function points, nodes
     offs: vec4<u32>,       // word offsets in `plan`: cells, nodes, chain entries, bands
@@ -62,9 +62,6 @@ const MODE_MIP: u32 = 1u;
 const MODE_MINIP: u32 = 2u;
 const MODE_AVG: u32 = 3u;
 const MODE_ISO: u32 = 4u;
-const F_SHADE: u32 = 1u;
-const F_PREINT: u32 = 2u;
-const F_T2D: u32 = 4u;
 const S_STARTED: u32 = 1u;
 const S_DONE: u32 = 2u;
 const S_PREV: u32 = 4u;
@@ -84,8 +81,12 @@ var<private> view: vec3<f32>;
 var<private> o0: vec3<f32>;
 var<private> d0: vec3<f32>;
 
-fn mode() -> u32 { return P.size.z; }
-fn has(f: u32) -> bool { return (P.size.w & f) != 0u; }
+// The frame's mode and options, fixed per pipeline (override constants): each combination is
+// its own shader, so a frame runs only its own code.
+override MODE: u32 = 0u;
+override SHADE: bool = false;
+override PREINT: bool = false;
+override T2D: bool = false;
 fn is_nan(v: f32) -> bool { return !(v == v); }
 
 fn powi(x: f32, n: u32) -> f32 {
@@ -364,7 +365,7 @@ fn ceil_index(x: f32) -> u32 {
 // Pre-integration: composites the open segment up to a sample of value `back` (or alone);
 // whether ERT stops the ray.
 fn close_segment(has_back: bool, back: f32) -> bool {
-    if (!has(F_PREINT) || st.pend.w == 0.0) { return false; }
+    if (!PREINT || st.pend.w == 0.0) { return false; }
     st.pend.w = 0.0;
     let v = st.pend.x;
     let w = u32(st.pend.y);
@@ -378,7 +379,7 @@ fn close_segment(has_back: bool, back: f32) -> bool {
     }
     if (!(c.a > 0.0)) { return false; }
     var rgb = c.rgb;
-    if (has(F_SHADE)) { rgb = shade(rgb, st.pend_g.xyz); }
+    if (SHADE) { rgb = shade(rgb, st.pend_g.xyz); }
     acc_add(rgb, c.a);
     return saturated();
 }
@@ -437,7 +438,7 @@ fn refine_hit() -> bool {
     let p0 = p0_at(b);
     let c = tf_eval(iso);
     var rgb = c.rgb;
-    if (has(F_SHADE)) {
+    if (SHADE) {
         let m = P.grid.w;
         let qm = clamp(level_pos(m, p0), vec3<f32>(0.0), P.top.xyz);
         let n = cell_node(cell_index(qm));
@@ -453,8 +454,71 @@ fn refine_hit() -> bool {
 const R_DONE: u32 = 0u;
 const R_WAIT: u32 = 1u;
 
-// The march from st.ctl.x to st.ctl.y (Ctx::march): R_DONE when the ray is finished, R_WAIT
-// when a brick is missing (st.ctl.x then names the sample to take again).
+// DVR's 1D classification of a sample of value v standing for w lattice steps (w < stride only
+// at a cell's end, where the opacity is corrected from the finest stride's).
+fn dvr_class(v: f32, w: u32, stride: u32, stride_log: u32) -> vec4<f32> {
+    if (w == stride) { return classify1(stride_log, v); }
+    let c0 = classify1(0u, v);
+    return vec4<f32>(c0.rgb, 1.0 - powi(1.0 - c0.a, w));
+}
+
+// Whether DVR needs the sample's gradient (cl: its 1D class where neither table is used).
+fn needs_gradient(cl: vec4<f32>) -> bool {
+    if (T2D) { return true; }
+    if (PREINT) { return SHADE; }
+    return SHADE && cl.a > 0.0;
+}
+
+// DVR: composites one sample of value v (1D class cl, gradient gr where needed); true when the
+// ray stops (early termination).
+fn dvr_take(v: f32, cl1: vec4<f32>, gr: vec3<f32>, w: u32, stride: u32, stride_log: u32, empty: bool, banded: bool) -> bool {
+    if (PREINT) {
+        if (empty || is_nan(v)) {
+            // The CPU's seam path closes the segment without stopping.
+            return close_segment(false, 0.0) && !banded;
+        }
+        if (close_segment(true, v)) { return true; }
+        st.pend = vec4<f32>(v, f32(w), f32(stride_log), 1.0);
+        st.pend_g = vec4<f32>(gr, 1.0);
+        return false;
+    }
+    var cl = cl1;
+    if (T2D) {
+        let gm = length(gr);
+        if (w == stride) {
+            cl = classify2(stride_log, v, gm);
+        } else {
+            let c0 = classify2(0u, v, gm);
+            cl = vec4<f32>(c0.rgb, 1.0 - powi(1.0 - c0.a, w));
+        }
+    }
+    if (cl.a > 0.0) {
+        var rgb = cl.rgb;
+        if (SHADE) { rgb = shade(rgb, gr); }
+        acc_add(rgb, cl.a);
+        return saturated();
+    }
+    return false;
+}
+
+// One sample of a projection or iso mode; true for an iso crossing (bracket in st.hit).
+fn other_take(v: f32, tk: f32) -> bool {
+    if (MODE == MODE_ISO) { return take_iso(v, tk); }
+    proj_add(v);
+    return false;
+}
+
+// The march from st.ctl.x to st.ctl.y (Ctx::march): R_DONE when the ray is finished (an iso
+// crossing sets S_REFINE for main to refine), R_WAIT when a brick is missing (st.ctl.x then
+// names the sample to take again).
+//
+// Each pass of the outer loop takes one cell's samples, in one of two loops. The fast loop, for
+// the common case of one resident brick drawn alone, finds the slot once and reads the texture
+// directly: samples, and gradients whose six points lie in the brick's payload (the same values
+// as `field`). The general loop takes the rest through `field`: seam bands, uniform and missing
+// bricks, and a gradient that reaches outside the payload (the fast loop stops there and the
+// general one takes that one sample). On a SIMD software adapter every branch of a loop body
+// runs for every lane, taken or not, so the slow path must stay out of the fast loop.
 fn march() -> u32 {
     let m = P.grid.w;
     let dt = P.fwd.w;
@@ -464,7 +528,6 @@ fn march() -> u32 {
     let dm = d0 / sm;
     let b = P.gorigin.w;
     let g = P.grid.xyz;
-    let md = mode();
     loop {
         let i = st.ctl.x;
         if (i > last) { return R_DONE; }
@@ -491,7 +554,7 @@ fn march() -> u32 {
         if (len == 0u) {
             // Nothing drawn here (culled, or left out by empty-space skipping).
             if (close_segment(false, 0.0)) { return R_DONE; }
-            if (md == MODE_ISO) {
+            if (MODE == MODE_ISO) {
                 st.hit.z = f32(end - 1u) * dt;
                 st.ctl.z = (st.ctl.z | S_PREV) & ~S_PREV_IN;
             }
@@ -509,13 +572,72 @@ fn march() -> u32 {
         // lattice steps up to the next (opacity corrected for them).
         let l = ch_level(e0);
         var stride_log = 0u;
-        if (md == MODE_DVR && !banded) { stride_log = min(l - m, P.counts.y - 1u); }
+        if (MODE == MODE_DVR && !banded) { stride_log = min(l - m, P.counts.y - 1u); }
         let stride = 1u << stride_log;
         let empty = !banded && (flags & N_VISIBLE) == 0u;
-        let fe = select(e0, NONE, banded);
+        let top_l = P.levels[l].xyz;
+        let org = ch_origin(e0);
+        let edge = f32(pool.edge - 1u);
+        let s = P.levels[l].w;
+        var fast = false;
+        var at = SlotPlace(0u, vec3<f32>(0.0), vec3<f32>(0.0));
+        if (!banded) {
+            let word = page[plan[P.offs.z + CHAIN_WORDS * e0 + 1u]];
+            if ((word >> 30u) == PAGE_RESIDENT) {
+                fast = true;
+                at = slot_place(word & PAGE_SLOT_MASK);
+            }
+        }
         var k = i;
+        // The general loop's end: the cell's, or one sample after the fast loop's stop.
+        var gend = end;
+        if (fast) {
+            loop {
+                if (k >= end) { break; }
+                let next = min((k / stride + 1u) * stride, end);
+                let tk = f32(k) * dt;
+                let lp = level_pos(l, p0_at(tk));
+                let v = slot_fetch(at, clamp(lp, vec3<f32>(0.0), top_l) - org);
+                if (MODE == MODE_DVR) {
+                    var cl = vec4<f32>(0.0);
+                    if (!T2D && !PREINT) { cl = dvr_class(v, next - k, stride, stride_log); }
+                    var gr = vec3<f32>(0.0);
+                    if (needs_gradient(cl)) {
+                        let lo = clamp(lp - 1.0, vec3<f32>(0.0), top_l) - org;
+                        let hi = clamp(lp + 1.0, vec3<f32>(0.0), top_l) - org;
+                        if (!(all(lo >= vec3<f32>(0.0)) && all(hi <= vec3<f32>(edge)))) {
+                            // A point of the central differences is outside this payload.
+                            gend = next;
+                            break;
+                        }
+                        for (var a = 0u; a < P.offs3.y; a++) {
+                            var dv = vec2<f32>(0.0);
+                            for (var kk = 0u; kk < P.offs3.z; kk++) {
+                                var q = lp;
+                                q[a] += select(-1.0, 1.0, kk == 1u);
+                                dv[kk] = slot_fetch(at, clamp(q, vec3<f32>(0.0), top_l) - org);
+                            }
+                            gr[a] = (dv.y - dv.x) * 0.5 / (P.spacing[a] * s);
+                        }
+                    }
+                    taken++;
+                    if (dvr_take(v, cl, gr, next - k, stride, stride_log, empty, false)) { return R_DONE; }
+                } else {
+                    taken++;
+                    if (other_take(v, tk)) {
+                        st.ctl.z |= S_REFINE;
+                        st.ctl.x = k + 1u;
+                        return R_DONE;
+                    }
+                }
+                k = next;
+            }
+            st.ctl.x = k;
+            if (k >= end) { continue; }
+        }
+        let fe = select(e0, NONE, banded);
         loop {
-            if (k >= end) { break; }
+            if (k >= gend) { break; }
             let next = min((k / stride + 1u) * stride, end);
             let w = next - k;
             let tk = f32(k) * dt;
@@ -525,72 +647,33 @@ fn march() -> u32 {
             taken++;
             if (r.y > 0.0) {
                 let v = r.x;
-                if (md == MODE_DVR) {
+                if (MODE == MODE_DVR) {
                     var cl = vec4<f32>(0.0);
-                    var need_g = has(F_T2D) || (has(F_PREINT) && has(F_SHADE));
-                    if (!has(F_T2D) && !has(F_PREINT)) {
-                        if (w == stride) {
-                            cl = classify1(stride_log, v);
-                        } else {
-                            let c0 = classify1(0u, v);
-                            cl = vec4<f32>(c0.rgb, 1.0 - powi(1.0 - c0.a, w));
-                        }
-                        need_g = has(F_SHADE) && cl.a > 0.0;
-                    }
+                    if (!T2D && !PREINT) { cl = dvr_class(v, w, stride, stride_log); }
                     var gr = vec3<f32>(0.0);
-                    if (need_g) {
+                    if (needs_gradient(cl)) {
                         gr = gradient(p0, e0, n, !banded);
                         if (missing) { st.ctl.x = k; return R_WAIT; }
                     }
-                    if (has(F_PREINT)) {
-                        if (empty || is_nan(v)) {
-                            // The CPU's seam path closes the segment without stopping.
-                            if (close_segment(false, 0.0) && !banded) { return R_DONE; }
-                        } else {
-                            if (close_segment(true, v)) { return R_DONE; }
-                            st.pend = vec4<f32>(v, f32(w), f32(stride_log), 1.0);
-                            st.pend_g = vec4<f32>(gr, 1.0);
-                        }
-                    } else {
-                        if (has(F_T2D)) {
-                            let gm = length(gr);
-                            if (w == stride) {
-                                cl = classify2(stride_log, v, gm);
-                            } else {
-                                let c0 = classify2(0u, v, gm);
-                                cl = vec4<f32>(c0.rgb, 1.0 - powi(1.0 - c0.a, w));
-                            }
-                        }
-                        if (cl.a > 0.0) {
-                            var rgb = cl.rgb;
-                            if (has(F_SHADE)) { rgb = shade(rgb, gr); }
-                            acc_add(rgb, cl.a);
-                            if (saturated()) { return R_DONE; }
-                        }
-                    }
-                } else if (md == MODE_ISO) {
-                    if (take_iso(v, tk)) {
-                        st.ctl.z |= S_REFINE;
-                        st.ctl.x = k + 1u;
-                        if (refine_hit()) { return R_DONE; }
-                        return R_WAIT;
-                    }
-                } else {
-                    proj_add(v);
+                    if (dvr_take(v, cl, gr, w, stride, stride_log, empty, banded)) { return R_DONE; }
+                } else if (other_take(v, tk)) {
+                    st.ctl.z |= S_REFINE;
+                    st.ctl.x = k + 1u;
+                    return R_DONE;
                 }
             }
             k = next;
             // Progress is kept sample by sample, so a later wait resumes here.
             st.ctl.x = k;
         }
-        st.ctl.x = end;
+        st.ctl.x = max(st.ctl.x, gend);
     }
     return R_DONE;
 }
 
 fn finish_pixel(pix: u32) {
     var acc = st.acc;
-    let md = mode();
+    let md = MODE;
     if (md == MODE_MIP || md == MODE_MINIP || md == MODE_AVG) {
         if (st.proj.w > 0.0) {
             var v = st.proj.x;
@@ -673,14 +756,17 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>) {
         atomicAdd(&req[P.counts.w + 2u], 1u);
     }
     var r = R_DONE;
-    if ((st.ctl.z & S_REFINE) != 0u) {
-        if (!refine_hit()) { r = R_WAIT; }
-    } else {
+    if ((st.ctl.z & S_REFINE) == 0u) {
         r = march();
         if (r == R_DONE && (st.ctl.z & S_REFINE) == 0u) {
             // The last segment ends with the ray.
             close_segment(false, 0.0);
         }
+    }
+    // An iso crossing, found now or in an earlier pass: its bisection and shading (here, out
+    // of the march's loops, so that the SIMD lanes that march do not run it masked).
+    if (MODE == MODE_ISO && r == R_DONE && (st.ctl.z & S_REFINE) != 0u) {
+        if (!refine_hit()) { r = R_WAIT; }
     }
     if (r == R_DONE) {
         st.ctl.z |= S_DONE;
