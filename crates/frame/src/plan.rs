@@ -27,7 +27,9 @@
 //! This is an equivalent of Ljung et al. 2006's interblock interpolation that needs only the
 //! ancestors a coarse-first streamer loads anyway.
 
-use brickvol_store::{Brick, BrickKey, BrickRecord, Layout, Store, box_distance, refine};
+use brickvol_store::{
+    Brick, BrickKey, BrickRecord, Layout, MacroCells, Store, box_distance, refine,
+};
 use glam::Vec3;
 use std::cmp::Ordering;
 use std::collections::HashSet;
@@ -87,6 +89,21 @@ impl Relevance<'_> {
         }
     }
 
+    /// Per macro-cell of a brick (`cells`, x fastest), 0 where it can show anything, else its
+    /// Chebyshev distance in cells to the nearest cell that can (capped at 255; the brick's border
+    /// counts as far): the `2d − 1` cells wide cube around an invisible cell at distance `d` is
+    /// empty, so a ray crosses it unsampled. Both renderers skip by it.
+    pub fn skip_distances(&self, cells: &MacroCells) -> Vec<u8> {
+        let mut d: Vec<u8> = cells
+            .min
+            .iter()
+            .zip(&cells.max)
+            .map(|(&lo, &hi)| if self.may_show(lo, hi) { 0 } else { 255 })
+            .collect();
+        chessboard_distance(&mut d, cells.cells);
+        d
+    }
+
     /// The relevance of a frame of `opts` under `tf`, with the 1D classification `classify` of
     /// its step (DVR) and the store's value `range` (2D transfer functions).
     pub fn of_frame<'a>(
@@ -114,6 +131,46 @@ impl Relevance<'_> {
                 floor: None,
                 ceiling: None,
             },
+        }
+    }
+}
+
+/// In place: cells at 0 stay 0, the others become their Chebyshev distance (in cells) to the
+/// nearest 0 (at most 255; a grid without a 0 is all 255). Two raster passes over the 26
+/// neighbours.
+fn chessboard_distance(d: &mut [u8], n: [usize; 3]) {
+    let at = |x: usize, y: usize, z: usize| (z * n[1] + y) * n[0] + x;
+    for pass in 0..2 {
+        let order: Vec<usize> = if pass == 0 {
+            (0..d.len()).collect()
+        } else {
+            (0..d.len()).rev().collect()
+        };
+        for i in order {
+            if d[i] == 0 {
+                continue;
+            }
+            let (x, y, z) = (i % n[0], i / n[0] % n[1], i / n[0] / n[1]);
+            let mut best = d[i];
+            for dz in -1i64..=1 {
+                for dy in -1i64..=1 {
+                    for dx in -1i64..=1 {
+                        let (a, b, c) = (x as i64 + dx, y as i64 + dy, z as i64 + dz);
+                        if a < 0
+                            || b < 0
+                            || c < 0
+                            || a >= n[0] as i64
+                            || b >= n[1] as i64
+                            || c >= n[2] as i64
+                        {
+                            continue;
+                        }
+                        let v = d[at(a as usize, b as usize, c as usize)];
+                        best = best.min(v.saturating_add(1));
+                    }
+                }
+            }
+            d[i] = best;
         }
     }
 }
@@ -656,5 +713,56 @@ impl FrameStats {
             }
         }
         self.bricks_per_level = per_level;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The chessboard distance transform equals the brute-force distance to the nearest 0.
+    #[test]
+    fn chessboard_distance_is_exact() {
+        let mut seed = 3u64;
+        for (n, density) in [
+            ([9usize, 9, 9], 40u64),
+            ([5, 7, 3], 10),
+            ([9, 9, 9], 2),
+            ([4, 4, 4], 0),
+        ] {
+            let len = n[0] * n[1] * n[2];
+            let mut d: Vec<u8> = (0..len)
+                .map(|_| {
+                    seed = seed
+                        .wrapping_mul(6364136223846793005)
+                        .wrapping_add(1442695040888963407);
+                    if (seed >> 33) % 100 < density { 0 } else { 255 }
+                })
+                .collect();
+            let zeros: Vec<[i64; 3]> = (0..len)
+                .filter(|&i| d[i] == 0)
+                .map(|i| {
+                    [
+                        (i % n[0]) as i64,
+                        (i / n[0] % n[1]) as i64,
+                        (i / n[0] / n[1]) as i64,
+                    ]
+                })
+                .collect();
+            chessboard_distance(&mut d, n);
+            for (i, &got) in d.iter().enumerate() {
+                let p = [
+                    (i % n[0]) as i64,
+                    (i / n[0] % n[1]) as i64,
+                    (i / n[0] / n[1]) as i64,
+                ];
+                let want = zeros
+                    .iter()
+                    .map(|z| (0..3).map(|a| (z[a] - p[a]).abs()).max().unwrap())
+                    .min()
+                    .map_or(255, |v| v.min(255) as u8);
+                assert_eq!(got, want, "{n:?} {p:?}");
+            }
+        }
     }
 }

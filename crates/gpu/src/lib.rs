@@ -12,6 +12,8 @@
 //! - [`GpuRenderer`] ([`render`]): the WGSL compute ray caster with the CPU renderer's semantics
 //!   over one store's pool and page table, fed by GPU feedback (rays that miss a brick ask for
 //!   it and wait; the host uploads within a per-frame budget; the next pass resumes them).
+//! - [`skip`]: per slot, its brick's macro-cells (skip distances under the frame's relevance,
+//!   value ranges) for empty-space skipping inside resident bricks, as the CPU renderer skips.
 //! - [`shader`]: the WGSL that reads both ([`POOL_WGSL`]: `pool_sample(level, p)` samples the
 //!   brick holding `p` or its nearest resident ancestor) and its bind group ([`PoolBindings`]).
 //!
@@ -39,6 +41,7 @@ pub mod page;
 pub mod pool;
 pub mod render;
 pub mod shader;
+pub mod skip;
 
 pub use device::{AdapterSummary, Gpu, GpuOptions, list_adapters};
 pub use error::{GpuError, Result};

@@ -481,6 +481,12 @@ impl BrickPool {
         let mut grids = Vec::new();
         let mut left = wanted;
         while left > 0 && grids.len() < MAX_ATLASES {
+            // Another atlas only for more than a tenth of the slots: with one, the ray caster
+            // samples one texture (no switch per sample, which costs every lane every case on a
+            // SIMD software adapter), for at most a tenth fewer slots.
+            if !grids.is_empty() && left * 10 <= wanted {
+                break;
+            }
             let g = atlas_grid(left.min(cap.pow(3)), cap);
             left -= g.iter().map(|&v| u64::from(v)).product::<u64>();
             grids.push(g);

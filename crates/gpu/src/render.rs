@@ -57,8 +57,8 @@ use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use brickvol_frame::{
-    Aabb, Camera, FramePlan, FrameStats, Image, Mode, PlannedFrame, Projection, RenderOptions,
-    TABLE, TransferFunction, finest_voxel, load_priority,
+    Aabb, Camera, FramePlan, FrameStats, Image, Mode, PlannedFrame, Projection, Relevance,
+    RenderOptions, TABLE, TransferFunction, finest_voxel, load_priority,
 };
 use brickvol_store::{Brick, BrickKey, Store};
 use rayon::prelude::*;
@@ -68,6 +68,7 @@ use crate::error::{GpuError, Result};
 use crate::page::PageTable;
 use crate::pool::{BrickPool, TexelFormat, Upload};
 use crate::shader::{POOL_WGSL, PoolBindings};
+use crate::skip::SlotCells;
 
 /// The WGSL of the ray caster (appended to [`POOL_WGSL`]).
 pub const RAYCAST_WGSL: &str = include_str!("wgsl/raycast.wgsl");
@@ -179,10 +180,12 @@ struct Variant {
     shade: bool,
     preint: bool,
     t2d: bool,
+    /// Every stride has its 1D table.
+    tables: bool,
 }
 
 impl Variant {
-    fn constants(&self) -> [(&'static str, f64); 4] {
+    fn constants(&self) -> [(&'static str, f64); 5] {
         let mode = match self.mode {
             Mode::Dvr => 0,
             Mode::Mip => 1,
@@ -196,6 +199,7 @@ impl Variant {
             ("SHADE", b(self.shade)),
             ("PREINT", b(self.preint)),
             ("T2D", b(self.t2d)),
+            ("TABLES", b(self.tables)),
         ]
     }
 }
@@ -231,6 +235,8 @@ pub struct GpuRenderer {
     layout1: wgpu::BindGroupLayout,
     module: wgpu::ShaderModule,
     pipeline_layout: wgpu::PipelineLayout,
+    /// The macro-cells of the pool's bricks, for empty-space skipping inside them.
+    cells: SlotCells,
     /// One pipeline per [`Variant`] drawn so far.
     pipelines: Mutex<HashMap<Variant, wgpu::ComputePipeline>>,
     timestamps: Option<Timestamps>,
@@ -282,6 +288,7 @@ impl GpuRenderer {
         let mut page = PageTable::from_store(&store)?;
         let bindings = PoolBindings::new(&gpu, &pool, &mut page)?;
         let layout1 = frame_layout(&gpu)?;
+        let cells = SlotCells::new(&gpu, pool.slot_count(), pool.edge())?;
         let source = format!("{POOL_WGSL}\n{RAYCAST_WGSL}");
         let (module, pipeline_layout) = gpu.scoped("compiling the ray caster", |d| {
             let module = d.create_shader_module(wgpu::ShaderModuleDescriptor {
@@ -325,6 +332,7 @@ impl GpuRenderer {
             module,
             pipeline_layout,
             pipelines: Mutex::new(HashMap::new()),
+            cells,
             timestamps,
             kept: None,
             requested: Vec::new(),
@@ -427,6 +435,7 @@ impl GpuRenderer {
                 decoded += up.decoded;
                 bytes_read += up.bytes_read;
                 self.page.sync(&self.gpu)?;
+                self.sync_cells(k, tf, opts);
                 seconds_load += loading.elapsed().as_secs_f64();
                 let rendering = Instant::now();
                 let (req, ns) = self.dispatch(&fg)?;
@@ -487,6 +496,7 @@ impl GpuRenderer {
             missing = k.plan.resolve(&store, &resident);
             k.tables.prepare(&store, &k.plan, tf, opts);
             self.page.sync(&self.gpu)?;
+            self.sync_cells(k, tf, opts);
             seconds_load += loading.elapsed().as_secs_f64();
             let rendering = Instant::now();
             let plan = &k.plan;
@@ -614,7 +624,8 @@ impl GpuRenderer {
                 break;
             }
             self.page.apply(b.key(), u)?;
-            if matches!(u, Upload::Uploaded { .. }) {
+            if let Upload::Uploaded { slot, .. } = u {
+                self.cells.set(slot, b.macro_cells());
                 up.bricks += 1;
             }
             if fresh.contains(&b.key()) {
@@ -625,13 +636,36 @@ impl GpuRenderer {
         Ok(up)
     }
 
+    /// The slots' skip distances for this frame's relevance.
+    fn sync_cells(&mut self, k: &PlannedFrame, tf: &TransferFunction, opts: &RenderOptions) {
+        let relevance = Relevance::of_frame(
+            opts,
+            tf,
+            k.tables.classify(),
+            self.store.manifest().value_range,
+        );
+        // What the relevance depends on (the 1D classification is the transfer function's at
+        // the step).
+        let key = format!(
+            "{:?}|{:?}|{}|{}|{:?}",
+            opts.mode, tf, opts.step, opts.iso, opts.tf2d
+        );
+        self.cells.sync(&self.gpu, &key, &relevance, opts.ess);
+    }
+
     /// The pipeline of `variant`, compiled on its first frame.
     fn pipeline(&self, variant: Variant) -> Result<wgpu::ComputePipeline> {
         let mut cache = self.pipelines.lock().unwrap_or_else(|e| e.into_inner());
         if let Some(p) = cache.get(&variant) {
             return Ok(p.clone());
         }
-        let constants = variant.constants();
+        let atlases = if self.pool.atlases().len() == 1 {
+            1.0
+        } else {
+            4.0
+        };
+        let mut constants = variant.constants().to_vec();
+        constants.push(("POOL_ATLASES", atlases));
         let p = self.gpu.scoped("compiling the ray caster", |d| {
             d.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
                 label: Some("raycast"),
@@ -706,6 +740,11 @@ impl GpuRenderer {
             shade: opts.shading.is_some(),
             preint: t.preint.is_some(),
             t2d: t.table2d.is_some(),
+            tables: t
+                .strides
+                .iter()
+                .take(MAX_LEVELS)
+                .all(|c| c.table().len() == TABLE),
         };
         let pipeline = self.pipeline(variant)?;
         p.top = [
@@ -715,7 +754,7 @@ impl GpuRenderer {
             0.0,
         ];
         let [w, h] = cam.size();
-        p.size = [w, h, 0, 0];
+        p.size = [w, h, self.cells.cells(), self.cells.words()];
         p.grid = [
             plan.grid[0] as u32,
             plan.grid[1] as u32,
@@ -855,7 +894,7 @@ impl GpuRenderer {
         p.offs2 = [nb_off, tf_off, preint_n, nv];
         // 3 and 2: the gradient's loop bounds, from the uniform so that the compiler keeps the
         // loops (unrolled, every sample site is inlined again and llvmpipe compiles for minutes).
-        p.offs3 = [ng, 3, 2, 0];
+        p.offs3 = [ng, 3, 2, u32::from(opts.ess)];
 
         let pixels = u64::from(w) * u64::from(h);
         let nodes = plan.nodes.len();
@@ -919,15 +958,22 @@ impl GpuRenderer {
                 req_bytes,
                 U::STORAGE | U::COPY_SRC | U::COPY_DST,
             );
-            let entries: Vec<wgpu::BindGroupEntry> =
-                [&params, &tabs_b, &plan_b, &state, &out, &req]
-                    .iter()
-                    .enumerate()
-                    .map(|(i, b)| wgpu::BindGroupEntry {
-                        binding: i as u32,
-                        resource: b.as_entire_binding(),
-                    })
-                    .collect();
+            let entries: Vec<wgpu::BindGroupEntry> = [
+                &params,
+                &tabs_b,
+                &plan_b,
+                &state,
+                &out,
+                &req,
+                self.cells.buffer(),
+            ]
+            .iter()
+            .enumerate()
+            .map(|(i, b)| wgpu::BindGroupEntry {
+                binding: i as u32,
+                resource: b.as_entire_binding(),
+            })
+            .collect();
             let group = d.create_bind_group(&wgpu::BindGroupDescriptor {
                 label: Some("raycast frame"),
                 layout: &self.layout1,
@@ -1035,6 +1081,7 @@ fn frame_layout(gpu: &Gpu) -> Result<wgpu::BindGroupLayout> {
         entry(3, B::Storage { read_only: false }),
         entry(4, B::Storage { read_only: false }),
         entry(5, B::Storage { read_only: false }),
+        entry(6, B::Storage { read_only: true }),
     ];
     gpu.scoped("creating the ray caster's bind group layout", |d| {
         d.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {

@@ -676,20 +676,7 @@ impl<'a> Ctx<'a> {
                 .filter(|&(&lo, &hi)| !self.relevance.may_show(lo, hi))
                 .map(|(_, &hi)| hi)
                 .fold(f32::NEG_INFINITY, f32::max);
-            let mut d: Vec<u8> = m
-                .min
-                .iter()
-                .zip(&m.max)
-                .map(|(&lo, &hi)| {
-                    if self.relevance.may_show(lo, hi) {
-                        0
-                    } else {
-                        255
-                    }
-                })
-                .collect();
-            chessboard_distance(&mut d, m.cells);
-            (d, hidden_max)
+            (self.relevance.skip_distances(m), hidden_max)
         })
     }
 
@@ -1493,46 +1480,6 @@ fn macro_exit(c: [usize; 3], r: usize, o: [f64; 3], inv_d: [f64; 3]) -> f64 {
     t
 }
 
-/// In place: cells at 0 stay 0, the others become their Chebyshev distance (in cells) to the
-/// nearest 0 (at most 255; a grid without a 0 is all 255). Two raster passes over the 26
-/// neighbours.
-fn chessboard_distance(d: &mut [u8], n: [usize; 3]) {
-    let at = |x: usize, y: usize, z: usize| (z * n[1] + y) * n[0] + x;
-    for pass in 0..2 {
-        let order: Vec<usize> = if pass == 0 {
-            (0..d.len()).collect()
-        } else {
-            (0..d.len()).rev().collect()
-        };
-        for i in order {
-            if d[i] == 0 {
-                continue;
-            }
-            let (x, y, z) = (i % n[0], i / n[0] % n[1], i / n[0] / n[1]);
-            let mut best = d[i];
-            for dz in -1i64..=1 {
-                for dy in -1i64..=1 {
-                    for dx in -1i64..=1 {
-                        let (a, b, c) = (x as i64 + dx, y as i64 + dy, z as i64 + dz);
-                        if a < 0
-                            || b < 0
-                            || c < 0
-                            || a >= n[0] as i64
-                            || b >= n[1] as i64
-                            || c >= n[2] as i64
-                        {
-                            continue;
-                        }
-                        let v = d[at(a as usize, b as usize, c as usize)];
-                        best = best.min(v.saturating_add(1));
-                    }
-                }
-            }
-            d[i] = best;
-        }
-    }
-}
-
 /// A sample's first-order error term `T · s · σ` (transmittance `T`, the slope `s` times the
 /// steps it stands for, the data's RMS error `σ`): infinite where `σ` is not finite and something
 /// behind can still show (data with ±Inf or NaN at a coarse level: the value may be anything, so
@@ -1596,52 +1543,6 @@ mod tests {
     use brickvol_store::{BuildOptions, NoProgress, build};
     use brickvol_volume::{Grid, MemoryReader};
     use glam::Vec3;
-
-    /// The chessboard distance transform equals the brute-force distance to the nearest 0.
-    #[test]
-    fn chessboard_distance_is_exact() {
-        let mut seed = 3u64;
-        for (n, density) in [
-            ([9usize, 9, 9], 40u64),
-            ([5, 7, 3], 10),
-            ([9, 9, 9], 2),
-            ([4, 4, 4], 0),
-        ] {
-            let len = n[0] * n[1] * n[2];
-            let mut d: Vec<u8> = (0..len)
-                .map(|_| {
-                    seed = seed
-                        .wrapping_mul(6364136223846793005)
-                        .wrapping_add(1442695040888963407);
-                    if (seed >> 33) % 100 < density { 0 } else { 255 }
-                })
-                .collect();
-            let zeros: Vec<[i64; 3]> = (0..len)
-                .filter(|&i| d[i] == 0)
-                .map(|i| {
-                    [
-                        (i % n[0]) as i64,
-                        (i / n[0] % n[1]) as i64,
-                        (i / n[0] / n[1]) as i64,
-                    ]
-                })
-                .collect();
-            chessboard_distance(&mut d, n);
-            for (i, &got) in d.iter().enumerate() {
-                let p = [
-                    (i % n[0]) as i64,
-                    (i / n[0] % n[1]) as i64,
-                    (i / n[0] / n[1]) as i64,
-                ];
-                let want = zeros
-                    .iter()
-                    .map(|z| (0..3).map(|a| (z[a] - p[a]).abs()).max().unwrap())
-                    .min()
-                    .map_or(255, |v| v.min(255) as u8);
-                assert_eq!(got, want, "{n:?} {p:?}");
-            }
-        }
-    }
 
     /// The streaming priority is exact below the top level: level-0 bricks whose distances differ
     /// by an eighth of a unit (far less than a float `tier · 1e9 + distance` resolves: its ulp is

@@ -24,6 +24,10 @@ struct PoolInfo {
 @group(0) @binding(5) var atlas2: texture_3d<f32>;
 @group(0) @binding(6) var atlas3: texture_3d<f32>;
 
+// The pool's atlas count where a pipeline fixes it (1: one texture, no switch per sample; on a
+// SIMD software adapter every case of the switch would run), else 4 (any).
+override POOL_ATLASES: u32 = 4u;
+
 const PAGE_NOT_RESIDENT: u32 = 0u;
 const PAGE_RESIDENT: u32 = 1u;
 const PAGE_UNIFORM: u32 = 2u;
@@ -62,11 +66,15 @@ fn slot_fetch(at: SlotPlace, q: vec3<f32>) -> f32 {
     let top = f32(pool.edge - 1u);
     let t = (at.corner + clamp(q, vec3<f32>(0.0), vec3<f32>(top))) * at.inv;
     var texel = 0.0;
-    switch at.atlas {
-        case 0u: { texel = textureSampleLevel(atlas0, pool_sampler, t, 0.0).r; }
-        case 1u: { texel = textureSampleLevel(atlas1, pool_sampler, t, 0.0).r; }
-        case 2u: { texel = textureSampleLevel(atlas2, pool_sampler, t, 0.0).r; }
-        default: { texel = textureSampleLevel(atlas3, pool_sampler, t, 0.0).r; }
+    if (POOL_ATLASES == 1u) {
+        texel = textureSampleLevel(atlas0, pool_sampler, t, 0.0).r;
+    } else {
+        switch at.atlas {
+            case 0u: { texel = textureSampleLevel(atlas0, pool_sampler, t, 0.0).r; }
+            case 1u: { texel = textureSampleLevel(atlas1, pool_sampler, t, 0.0).r; }
+            case 2u: { texel = textureSampleLevel(atlas2, pool_sampler, t, 0.0).r; }
+            default: { texel = textureSampleLevel(atlas3, pool_sampler, t, 0.0).r; }
+        }
     }
     return texel * pool.scale + pool.offset;
 }

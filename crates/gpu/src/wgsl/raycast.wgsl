@@ -27,12 +27,12 @@ struct Params {
     background: vec4<f32>,
     shading: vec4<f32>,    // ambient, diffuse, specular, shininess
     top: vec4<f32>,        // dims − 1 of level m (where positions clamp)
-    size: vec4<u32>,       // width, height, 0, 0 (mode and options are override constants)
+    size: vec4<u32>,       // width, height, macro-cells per slot axis, cell words per slot
     grid: vec4<u32>,       // cells per axis, m (the finest level drawn)
     counts: vec4<u32>,     // levels, strides, transfer-function points, nodes
     offs: vec4<u32>,       // word offsets in `plan`: cells, nodes, chain entries, bands
     offs2: vec4<u32>,      // neighbours (in `plan`), tf points (in `tabs`), pre-integration n, 2D nv
-    offs3: vec4<u32>,      // 2D ng, 3, 2 (loop bounds the compiler cannot unroll), 0
+    offs3: vec4<u32>,      // 2D ng, 3, 2 (loop bounds the compiler cannot unroll), empty-space skipping
     levels: array<vec4<f32>, 16>,     // per level: dims − 1, and 2^l
     strides: array<vec4<f32>, 16>,    // per stride j: table's first value, entries per unit, step ratio, has a table
     stride_off: array<vec4<u32>, 16>, // per stride: 1D table, 2D table, pre-integrated table offsets in `tabs`
@@ -55,6 +55,8 @@ struct RayState {
 @group(1) @binding(3) var<storage, read_write> states: array<RayState>;
 @group(1) @binding(4) var<storage, read_write> out_px: array<vec4<f32>>;
 @group(1) @binding(5) var<storage, read_write> req: array<atomic<u32>>;
+// Per pool slot, its brick's macro-cells (crates/gpu/src/skip.rs): skip distances, then ranges.
+@group(1) @binding(6) var<storage, read> cells: array<u32>;
 
 const NONE: u32 = 0xffffffffu;
 const MODE_DVR: u32 = 0u;
@@ -87,6 +89,8 @@ override MODE: u32 = 0u;
 override SHADE: bool = false;
 override PREINT: bool = false;
 override T2D: bool = false;
+// Every stride has its 1D table (no evaluation of the function's points per sample).
+override TABLES: bool = false;
 fn is_nan(v: f32) -> bool { return !(v == v); }
 
 fn powi(x: f32, n: u32) -> f32 {
@@ -132,7 +136,7 @@ fn correct_opacity(a0: f32, ratio: f32) -> f32 {
 fn classify1(j: u32, v: f32) -> vec4<f32> {
     if (is_nan(v)) { return vec4<f32>(0.0); }
     let sm = P.strides[j];
-    if (sm.w == 0.0) {
+    if (!TABLES && sm.w == 0.0) {
         let c = tf_eval(v);
         return vec4<f32>(c.rgb, correct_opacity(c.a, sm.z));
     }
@@ -197,12 +201,9 @@ fn shade(c: vec3<f32>, g: vec3<f32>) -> vec3<f32> {
     let ndv = min(abs(dot(g, view) / len), 1.0);
     let k = P.shading.x + P.shading.y * ndv;
     let e = P.shading.w;
-    var s = 0.0;
-    if (fract(e) == 0.0 && abs(e) <= 1024.0 && e >= 0.0) {
-        s = powi(ndv, u32(e));
-    } else {
-        s = pow(ndv, e);
-    }
+    // pow, not the CPU's powi for whole exponents: a loop would run for every SIMD lane on a
+    // software adapter; the two differ by a few ulps.
+    let s = select(pow(max(ndv, 1e-30), e), 1.0, e == 0.0);
     return min(c * k + vec3<f32>(P.shading.z * s), vec3<f32>(1.0));
 }
 
@@ -457,9 +458,12 @@ const R_WAIT: u32 = 1u;
 // DVR's 1D classification of a sample of value v standing for w lattice steps (w < stride only
 // at a cell's end, where the opacity is corrected from the finest stride's).
 fn dvr_class(v: f32, w: u32, stride: u32, stride_log: u32) -> vec4<f32> {
-    if (w == stride) { return classify1(stride_log, v); }
-    let c0 = classify1(0u, v);
-    return vec4<f32>(c0.rgb, 1.0 - powi(1.0 - c0.a, w));
+    // One lookup (the stride's table, or the finest one's corrected for w steps), so that a
+    // SIMD software adapter runs one, not both.
+    let full = w == stride;
+    let c = classify1(select(0u, stride_log, full), v);
+    let corrected = 1.0 - exp2(f32(w) * log2(max(1.0 - c.a, 0.0)));
+    return vec4<f32>(c.rgb, select(corrected, c.a, full));
 }
 
 // Whether DVR needs the sample's gradient (cl: its 1D class where neither table is used).
@@ -581,23 +585,74 @@ fn march() -> u32 {
         let s = P.levels[l].w;
         var fast = false;
         var at = SlotPlace(0u, vec3<f32>(0.0), vec3<f32>(0.0));
+        var cbase = 0u;
         if (!banded) {
             let word = page[plan[P.offs.z + CHAIN_WORDS * e0 + 1u]];
             if ((word >> 30u) == PAGE_RESIDENT) {
                 fast = true;
                 at = slot_place(word & PAGE_SLOT_MASK);
+                cbase = (word & PAGE_SLOT_MASK) * P.size.w;
             }
         }
+        // The ray in this brick's payload-local coordinates, for its macro-cells.
+        let olv = (o0 - vec3<f32>((s - 1.0) * 0.5)) / s;
+        let ol = olv - org;
+        let dl = d0 / s;
+        let nc = P.size.z;
         var k = i;
+        // The fast loop's next sample that must look at its macro-cell.
+        var checked = 0u;
         // The general loop's end: the cell's, or one sample after the fast loop's stop.
         var gend = end;
         if (fast) {
             loop {
                 if (k >= end) { break; }
-                let next = min((k / stride + 1u) * stride, end);
+                let next = min(((k >> stride_log) + 1u) << stride_log, end);
                 let tk = f32(k) * dt;
-                let lp = level_pos(l, p0_at(tk));
-                let v = slot_fetch(at, clamp(lp, vec3<f32>(0.0), top_l) - org);
+                let lp = olv + dl * tk;
+                let loc = clamp(lp, vec3<f32>(0.0), top_l) - org;
+                if (P.offs3.w != 0u && k >= checked) {
+                    // Macro-cells that cannot show anything are crossed unsampled, resuming at
+                    // the first lattice sample (a stride multiple) past them (Ctx::march). A
+                    // cell that can is checked once: the samples up to its exit are taken.
+                    let mc = min(vec3<u32>(max(loc, vec3<f32>(0.0)) / 8.0), vec3<u32>(nc - 1u));
+                    let ci = (mc.z * nc + mc.y) * nc + mc.x;
+                    var r = (cells[cbase + ci / 4u] >> (8u * (ci % 4u))) & 0xffu;
+                    if (r == 0u && (MODE == MODE_MIP || MODE == MODE_MINIP) && st.proj.w > 0.0) {
+                        // A visible cell whose range cannot change the projection: leave it.
+                        let rb = cbase + (nc * nc * nc + 3u) / 4u + 2u * ci;
+                        let lo = bitcast<f32>(cells[rb]);
+                        let hi = bitcast<f32>(cells[rb + 1u]);
+                        let none = is_nan(lo) || is_nan(hi) || lo > hi;
+                        if (none || (MODE == MODE_MIP && hi <= st.proj.x) || (MODE == MODE_MINIP && lo >= st.proj.y)) {
+                            r = 1u;
+                        }
+                    }
+                    // Where the ray leaves the cube of cells within max(r, 1) − 1 of this one,
+                    // a little short of it, so that f32 rounding never passes a sample beyond.
+                    let rr = max(r, 1u);
+                    var te = 3.4e38;
+                    for (var a = 0u; a < 3u; a++) {
+                        if (dl[a] > 0.0) {
+                            te = min(te, (f32(mc[a] + rr) * 8.0 - ol[a]) / dl[a]);
+                        } else if (dl[a] < 0.0) {
+                            te = min(te, (f32(max(i32(mc[a]) - i32(rr) + 1, 0)) * 8.0 - ol[a]) / dl[a]);
+                        }
+                    }
+                    let nk = max(ceil_index(te / dt - 1e-3), k + 1u);
+                    if (r == 0u) {
+                        checked = nk;
+                    } else {
+                        if (close_segment(false, 0.0)) { return R_DONE; }
+                        k = min((nk + stride - 1u) & ~(stride - 1u), end);
+                        if (MODE == MODE_ISO) {
+                            st.hit.z = f32(k - 1u) * dt;
+                            st.ctl.z = (st.ctl.z | S_PREV) & ~S_PREV_IN;
+                        }
+                        continue;
+                    }
+                }
+                let v = slot_fetch(at, loc);
                 if (MODE == MODE_DVR) {
                     var cl = vec4<f32>(0.0);
                     if (!T2D && !PREINT) { cl = dvr_class(v, next - k, stride, stride_log); }
