@@ -7,7 +7,12 @@
 # - tensorstore + numpy: scripts/peer-tensorstore.py, timed by scripts/bench-vs-tensorstore.sh;
 # - vtk (the PyPI wheel, 9.4 or later; 9.7.2 when this was written) + numpy:
 #   scripts/vtk_render_peer.py, timed by scripts/bench-render-vs-vtk.sh; scripts/vtk_iso_peer.py
-#   (vtkFlyingEdges3D), timed by scripts/bench-iso-vs-vtk.sh; scripts/check-mesh-in-vtk.py.
+#   (vtkFlyingEdges3D), timed by scripts/bench-iso-vs-vtk.sh; scripts/check-mesh-in-vtk.py;
+#   with `--mapper gpu` (vtkGPUVolumeRayCastMapper) the GPU peer in
+#   scripts/bench-render-gpu-vs-peers.sh;
+# - pygfx (0.17 when this was written; it brings wgpu-py, which bundles wgpu-native):
+#   scripts/pygfx_render_peer.py, the wgpu volume-rendering peer of `render --gpu` in the same
+#   script.
 #
 # VTK renders offscreen without an X display: its wheel picks the OpenGL window at run time and,
 # with VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow (the peer script sets it), goes to EGL, which
@@ -41,7 +46,7 @@ if [[ ! -x $venv/bin/python ]]; then
   echo "creating $venv"
   "$python" -m venv "$venv"
 fi
-"$venv/bin/pip" install -q numpy tensorstore 'vtk>=9.4'
+"$venv/bin/pip" install -q numpy tensorstore 'vtk>=9.4' pygfx
 
 VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow "$venv/bin/python" - <<'EOF'
 import numpy as np
@@ -83,4 +88,4 @@ px = numpy_support.vtk_to_numpy(grab.GetOutput().GetPointData().GetScalars())
 assert px.max() > 100, "VTK rendered an empty image"
 print(f"vtk {vtk.vtkVersion.GetVTKVersion()}: offscreen rendering works ({win.GetClassName()})")
 EOF
-"$venv/bin/python" -c 'from importlib.metadata import version as v; print("tensorstore", v("tensorstore"), "numpy", v("numpy"), "vtk", v("vtk"))'
+"$venv/bin/python" -c 'from importlib.metadata import version as v; print("tensorstore", v("tensorstore"), "numpy", v("numpy"), "vtk", v("vtk"), "pygfx", v("pygfx"))'

@@ -1,15 +1,18 @@
 #!/usr/bin/env python3
-"""Peer renderer for benchmarks: VTK's vtkFixedPointVolumeRayCastMapper on a raw volume, with the
-camera, transfer function and step of `brickvol render`.
+"""Peer renderer for benchmarks: VTK's vtkFixedPointVolumeRayCastMapper (or, with `--mapper gpu`,
+vtkGPUVolumeRayCastMapper) on a raw volume, with the camera, transfer function and step of
+`brickvol render`.
 
     /work/peers-venv/bin/python scripts/vtk_render_peer.py RAW [--dims X,Y,Z] [--type i16]
         [--spacing SX,SY,SZ] [--origin OX,OY,OZ] --tf TF.json [--size 512x512] [--step 0.5]
         [--mode dvr|mip] [--shade] [--azimuth 0] [--elevation 0] [--zoom 1] [--fov 30]
-        [--threads 2] [--runs 5] [-o vtk.png] [--float vtk.pfm]
+        [--threads 2] [--runs 5] [--mapper fixed|gpu] [-o vtk.png] [--float vtk.pfm]
 
 VTK is a peer installed beside the project (scripts/install-peers.sh), never a dependency of it.
 It renders offscreen through EGL (Mesa's software rasteriser on a machine without a GPU; the
-fixed-point mapper casts its rays on the CPU and OpenGL only shows the finished image).
+fixed-point mapper casts its rays on the CPU and OpenGL only shows the finished image; the GPU
+mapper casts them in a fragment shader, on llvmpipe where there is no GPU: the peer of
+`brickvol render --gpu` on wgpu's GL backend).
 
 Input: a raw little-endian volume, x fastest (as `brickvol gen` writes it). Dims, type, spacing
 and origin come from the options or else from the `RAW.json` sidecar `brickvol gen` writes beside
@@ -90,6 +93,8 @@ def parse_args(argv):
     p.add_argument("--fov", type=float, default=30.0, help="vertical field of view, degrees")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--runs", type=int, default=5, help="timed frames after one warm-up frame")
+    p.add_argument("--mapper", choices=["fixed", "gpu"], default="fixed",
+                   help="vtkFixedPointVolumeRayCastMapper (CPU) or vtkGPUVolumeRayCastMapper (OpenGL)")
     p.add_argument("-o", "--output", help="PNG of the last frame")
     p.add_argument("--float", dest="pfm", help="PFM (float RGB, rows bottom-up) of the last frame")
     a = p.parse_args(argv)
@@ -177,16 +182,24 @@ def main(argv):
     else:
         prop.ShadeOff()
 
-    mapper = vtk.vtkFixedPointVolumeRayCastMapper()
-    mapper.SetInputData(img)
-    mapper.SetNumberOfThreads(a.threads)
-    mapper.AutoAdjustSampleDistancesOff()
-    mapper.LockSampleDistanceToInputSpacingOff()
-    mapper.SetSampleDistance(a.step * min_spacing)
-    mapper.SetInteractiveSampleDistance(a.step * min_spacing)
-    mapper.SetImageSampleDistance(1.0)
-    mapper.SetMinimumImageSampleDistance(1.0)
-    mapper.SetMaximumImageSampleDistance(1.0)
+    if a.mapper == "gpu":
+        mapper = vtk.vtkGPUVolumeRayCastMapper()
+        mapper.SetInputData(img)
+        mapper.AutoAdjustSampleDistancesOff()
+        mapper.LockSampleDistanceToInputSpacingOff()
+        mapper.SetSampleDistance(a.step * min_spacing)
+        mapper.SetImageSampleDistance(1.0)
+    else:
+        mapper = vtk.vtkFixedPointVolumeRayCastMapper()
+        mapper.SetInputData(img)
+        mapper.SetNumberOfThreads(a.threads)
+        mapper.AutoAdjustSampleDistancesOff()
+        mapper.LockSampleDistanceToInputSpacingOff()
+        mapper.SetSampleDistance(a.step * min_spacing)
+        mapper.SetInteractiveSampleDistance(a.step * min_spacing)
+        mapper.SetImageSampleDistance(1.0)
+        mapper.SetMinimumImageSampleDistance(1.0)
+        mapper.SetMaximumImageSampleDistance(1.0)
     if a.mode == "mip":
         mapper.SetBlendModeToMaximumIntensity()
     else:
@@ -237,6 +250,9 @@ def main(argv):
         cam.SetClippingRange(max(dist - 1.01 * radius, 1e-3 * dist), dist + 1.01 * radius)
         t = time.perf_counter()
         win.Render()
+        if a.mapper == "gpu":
+            # The GPU mapper's draw calls return before the frame is drawn: wait for it.
+            win.WaitForCompletion()
         return time.perf_counter() - t, mapper.GetTimeToDraw()
 
     warm, warm_mapper = frame()
@@ -268,7 +284,7 @@ def main(argv):
     print(json.dumps({
         "peer": "vtk",
         "vtk_version": vtk.vtkVersion.GetVTKVersion(),
-        "mapper": "vtkFixedPointVolumeRayCastMapper",
+        "mapper": mapper.GetClassName(),
         "render_window": win.GetClassName(),
         "mode": a.mode,
         "shade": bool(a.shade and a.mode == "dvr"),
@@ -280,7 +296,7 @@ def main(argv):
         "warmup_mapper_seconds": warm_mapper,
         "load_seconds": load_seconds,
         "size": [w, h],
-        "threads": mapper.GetNumberOfThreads(),
+        "threads": mapper.GetNumberOfThreads() if a.mapper == "fixed" else None,
         "sample_distance": mapper.GetSampleDistance(),
         "scalar_opacity_unit_distance": prop.GetScalarOpacityUnitDistance(),
         "dims": a.dims,
