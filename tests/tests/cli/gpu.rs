@@ -241,3 +241,80 @@ fn gpu_flags_and_bad_input_are_clear() {
         assert_eq!(c.stderr, g.stderr, "{bad:?}: the GPU's words differ");
     }
 }
+
+/// `bench render --gpu`: every configuration has a GPU row, labelled with its adapter, and its
+/// error against the shared reference is the CPU row's (the CSV's RMSE within 1e-3 of it and
+/// within 0.5 dB).
+#[test]
+fn bench_render_gpu_rows_match_the_cpu_rows_against_one_reference() {
+    let found = backends();
+    if found.is_empty() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let store = ct_store(dir.path());
+    for backend in found {
+        let out = dir.path().join(format!("bench-{backend}"));
+        ok(&[
+            "bench",
+            "render",
+            "--store",
+            s(&store),
+            "--out",
+            s(&out),
+            "--size",
+            "32x24",
+            "--runs",
+            "1",
+            "--tolerances",
+            "1",
+            "--gpu",
+            "--adapter",
+            backend,
+        ]);
+        let csv = std::fs::read_dir(&out)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .find(|p| p.extension().is_some_and(|x| x == "csv"))
+            .expect("a CSV report");
+        let text = std::fs::read_to_string(&csv).unwrap();
+        let mut lines = text.lines().filter(|l| !l.starts_with('#'));
+        let head = csv_fields(lines.next().unwrap());
+        let col = |name: &str| head.iter().position(|h| h.contains(name)).unwrap();
+        let (name_c, rmse_c) = (col("configuration"), col("RMSE"));
+        let rows: Vec<Vec<String>> = lines.map(csv_fields).collect();
+        let cpu: Vec<&Vec<String>> = rows
+            .iter()
+            .filter(|r| !r[name_c].starts_with("GPU"))
+            .collect();
+        assert!(cpu.len() >= 4, "{text}");
+        for c in cpu {
+            let g = rows
+                .iter()
+                .find(|r| r[name_c].starts_with(&format!("GPU {} [", c[name_c])))
+                .unwrap_or_else(|| panic!("no GPU row for {}:\n{text}", c[name_c]));
+            assert!(g[name_c].contains(&format!("({backend})")), "{}", g[name_c]);
+            let (a, b): (f64, f64) = (c[rmse_c].parse().unwrap(), g[rmse_c].parse().unwrap());
+            let db = 20.0 * (a.max(1e-9) / b.max(1e-9)).log10();
+            assert!(
+                (a - b).abs() <= 1e-3 && db.abs() <= 0.5,
+                "{}: CPU RMSE {a}, GPU {b}\n{text}",
+                c[name_c]
+            );
+        }
+    }
+}
+
+/// The fields of one CSV line (double quotes around fields with commas).
+fn csv_fields(line: &str) -> Vec<String> {
+    let (mut out, mut cur, mut quoted) = (Vec::new(), String::new(), false);
+    for ch in line.chars() {
+        match ch {
+            '"' => quoted = !quoted,
+            ',' if !quoted => out.push(std::mem::take(&mut cur)),
+            _ => cur.push(ch),
+        }
+    }
+    out.push(cur);
+    out
+}

@@ -684,6 +684,12 @@ pub enum BenchCommand {
         /// Only the configurations whose name contains this (e.g. "ERT").
         #[arg(long)]
         only: Option<String>,
+        /// Also draw every configuration on the GPU renderer (a row each, same reference).
+        #[arg(long)]
+        gpu: bool,
+        /// The GPU adapter for --gpu (`vulkan`, `gl`, or a name; default: the first there).
+        #[arg(long, requires = "gpu")]
+        adapter: Option<String>,
     },
     /// Isosurface extraction: culled against a brute-force full scan of our own, per method
     /// and per level (time against Hausdorff distance and area error to level 0), and time

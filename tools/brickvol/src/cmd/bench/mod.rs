@@ -66,6 +66,8 @@ pub fn run(cmd: BenchCommand) -> Result<ExitCode> {
             cache,
             mip,
             only,
+            gpu,
+            adapter,
         } => {
             check_out(&out)?;
             render::run(&render::RenderBench {
@@ -83,6 +85,8 @@ pub fn run(cmd: BenchCommand) -> Result<ExitCode> {
                 cache_mib: cache,
                 mip,
                 only,
+                gpu,
+                adapter,
             })
         }
     }

@@ -2,7 +2,8 @@
 //! switched on in turn (baseline, + empty-space skipping, + early ray termination, + level of
 //! detail at several tolerances), against a reference frame (finest level, step 0.25 voxel, no
 //! early termination), on a warm cache: a markdown table and CSV headed by the machine, and an SVG
-//! of time against RMSE.
+//! of time against RMSE. With `--gpu`, every configuration is also drawn by the GPU renderer
+//! (complete frames, bricks resident) against the same reference, labelled with its adapter.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -35,10 +36,15 @@ pub struct RenderBench {
     pub cache_bytes: u64,
     pub mip: bool,
     pub only: Option<String>,
+    /// Each configuration also on the GPU renderer.
+    pub gpu: bool,
+    pub adapter: Option<String>,
 }
 
 struct Row {
     name: String,
+    /// Drawn by the GPU renderer, which estimates no LOD error yet.
+    gpu: bool,
     seconds: Vec<f64>,
     stats: FrameStats,
     rmse: f64,
@@ -73,7 +79,8 @@ fn ensure_store(b: &RenderBench) -> Result<PathBuf> {
 
 pub fn run(b: &RenderBench) -> Result<ExitCode> {
     let path = ensure_store(b)?;
-    let store = crate::cmd::open_store(&path, b.cache_bytes)?;
+    // Shared by both renderers (one cache).
+    let store = std::sync::Arc::new(crate::cmd::open_store(&path, b.cache_bytes)?);
     let range = store.manifest().value_range.unwrap_or([0.0, 1.0]);
     let tf = TransferFunction::preset(&b.preset, [range[0] as f32, range[1] as f32])?;
     let cam = Camera::orbit(
@@ -131,6 +138,22 @@ pub fn run(b: &RenderBench) -> Result<ExitCode> {
     if let Some(only) = &b.only {
         configs.retain(|(name, _)| name.contains(only.as_str()));
     }
+    let mut gpu = match b.gpu {
+        true => {
+            let g = brickvol_gpu::Gpu::new(&brickvol_gpu::GpuOptions {
+                adapter: b.adapter.clone(),
+                ..Default::default()
+            })?;
+            let label = g.summary().label();
+            let r = brickvol_gpu::GpuRenderer::new(
+                g,
+                store.clone(),
+                brickvol_gpu::GpuRenderOptions::default(),
+            )?;
+            Some((r, label))
+        }
+        false => None,
+    };
     let mut rows = Vec::new();
     for (name, opts) in configs {
         // Warm: the first frame loads its bricks.
@@ -152,12 +175,41 @@ pub fn run(b: &RenderBench) -> Result<ExitCode> {
             psnr(rmse)
         );
         rows.push(Row {
-            name,
+            name: name.clone(),
+            gpu: false,
             seconds,
             stats,
             rmse,
             max_err,
         });
+        if let Some((r, label)) = gpu.as_mut() {
+            // Warm: the first frame uploads its bricks (and compiles its pipeline).
+            r.frame(&cam, &tf, &opts, true)?;
+            let mut seconds = Vec::new();
+            let mut last = None;
+            for _ in 0..b.runs {
+                let t = Instant::now();
+                let (img, g) = r.frame(&cam, &tf, &opts, true)?;
+                seconds.push(t.elapsed().as_secs_f64());
+                last = Some((img, g.frame));
+            }
+            let (img, stats) = last.expect("runs ≥ 1");
+            let (rmse, max_err) = image_error(&img, &reference);
+            let name = format!("GPU {name} [{label}]");
+            eprintln!(
+                "  {name}: {:.3} s, PSNR {:.1} dB",
+                median(&mut seconds.clone()),
+                psnr(rmse)
+            );
+            rows.push(Row {
+                name,
+                gpu: true,
+                seconds,
+                stats,
+                rmse,
+                max_err,
+            });
+        }
     }
     report(b, &path, &store, &rs, rows)?;
     Ok(ExitCode::SUCCESS)
@@ -212,7 +264,11 @@ fn report(
             format!("{:.5}", r.rmse),
             format!("{:.1}", psnr(r.rmse)),
             format!("{:.4}", r.max_err),
-            format!("{:.5}", r.stats.error_estimate),
+            if r.gpu {
+                "–".to_owned()
+            } else {
+                format!("{:.5}", r.stats.error_estimate)
+            },
             per_level.join(" "),
             format!("{:.1}", r.stats.working_set_bytes as f64 / 1e6),
         ]);
