@@ -207,6 +207,7 @@ impl Variant {
 /// A frame's GPU resources (bind group 1) and what the host reads back.
 struct FrameGpu {
     pipeline: wgpu::ComputePipeline,
+    params: wgpu::Buffer,
     group: wgpu::BindGroup,
     out: wgpu::Buffer,
     req: wgpu::Buffer,
@@ -751,7 +752,8 @@ impl GpuRenderer {
             plan.top[0] as f32,
             plan.top[1] as f32,
             plan.top[2] as f32,
-            0.0,
+            // The first pass: no ray state to read ([`GpuRenderer::dispatch`] clears it).
+            1.0,
         ];
         let [w, h] = cam.size();
         p.size = [w, h, self.cells.cells(), self.cells.words()];
@@ -981,6 +983,7 @@ impl GpuRenderer {
             });
             FrameGpu {
                 pipeline,
+                params: params.clone(),
                 group,
                 out,
                 req,
@@ -1022,6 +1025,11 @@ impl GpuRenderer {
                 enc.resolve_query_set(&t.set, 0..2, &t.resolve, 0);
             }
             self.gpu.queue().submit([enc.finish()]);
+            // Later passes read the ray states this one wrote.
+            let first = std::mem::offset_of!(Params, top) as u64 + 12;
+            self.gpu
+                .queue()
+                .write_buffer(&fg.params, first, bytemuck::bytes_of(&0f32));
         })?;
         let req: Vec<u32> =
             bytemuck::pod_collect_to_vec(&self.gpu.read_buffer(&fg.req, "reading requests")?);

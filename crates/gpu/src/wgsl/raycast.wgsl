@@ -26,7 +26,7 @@ struct Params {
     spacing: vec4<f32>,    // grid spacing; w: 1 for an orthographic camera
     background: vec4<f32>,
     shading: vec4<f32>,    // ambient, diffuse, specular, shininess
-    top: vec4<f32>,        // dims − 1 of level m (where positions clamp)
+    top: vec4<f32>,        // dims − 1 of level m (where positions clamp); w: 1 on a frame's first pass
     size: vec4<u32>,       // width, height, macro-cells per slot axis, cell words per slot
     grid: vec4<u32>,       // cells per axis, m (the finest level drawn)
     counts: vec4<u32>,     // levels, strides, transfer-function points, nodes
@@ -747,7 +747,12 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>) {
     let h = P.size.y;
     if (id.x >= w || id.y >= h) { return; }
     let pix = id.y * w + id.x;
-    st = states[pix];
+    // A frame's first pass starts every ray (the buffer is zero): no state to read.
+    if (P.top.w != 0.0) {
+        st = RayState(vec4<f32>(0.0), vec4<f32>(0.0), vec4<f32>(0.0), vec4<f32>(0.0), vec4<f32>(0.0), vec4<u32>(0u));
+    } else {
+        st = states[pix];
+    }
     if ((st.ctl.z & S_DONE) != 0u) { return; }
     missing = false;
     taken = 0u;
@@ -801,9 +806,8 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>) {
         let lo = ceil(max(t0, 0.0) / dt);
         let hi = floor(t1 / dt);
         if (!hit || hi < lo || hi > 2.0e9) {
-            st.ctl.z |= S_DONE;
+            // Nothing to keep: a later pass finds the same miss.
             finish_pixel(pix);
-            states[pix] = st;
             return;
         }
         st.ctl.x = u32(lo);
@@ -830,5 +834,10 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>) {
     }
     atomicAdd(&req[P.counts.w + 1u], taken);
     finish_pixel(pix);
-    states[pix] = st;
+    // A finished ray keeps only its flags (later passes skip it); a waiting one all of it.
+    if (r == R_DONE) {
+        states[pix].ctl = st.ctl;
+    } else {
+        states[pix] = st;
+    }
 }
