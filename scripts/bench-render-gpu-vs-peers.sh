@@ -97,6 +97,20 @@ vtk_flags() {
 # brickvol warm seconds from its JSON on stdin
 warm() { "$py" -c 'import json,sys; d=json.load(sys.stdin); print(d["warm_seconds"], d.get("adapter") or "cpu")'; }
 
+# A peer's JSON on stdin -> one results row per timed frame; the median on stderr.
+# peer_rows ROUND VARIANT TOOL LABEL_KEY
+peer_rows() {
+  "$py" -c '
+import json, sys
+r, v, tool, key = sys.argv[1:]
+d = json.load(sys.stdin)
+label, m, w = d[key], d["seconds_median"], d["warmup_seconds"]
+for s in d["seconds"]:
+    print(f"{r}\t{v}\t{tool}\t{s}\t{label}")
+print(f"round {r}  {v:<7} {tool:<16} {m:7.3f} s  (warm-up {w:.2f} s)", file=sys.stderr)
+' "$@"
+}
+
 echo "references (CPU, step 0.25, no ERT, no skipping):"
 for v in "${vlist[@]}"; do
   # shellcheck disable=SC2046
@@ -123,25 +137,11 @@ for ((r = 1; r <= rounds; r++)); do
     # shellcheck disable=SC2046
     json=$("$py" scripts/vtk_render_peer.py "$raw" --tf "$tf" --size "$size" --step 0.5 --mapper gpu \
       --runs "$frames" $(vtk_flags "$v") --float "$work/vtk-$v.pfm" 2> /dev/null)
-    echo "$json" | "$py" -c '
-import json, sys
-d = json.load(sys.stdin)
-win, m, w = d["render_window"], d["seconds_median"], d["warmup_seconds"]
-for s in d["seconds"]:
-    print(f"{sys.argv[1]}\t{sys.argv[2]}\tvtk-gpu\t{s}\t{win}")
-print(f"round {sys.argv[1]}  {sys.argv[2]:<7} vtk-gpu          {m:7.3f} s  (warm-up {w:.2f} s)", file=sys.stderr)
-' "$r" "$v" >> "$results"
+    echo "$json" | peer_rows "$r" "$v" vtk-gpu render_window >> "$results"
     if [[ $v == mip ]]; then
       json=$("$py" scripts/pygfx_render_peer.py "$raw" --tf "$tf" --size "$size" --backend vulkan \
         --runs "$frames" --float "$work/pygfx-$v.pfm" 2> /dev/null)
-      echo "$json" | "$py" -c '
-import json, sys
-d = json.load(sys.stdin)
-ad, m, w = d["adapter"], d["seconds_median"], d["warmup_seconds"]
-for s in d["seconds"]:
-    print(f"{sys.argv[1]}\t{sys.argv[2]}\tpygfx-vulkan\t{s}\t{ad}")
-print(f"round {sys.argv[1]}  {sys.argv[2]:<7} pygfx-vulkan     {m:7.3f} s  (warm-up {w:.2f} s)", file=sys.stderr)
-' "$r" "$v" >> "$results"
+      echo "$json" | peer_rows "$r" "$v" pygfx-vulkan adapter >> "$results"
     fi
   done
 done

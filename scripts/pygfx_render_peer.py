@@ -126,11 +126,7 @@ def main(argv):
         with open(a.pfm, "wb") as f:
             f.write(f"PF\n{img.shape[1]} {img.shape[0]}\n-1.0\n".encode())
             f.write(rgb.astype("<f4").tobytes())
-    info = renderer.device.adapter.info if hasattr(renderer, "device") else {}
-    try:
-        adapter = wgpu.gpu.request_adapter_sync().summary
-    except Exception:  # noqa: BLE001 — only for the label
-        adapter = str(info)
+    adapter = renderer.device.adapter.summary
     print(json.dumps({
         "peer": "pygfx",
         "pygfx_version": gfx.__version__,

@@ -639,19 +639,15 @@ impl GpuRenderer {
 
     /// The slots' skip distances for this frame's relevance.
     fn sync_cells(&mut self, k: &PlannedFrame, tf: &TransferFunction, opts: &RenderOptions) {
-        let relevance = Relevance::of_frame(
-            opts,
-            tf,
-            k.tables.classify(),
-            self.store.manifest().value_range,
-        );
         // What the relevance depends on (the 1D classification is the transfer function's at
         // the step).
         let key = format!(
             "{:?}|{:?}|{}|{}|{:?}",
             opts.mode, tf, opts.step, opts.iso, opts.tf2d
         );
-        self.cells.sync(&self.gpu, &key, &relevance, opts.ess);
+        let range = self.store.manifest().value_range;
+        let relevance = || Relevance::of_frame(opts, tf, k.tables.classify(), range);
+        self.cells.sync(&self.gpu, &key, relevance, opts.ess);
     }
 
     /// The pipeline of `variant`, compiled on its first frame.

@@ -32,7 +32,8 @@ pub struct SlotCells {
     key: Option<String>,
     /// Slots whose distances are not made yet.
     stale: Vec<u32>,
-    dirty: bool,
+    /// Slots whose words changed since the last upload.
+    dirty: Vec<u32>,
 }
 
 impl SlotCells {
@@ -71,7 +72,7 @@ impl SlotCells {
             buffer,
             key: None,
             stale: Vec::new(),
-            dirty: false,
+            dirty: Vec::new(),
         })
     }
 
@@ -101,36 +102,63 @@ impl SlotCells {
         }
         self.ranges[slot as usize] = Some(cells.clone());
         self.stale.push(slot);
-        self.dirty = true;
+        self.dirty.push(slot);
     }
 
-    /// Makes every slot's distances those of `relevance` (named by `key`; `ess` false: no
-    /// skipping) and uploads what changed.
-    pub fn sync(&mut self, gpu: &Gpu, key: &str, relevance: &Relevance, ess: bool) {
+    /// Makes every slot's distances those of the frame's relevance (named by `key`, made by
+    /// `relevance` only when some slot needs it; `ess` false: no skipping) and uploads the slots
+    /// that changed.
+    pub fn sync<'a>(
+        &mut self,
+        gpu: &Gpu,
+        key: &str,
+        relevance: impl FnOnce() -> Relevance<'a>,
+        ess: bool,
+    ) {
         let key = format!("{key}|ess={ess}");
         if self.key.as_deref() != Some(key.as_str()) {
             self.stale = (0..self.ranges.len() as u32).collect();
             self.key = Some(key);
         }
-        let n = self.cells.pow(3) as usize;
-        for slot in std::mem::take(&mut self.stale) {
-            let Some(cells) = &self.ranges[slot as usize] else {
-                continue;
-            };
-            let base = slot as usize * self.words as usize;
-            let words = &mut self.host[base..base + n.div_ceil(4)];
-            words.fill(0);
-            if ess {
-                for (i, d) in relevance.skip_distances(cells).into_iter().enumerate() {
-                    words[i / 4] |= u32::from(d) << (8 * (i % 4));
+        if !self.stale.is_empty() {
+            let relevance = relevance();
+            let n = self.cells.pow(3) as usize;
+            for slot in std::mem::take(&mut self.stale) {
+                let Some(cells) = &self.ranges[slot as usize] else {
+                    continue;
+                };
+                let base = slot as usize * self.words as usize;
+                let words = &mut self.host[base..base + n.div_ceil(4)];
+                words.fill(0);
+                if ess {
+                    for (i, d) in relevance.skip_distances(cells).into_iter().enumerate() {
+                        words[i / 4] |= u32::from(d) << (8 * (i % 4));
+                    }
                 }
+                self.dirty.push(slot);
             }
-            self.dirty = true;
         }
-        if self.dirty {
-            gpu.queue()
-                .write_buffer(&self.buffer, 0, bytemuck::cast_slice(&self.host));
-            self.dirty = false;
+        let mut dirty = std::mem::take(&mut self.dirty);
+        if dirty.is_empty() {
+            return;
+        }
+        dirty.sort_unstable();
+        dirty.dedup();
+        let w = self.words as usize;
+        // Runs of consecutive slots, one write each.
+        let mut i = 0;
+        while i < dirty.len() {
+            let mut j = i + 1;
+            while j < dirty.len() && dirty[j] == dirty[j - 1] + 1 {
+                j += 1;
+            }
+            let (a, b) = (dirty[i] as usize * w, (dirty[j - 1] as usize + 1) * w);
+            gpu.queue().write_buffer(
+                &self.buffer,
+                (a * 4) as u64,
+                bytemuck::cast_slice(&self.host[a..b]),
+            );
+            i = j;
         }
     }
 }

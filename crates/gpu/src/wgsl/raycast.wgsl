@@ -283,8 +283,8 @@ fn lambda_of(b: u32, q: vec3<f32>) -> f32 {
 
 // The field at level-0 point p0: with e = NONE the cut's (its cell's node, with the seam blend
 // over λ: Ctx::sample_at), else chain entry e's brick of node n alone; y = 0 where no brick is
-// drawn. One call site of the texture fetch: the shader stays small enough for llvmpipe to
-// compile quickly (every function is inlined).
+// drawn. It fetches in one place (a loop over the blend's two bricks), so that the general path
+// inlines one texture fetch, not one per brick (every function is inlined).
 fn field(p0: vec3<f32>, e: u32, n: u32) -> vec2<f32> {
     var e0 = e;
     var nn = n;
