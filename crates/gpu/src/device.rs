@@ -210,8 +210,14 @@ fn backends_of(options: &GpuOptions) -> (wgpu::Backends, String) {
     }
 }
 
-fn instance_of(backends: wgpu::Backends) -> wgpu::Instance {
-    let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
+fn instance_of(
+    backends: wgpu::Backends,
+    display: Option<Box<dyn wgpu::wgt::WgpuHasDisplayHandle>>,
+) -> wgpu::Instance {
+    let mut desc = match display {
+        Some(d) => wgpu::InstanceDescriptor::new_with_display_handle(d),
+        None => wgpu::InstanceDescriptor::new_without_display_handle(),
+    };
     desc.backends = backends;
     // Validation as the build configures it (on in debug and test builds), overridable through
     // WGPU_VALIDATION / WGPU_DEBUG; the GL backend's options from WGPU_GL_* as wgpu reads them.
@@ -223,7 +229,7 @@ fn instance_of(backends: wgpu::Backends) -> wgpu::Instance {
 /// Every adapter on the backends of `options` (the selector is ignored), best first.
 pub fn list_adapters(options: &GpuOptions) -> Vec<AdapterSummary> {
     let (backends, _) = backends_of(options);
-    let instance = instance_of(backends);
+    let instance = instance_of(backends, None);
     let mut all: Vec<AdapterSummary> = pollster::block_on(instance.enumerate_adapters(backends))
         .iter()
         .map(AdapterSummary::of)
@@ -280,9 +286,41 @@ impl std::fmt::Debug for Gpu {
 impl Gpu {
     /// Opens a device on the adapter `options` choose.
     pub fn new(options: &GpuOptions) -> Result<Gpu> {
+        let (backends, _) = backends_of(options);
+        Self::on(instance_of(backends, None), options, &|_| true)
+    }
+
+    /// Opens a device for a window: an instance connected to `display` (a winit
+    /// `OwnedDisplayHandle`; GL needs it to present), on the adapter `options` choose among those
+    /// `presents` accepts (the viewer asks whether it can present to the window's surface,
+    /// made from [`Gpu::instance`] by the caller through `make_surface` before the choice).
+    pub fn for_display<S>(
+        options: &GpuOptions,
+        display: Box<dyn wgpu::wgt::WgpuHasDisplayHandle>,
+        make_surface: impl FnOnce(&wgpu::Instance) -> std::result::Result<S, String>,
+        presents: impl Fn(&wgpu::Adapter, &S) -> bool,
+    ) -> Result<(Gpu, S)> {
+        let (backends, _) = backends_of(options);
+        let instance = instance_of(backends, Some(display));
+        let surface = make_surface(&instance).map_err(|message| GpuError::RequestDevice {
+            adapter: "the window's surface".into(),
+            message,
+        })?;
+        let gpu = Self::on(instance, options, &|a| presents(a, &surface))?;
+        Ok((gpu, surface))
+    }
+
+    fn on(
+        instance: wgpu::Instance,
+        options: &GpuOptions,
+        accept: &dyn Fn(&wgpu::Adapter) -> bool,
+    ) -> Result<Gpu> {
         let (backends, env) = backends_of(options);
-        let instance = instance_of(backends);
-        let adapters = pollster::block_on(instance.enumerate_adapters(backends));
+        let adapters: Vec<wgpu::Adapter> =
+            pollster::block_on(instance.enumerate_adapters(backends))
+                .into_iter()
+                .filter(|a| accept(a))
+                .collect();
         if adapters.is_empty() {
             return Err(GpuError::NoAdapter {
                 backends: backends_label(backends),

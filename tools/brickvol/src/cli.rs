@@ -116,6 +116,9 @@ pub enum Command {
     /// read) with a transfer function over it, or with --2d a level's value × gradient-magnitude
     /// histogram as a PNG heat map with a 2D transfer function's widgets.
     Histogram(HistogramArgs),
+    /// Open a store in the interactive viewer: orbit, pan, zoom; modes; the transfer function
+    /// editor over the histogram; frames refine from the coarsest level until complete.
+    View(ViewArgs),
     /// Benchmarks with tables and plots in an output folder.
     Bench {
         #[command(subcommand)]
@@ -236,6 +239,50 @@ impl From<ColormapArg> for brickvol_render::Colormap {
             ColormapArg::Viridis => Colormap::Viridis,
         }
     }
+}
+
+#[derive(Args, Default)]
+pub struct ViewArgs {
+    pub store: PathBuf,
+    /// A scene to start from (the JSON of `render --scene`; `save_scene` in a session writes
+    /// one back).
+    #[arg(long)]
+    pub scene: Option<PathBuf>,
+    /// Transfer function preset to start with: ct-bone, ct-soft, mri, grey (overrides the
+    /// scene's).
+    #[arg(long)]
+    pub preset: Option<String>,
+    /// The mode to start with: dvr, mip, minip, avg, iso.
+    #[arg(long, value_enum)]
+    pub mode: Option<RenderMode>,
+    /// The window's size WxH in points. Default 1280x800 (a session may name its own).
+    #[arg(long, value_parser = parse_size)]
+    pub size: Option<(u32, u32)>,
+    /// Draw with the CPU ray caster (the default where the only GPU adapter is a software one).
+    #[arg(long, conflicts_with = "gpu")]
+    pub cpu: bool,
+    /// Draw with the wgpu renderer even on a software adapter (the default on a real GPU).
+    #[arg(long)]
+    pub gpu: bool,
+    /// The GPU adapter (renderer and window): `vulkan`, `gl`, `BACKEND:TEXT` or part of its
+    /// name; `render --adapter list` lists them.
+    #[arg(long, value_name = "NAME")]
+    pub adapter: Option<String>,
+    /// GPU memory for the brick pool, in MiB.
+    #[arg(long, default_value_t = 512, value_name = "MiB")]
+    pub gpu_budget: u64,
+    /// Brick cache budget in MiB.
+    #[arg(long, default_value_t = 1024)]
+    pub cache: u64,
+    /// Threads decoding bricks (default: one per core).
+    #[arg(long)]
+    pub decode_threads: Option<usize>,
+    /// Replay a session (JSON: input events, UI actions, waits, screenshots, scenes) and exit.
+    #[arg(long)]
+    pub script: Option<PathBuf>,
+    /// Run without a window (with --script): the viewer is painted into an offscreen texture.
+    #[arg(long, requires = "script")]
+    pub offscreen: bool,
 }
 
 #[derive(Args, Default)]
@@ -476,6 +523,20 @@ pub enum RenderMode {
     Minip,
     Avg,
     Iso,
+}
+
+impl RenderMode {
+    /// The renderer's mode.
+    pub fn mode(self) -> brickvol_render::Mode {
+        use brickvol_render::Mode;
+        match self {
+            RenderMode::Dvr => Mode::Dvr,
+            RenderMode::Mip => Mode::Mip,
+            RenderMode::Minip => Mode::MinIp,
+            RenderMode::Avg => Mode::Average,
+            RenderMode::Iso => Mode::Iso,
+        }
+    }
 }
 
 fn parse_point(s: &str) -> Result<[f64; 3], String> {

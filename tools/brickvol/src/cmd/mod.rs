@@ -12,6 +12,7 @@ pub mod iso;
 pub mod render;
 pub mod slice;
 pub mod verify;
+pub mod view;
 
 use std::path::Path;
 use std::process::ExitCode;
@@ -38,6 +39,7 @@ pub fn run(command: Command) -> Result<ExitCode> {
         Command::Render(args) => render::run(&args),
         Command::Iso(args) => iso::run(&args),
         Command::Histogram(args) => histogram::run(&args),
+        Command::View(args) => view::run(&args),
         Command::Bench { what } => bench::run(what),
     }
 }

@@ -8,9 +8,9 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use std::sync::Arc;
 
-use brickvol_render::{Mode, Renderer, Resolved, Scene, SceneCamera, TransferFunction, Wait};
+use brickvol_render::{Renderer, Resolved, Scene, SceneCamera, TransferFunction, Wait};
 
-use crate::cli::{RenderArgs, RenderMode};
+use crate::cli::RenderArgs;
 use crate::output::Files;
 use crate::{limits, outln};
 
@@ -234,13 +234,7 @@ pub fn run(args: &RenderArgs) -> Result<ExitCode> {
 /// The scene with the flags given on the command line written over its keys.
 fn resolve(args: &RenderArgs, mut s: Scene, files: &mut Files) -> Result<Scene> {
     if let Some(m) = args.mode {
-        s.mode = Some(match m {
-            RenderMode::Dvr => Mode::Dvr,
-            RenderMode::Mip => Mode::Mip,
-            RenderMode::Minip => Mode::MinIp,
-            RenderMode::Avg => Mode::Average,
-            RenderMode::Iso => Mode::Iso,
-        });
+        s.mode = Some(m.mode());
     }
     if args.iso.is_some() {
         s.iso = args.iso;

@@ -1,0 +1,859 @@
+//! The viewer's UI: the volume view filling the window, a side panel (renderer, mode, shading,
+//! isovalue, level of detail, presets, the frame's figures) and the transfer function editor over
+//! the store's histogram. One [`Viewer::ui`] call is one UI frame; it never waits: frames come
+//! from the render worker ([`crate::Engine`]) when they are ready.
+//!
+//! **Moving.** While a pointer button is held or the wheel turned in the last 150 ms, frames are
+//! asked for as interactive: a lower resolution (chosen from the last interactive frames' cost
+//! per pixel so that one takes about 40 ms) drawn from what is resident. When the user stops,
+//! the full-resolution frame is asked for and refined until it is complete.
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use brickvol_frame::{ControlPoint, Mode, PRESETS, Scene, TransferFunction};
+use brickvol_store::Store;
+
+use crate::engine::{Delivered, Engine, Report, Request};
+use crate::state::ViewState;
+
+/// How long after a wheel turn the view counts as moving.
+const MOVING_AFTER_WHEEL: Duration = Duration::from_millis(150);
+/// What an interactive frame may take.
+const INTERACTIVE_SECONDS: f64 = 0.040;
+/// Degrees of orbit per point of drag.
+const ORBIT_PER_POINT: f32 = 0.4;
+
+/// What a UI action names (scripts replay them; the panels do the same).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum Action {
+    /// Draw `dvr`, `mip`, `minip`, `avg` or `iso`.
+    Mode(Mode),
+    /// A transfer function preset by name.
+    Preset(String),
+    /// The isovalue (data units).
+    Iso(f32),
+    /// Shading on or off.
+    Shading(bool),
+    /// The level-of-detail tolerance in pixels.
+    Tolerance(f32),
+    /// Turn the orbit by `[azimuth, elevation]` degrees.
+    Orbit([f32; 2]),
+    /// Zoom by a factor (> 1 closer).
+    Zoom(f32),
+    /// Move the target by `[right, up]` fractions of the view's height.
+    Pan([f32; 2]),
+    /// The scene's camera again.
+    ResetView,
+    /// Show or hide the panels.
+    Panels(bool),
+    /// Move control point `index` of the transfer function to `value` and `opacity`.
+    MovePoint {
+        /// Which point, by value order.
+        index: usize,
+        /// Its new value (kept between its neighbours).
+        value: f32,
+        /// Its new opacity in [0, 1].
+        opacity: f32,
+    },
+    /// Set the colour of control point `index`.
+    PointColour {
+        /// Which point.
+        index: usize,
+        /// Straight RGB in [0, 1].
+        rgb: [f32; 3],
+    },
+    /// Add a control point at `value` with `opacity`, coloured as the function is there.
+    AddPoint {
+        /// Where.
+        value: f32,
+        /// Its opacity in [0, 1].
+        opacity: f32,
+    },
+    /// Remove control point `index` (a function keeps at least one).
+    RemovePoint(usize),
+    /// Window/level: map the function's domain onto `[center − width/2, center + width/2]`.
+    Window {
+        /// The new centre (data units).
+        center: f32,
+        /// The new width (data units, > 0).
+        width: f32,
+    },
+}
+
+/// The frame on screen.
+struct Shown {
+    id: u64,
+    frame: Delivered,
+    texture: egui::TextureHandle,
+}
+
+/// The request last sent.
+struct Asked {
+    id: u64,
+    key: String,
+    interactive: bool,
+    size: [u32; 2],
+}
+
+/// The store's histogram over its value range, log counts in [0, 1], for the editor.
+struct Histogram {
+    range: [f32; 2],
+    bins: Vec<f32>,
+}
+
+/// The viewer (see the module documentation).
+pub struct Viewer {
+    engine: Engine,
+    state: ViewState,
+    initial: ViewState,
+    panels: bool,
+    shown: Option<Shown>,
+    asked: Option<Asked>,
+    next_id: u64,
+    last_wheel: Option<Instant>,
+    error: Option<String>,
+    px_cost: Option<f64>,
+    histogram: Option<Histogram>,
+    selected: Option<usize>,
+    view_px: [u32; 2],
+    range: [f32; 2],
+}
+
+impl Viewer {
+    /// A viewer of `engine`'s store starting from `scene`.
+    pub fn new(engine: Engine, scene: &Scene) -> Result<Viewer, String> {
+        let store = engine.store().clone();
+        let state = ViewState::from_scene(scene, &store).map_err(|e| e.to_string())?;
+        let r = store.manifest().value_range.unwrap_or([0.0, 1.0]);
+        Ok(Viewer {
+            histogram: histogram(&store),
+            range: [r[0] as f32, r[1] as f32],
+            engine,
+            initial: state.clone(),
+            state,
+            panels: true,
+            shown: None,
+            asked: None,
+            next_id: 1,
+            last_wheel: None,
+            error: None,
+            px_cost: None,
+            selected: None,
+            view_px: [0, 0],
+        })
+    }
+
+    fn store(&self) -> &Arc<Store> {
+        self.engine.store()
+    }
+
+    /// The state shown.
+    pub fn state(&self) -> &ViewState {
+        &self.state
+    }
+
+    /// The renderer's label.
+    pub fn renderer(&self) -> &str {
+        self.engine.label()
+    }
+
+    /// The scene of the view at its full resolution (what `render --scene` redraws).
+    pub fn scene(&self) -> Scene {
+        self.state.scene(self.store(), self.full_size())
+    }
+
+    /// The volume view's size in pixels (at least 1×1).
+    pub fn full_size(&self) -> [u32; 2] {
+        [self.view_px[0].max(1), self.view_px[1].max(1)]
+    }
+
+    /// The last frame's error, if it failed.
+    pub fn error(&self) -> Option<&str> {
+        self.error.as_deref()
+    }
+
+    /// The complete full-resolution frame of the view as it is now, once drawn.
+    pub fn settled(&self) -> Option<&Delivered> {
+        let (asked, shown) = (self.asked.as_ref()?, self.shown.as_ref()?);
+        (!asked.interactive
+            && shown.id == asked.id
+            && shown.frame.complete
+            && asked.size == self.full_size()
+            && asked.key == self.key())
+        .then_some(&shown.frame)
+    }
+
+    /// The frame on screen (the last one drawn).
+    pub fn last_frame(&self) -> Option<&Delivered> {
+        self.shown.as_ref().map(|s| &s.frame)
+    }
+
+    /// Does what `action` says.
+    pub fn act(&mut self, action: &Action) -> Result<(), String> {
+        let s = &mut self.state;
+        match action {
+            Action::Mode(m) => {
+                s.mode = *m;
+                if *m == Mode::Iso && !(self.range[0]..=self.range[1]).contains(&s.iso) {
+                    s.iso = 0.5 * (self.range[0] + self.range[1]);
+                }
+            }
+            Action::Preset(p) => {
+                s.tf = TransferFunction::preset(p, self.range).map_err(|e| e.to_string())?;
+                s.preset = Some(p.clone());
+                self.selected = None;
+            }
+            Action::Iso(v) => {
+                if !v.is_finite() {
+                    return Err(format!("isovalue {v}: give a finite value"));
+                }
+                s.iso = *v;
+            }
+            Action::Shading(on) => s.shading = *on,
+            Action::Tolerance(t) => {
+                if !(t.is_finite() && (0.0..=1e6).contains(t)) {
+                    return Err(format!("tolerance {t}: give pixels in [0, 1e6]"));
+                }
+                s.tolerance = *t;
+            }
+            Action::Orbit([a, e]) => s.orbit(*a, *e),
+            Action::Zoom(f) => s.zoom_by(*f),
+            Action::Pan([r, u]) => {
+                let size = [self.view_px[0].max(1), self.view_px[1].max(1)];
+                let h = s.view_height(self.engine.store(), size);
+                s.pan_by(*r, *u, h);
+            }
+            Action::ResetView => s.reset_camera(&self.initial),
+            Action::Panels(on) => self.panels = *on,
+            Action::MovePoint {
+                index,
+                value,
+                opacity,
+            } => {
+                let mut pts = s.tf.points().to_vec();
+                let n = pts.len();
+                let i = check_index(*index, n)?;
+                let lo = if i > 0 { pts[i - 1].value } else { f32::MIN };
+                let hi = if i + 1 < n {
+                    pts[i + 1].value
+                } else {
+                    f32::MAX
+                };
+                if value.is_finite() {
+                    pts[i].value = value.clamp(lo, hi);
+                }
+                pts[i].rgba[3] = opacity.clamp(0.0, 1.0);
+                self.set_points(pts)?;
+            }
+            Action::PointColour { index, rgb } => {
+                let mut pts = s.tf.points().to_vec();
+                let i = check_index(*index, pts.len())?;
+                for (c, v) in pts[i].rgba.iter_mut().zip(rgb) {
+                    *c = v.clamp(0.0, 1.0);
+                }
+                self.set_points(pts)?;
+            }
+            Action::AddPoint { value, opacity } => {
+                if !value.is_finite() {
+                    return Err(format!("control point value {value}: give a finite value"));
+                }
+                let mut pts = s.tf.points().to_vec();
+                let c = s.tf.eval(*value);
+                let at = pts.partition_point(|p| p.value < *value);
+                pts.insert(
+                    at,
+                    ControlPoint {
+                        value: *value,
+                        rgba: [c[0], c[1], c[2], opacity.clamp(0.0, 1.0)],
+                    },
+                );
+                self.set_points(pts)?;
+                self.selected = Some(at);
+            }
+            Action::RemovePoint(index) => {
+                let mut pts = s.tf.points().to_vec();
+                let i = check_index(*index, pts.len())?;
+                if pts.len() > 1 {
+                    pts.remove(i);
+                    self.set_points(pts)?;
+                    self.selected = None;
+                }
+            }
+            Action::Window { center, width } => {
+                if !(center.is_finite() && width.is_finite() && *width > 0.0) {
+                    return Err(format!(
+                        "window center {center}, width {width}: give a finite centre and a positive width"
+                    ));
+                }
+                let pts = s.tf.points().to_vec();
+                let (lo, hi) = (pts[0].value, pts[pts.len() - 1].value);
+                let (nlo, nhi) = (center - width / 2.0, center + width / 2.0);
+                let map = |v: f32| {
+                    if hi > lo {
+                        nlo + (v - lo) / (hi - lo) * (nhi - nlo)
+                    } else {
+                        *center
+                    }
+                };
+                let pts = pts
+                    .into_iter()
+                    .map(|p| ControlPoint {
+                        value: map(p.value),
+                        ..p
+                    })
+                    .collect();
+                self.set_points(pts)?;
+            }
+        }
+        Ok(())
+    }
+
+    fn set_points(&mut self, pts: Vec<ControlPoint>) -> Result<(), String> {
+        self.state.tf = TransferFunction::new(pts, "the edited transfer function")
+            .map_err(|e| e.to_string())?;
+        self.state.preset = None;
+        Ok(())
+    }
+
+    /// The request key of the view now: its scene at full resolution.
+    fn key(&self) -> String {
+        self.scene().to_json()
+    }
+
+    /// One UI frame.
+    pub fn ui(&mut self, ui: &mut egui::Ui) {
+        self.take_reports(ui.ctx());
+        let ctx = ui.ctx().clone();
+        self.keys(&ctx);
+        if self.panels {
+            egui::Panel::right("controls")
+                .resizable(false)
+                .default_size(270.0)
+                .show(ui, |ui| self.controls(ui));
+            egui::Panel::bottom("tf")
+                .resizable(false)
+                .default_size(150.0)
+                .show(ui, |ui| self.tf_editor(ui));
+        }
+        egui::CentralPanel::default()
+            .frame(egui::Frame::NONE.fill(egui::Color32::BLACK))
+            .show(ui, |ui| self.volume(ui));
+        self.ask(&ctx);
+    }
+
+    fn take_reports(&mut self, ctx: &egui::Context) {
+        for report in self.engine.poll() {
+            match report {
+                Report::Frame(frame) => {
+                    if self.shown.as_ref().is_some_and(|s| s.id > frame.id) {
+                        continue;
+                    }
+                    let asked_interactive = self
+                        .asked
+                        .as_ref()
+                        .is_some_and(|a| a.id == frame.id && a.interactive);
+                    if asked_interactive {
+                        let px = f64::from(frame.image.width) * f64::from(frame.image.height);
+                        let c = frame.seconds / px.max(1.0);
+                        self.px_cost = Some(self.px_cost.map_or(c, |p| 0.5 * (p + c)));
+                    }
+                    let img = &frame.image;
+                    let colour = egui::ColorImage::from_rgb(
+                        [img.width as usize, img.height as usize],
+                        &img.to_rgb8(),
+                    );
+                    let filter = if [img.width, img.height] == self.full_size() {
+                        egui::TextureOptions::NEAREST
+                    } else {
+                        egui::TextureOptions::LINEAR
+                    };
+                    let texture = match self.shown.take() {
+                        Some(mut s) => {
+                            s.texture.set(colour, filter);
+                            s.texture
+                        }
+                        None => ctx.load_texture("volume", colour, filter),
+                    };
+                    self.error = None;
+                    self.shown = Some(Shown {
+                        id: frame.id,
+                        frame: *frame,
+                        texture,
+                    });
+                }
+                Report::Error { id, message } => {
+                    if self.asked.as_ref().is_some_and(|a| a.id == id) {
+                        self.error = Some(message);
+                    }
+                }
+            }
+        }
+    }
+
+    fn keys(&mut self, ctx: &egui::Context) {
+        if ctx.egui_wants_keyboard_input() {
+            return;
+        }
+        let mut acts = Vec::new();
+        ctx.input(|i| {
+            use egui::Key;
+            for (key, act) in [
+                (Key::R, Action::ResetView),
+                (Key::H, Action::Panels(!self.panels)),
+                (Key::ArrowLeft, Action::Orbit([-5.0, 0.0])),
+                (Key::ArrowRight, Action::Orbit([5.0, 0.0])),
+                (Key::ArrowUp, Action::Orbit([0.0, 5.0])),
+                (Key::ArrowDown, Action::Orbit([0.0, -5.0])),
+                (Key::Plus, Action::Zoom(1.1)),
+                (Key::Equals, Action::Zoom(1.1)),
+                (Key::Minus, Action::Zoom(1.0 / 1.1)),
+            ] {
+                if i.key_pressed(key) {
+                    acts.push(act);
+                }
+            }
+        });
+        for a in acts {
+            let _ = self.act(&a);
+        }
+    }
+
+    fn volume(&mut self, ui: &mut egui::Ui) {
+        let rect = ui.max_rect();
+        let ppp = ui.ctx().pixels_per_point();
+        self.view_px = [
+            (rect.width() * ppp).round().max(1.0) as u32,
+            (rect.height() * ppp).round().max(1.0) as u32,
+        ];
+        let response = ui.allocate_rect(rect, egui::Sense::click_and_drag());
+        if let Some(s) = &self.shown {
+            let uv = egui::Rect::from_min_max(egui::pos2(0.0, 0.0), egui::pos2(1.0, 1.0));
+            ui.painter()
+                .image(s.texture.id(), rect, uv, egui::Color32::WHITE);
+        }
+        // Orbit with the primary button, pan with the secondary or middle one (or shift).
+        let d = response.drag_delta();
+        if d != egui::Vec2::ZERO {
+            let shift = ui.input(|i| i.modifiers.shift);
+            if response.dragged_by(egui::PointerButton::Primary) && !shift {
+                self.state
+                    .orbit(-d.x * ORBIT_PER_POINT, d.y * ORBIT_PER_POINT);
+            } else {
+                let h = rect.height().max(1.0);
+                let _ = self.act(&Action::Pan([d.x / h, -d.y / h]));
+            }
+        }
+        if response.hovered() {
+            // The wheel's own steps (not egui's smoothing), so a session's zoom is exact.
+            let scroll: f32 = ui.input(|i| {
+                i.raw
+                    .events
+                    .iter()
+                    .map(|e| match e {
+                        egui::Event::MouseWheel { unit, delta, .. } => {
+                            delta.y
+                                * match unit {
+                                    egui::MouseWheelUnit::Point => 1.0,
+                                    egui::MouseWheelUnit::Line => 40.0,
+                                    egui::MouseWheelUnit::Page => 400.0,
+                                }
+                        }
+                        _ => 0.0,
+                    })
+                    .sum()
+            });
+            if scroll != 0.0 {
+                self.state.zoom_by((scroll / 200.0).exp());
+                self.last_wheel = Some(Instant::now());
+            }
+        }
+        if response.double_clicked() {
+            let _ = self.act(&Action::ResetView);
+        }
+        self.overlay(ui, rect);
+    }
+
+    fn overlay(&self, ui: &egui::Ui, rect: egui::Rect) {
+        let mut lines = Vec::new();
+        if let Some(e) = &self.error {
+            lines.push(format!("error: {e}"));
+        }
+        match &self.shown {
+            None => lines.push("opening…".into()),
+            Some(s) => {
+                let f = &s.frame;
+                let st = &f.stats;
+                let mix: Vec<String> = st
+                    .bricks_per_level
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, n)| **n > 0)
+                    .map(|(l, n)| format!("L{l}:{n}"))
+                    .collect();
+                lines.push(format!(
+                    "{}×{}  {:.0} ms  {}",
+                    f.image.width,
+                    f.image.height,
+                    f.seconds * 1e3,
+                    if f.complete {
+                        "complete"
+                    } else {
+                        "refining…"
+                    }
+                ));
+                lines.push(format!(
+                    "levels {}  missing {}  read {:.1} MB",
+                    if mix.is_empty() {
+                        "–".into()
+                    } else {
+                        mix.join(" ")
+                    },
+                    st.bricks_missing,
+                    st.bytes_read as f64 / 1e6
+                ));
+                let cache = self.store().cache().stats();
+                let mut l = format!(
+                    "cache {:.0}/{:.0} MiB",
+                    cache.resident_bytes as f64 / 1048576.0,
+                    cache.budget_bytes as f64 / 1048576.0
+                );
+                if let Some((resident, slots)) = f.pool {
+                    l += &format!("  GPU pool {resident}/{slots} slots");
+                }
+                l += &format!("  error ≈ {:.4}", st.error_estimate);
+                lines.push(l);
+            }
+        }
+        let font = egui::FontId::monospace(12.0);
+        let mut y = rect.top() + 6.0;
+        for l in lines {
+            ui.painter().text(
+                egui::pos2(rect.left() + 8.0, y),
+                egui::Align2::LEFT_TOP,
+                l,
+                font.clone(),
+                egui::Color32::from_rgb(230, 230, 160),
+            );
+            y += 15.0;
+        }
+    }
+
+    fn controls(&mut self, ui: &mut egui::Ui) {
+        let mut acts = Vec::new();
+        ui.heading("brickvol view");
+        ui.label(format!("renderer: {}", self.engine.label()));
+        ui.label(format!("store: {}", self.store().path().display()));
+        ui.separator();
+        let mut mode = self.state.mode;
+        egui::ComboBox::from_label("mode")
+            .selected_text(mode.name())
+            .show_ui(ui, |ui| {
+                for m in Mode::ALL {
+                    ui.selectable_value(&mut mode, m, m.name());
+                }
+            });
+        if mode != self.state.mode {
+            acts.push(Action::Mode(mode));
+        }
+        let mut shading = self.state.shading;
+        if ui.checkbox(&mut shading, "shading").changed() {
+            acts.push(Action::Shading(shading));
+        }
+        if self.state.mode == Mode::Iso {
+            let mut iso = self.state.iso;
+            if ui
+                .add(egui::Slider::new(&mut iso, self.range[0]..=self.range[1]).text("isovalue"))
+                .changed()
+            {
+                acts.push(Action::Iso(iso));
+            }
+        }
+        let mut tol = self.state.tolerance;
+        if ui
+            .add(egui::Slider::new(&mut tol, 0.0..=8.0).text("LOD tolerance px"))
+            .changed()
+        {
+            acts.push(Action::Tolerance(tol));
+        }
+        let mut preset = self.state.preset.clone().unwrap_or_else(|| "edited".into());
+        let before = preset.clone();
+        egui::ComboBox::from_label("preset")
+            .selected_text(preset.clone())
+            .show_ui(ui, |ui| {
+                for (name, _) in PRESETS {
+                    ui.selectable_value(&mut preset, (*name).to_string(), *name);
+                }
+            });
+        if preset != before {
+            acts.push(Action::Preset(preset));
+        }
+        let pts = self.state.tf.points();
+        let (lo, hi) = (pts[0].value, pts[pts.len() - 1].value);
+        let (mut c, mut w) = (0.5 * (lo + hi), (hi - lo).max(f32::MIN_POSITIVE));
+        let span = (self.range[1] - self.range[0]).abs().max(1e-3);
+        ui.horizontal(|ui| {
+            ui.label("window");
+            let a = ui.add(
+                egui::DragValue::new(&mut c)
+                    .speed(span / 500.0)
+                    .prefix("level "),
+            );
+            let b = ui.add(
+                egui::DragValue::new(&mut w)
+                    .speed(span / 500.0)
+                    .range(span * 1e-4..=span * 100.0)
+                    .prefix("width "),
+            );
+            if a.changed() || b.changed() {
+                acts.push(Action::Window {
+                    center: c,
+                    width: w,
+                });
+            }
+        });
+        if let Some(i) = self.selected.filter(|i| *i < pts.len()) {
+            let p = pts[i];
+            let mut rgb = [p.rgba[0], p.rgba[1], p.rgba[2]];
+            ui.horizontal(|ui| {
+                ui.label(format!("point {i} at {:.4}", p.value));
+                if ui.color_edit_button_rgb(&mut rgb).changed() {
+                    acts.push(Action::PointColour { index: i, rgb });
+                }
+                if ui.button("delete").clicked() {
+                    acts.push(Action::RemovePoint(i));
+                }
+            });
+        }
+        ui.separator();
+        if ui.button("reset view (R)").clicked() {
+            acts.push(Action::ResetView);
+        }
+        ui.label("drag: orbit · shift/right drag: pan · wheel: zoom · H: hide panels");
+        for a in acts {
+            if let Err(e) = self.act(&a) {
+                self.error = Some(e);
+            }
+        }
+    }
+
+    fn tf_editor(&mut self, ui: &mut egui::Ui) {
+        let (rect, response) = ui.allocate_exact_size(
+            egui::vec2(ui.available_width(), ui.available_height().max(60.0)),
+            egui::Sense::click_and_drag(),
+        );
+        let painter = ui.painter_at(rect);
+        painter.rect_filled(rect, 0.0, egui::Color32::from_gray(24));
+        let pts = self.state.tf.points().to_vec();
+        // The editor spans the store's range and the function's domain.
+        let lo = self.range[0].min(pts[0].value);
+        let hi = self.range[1].max(pts[pts.len() - 1].value);
+        let hi = if hi > lo { hi } else { lo + 1.0 };
+        let strip = 12.0;
+        let plot = egui::Rect::from_min_max(rect.min, egui::pos2(rect.max.x, rect.max.y - strip));
+        let x_of = |v: f32| plot.left() + (v - lo) / (hi - lo) * plot.width();
+        let v_of = |x: f32| lo + (x - plot.left()) / plot.width().max(1.0) * (hi - lo);
+        let y_of = |a: f32| plot.bottom() - a * plot.height();
+        if let Some(h) = &self.histogram {
+            let n = h.bins.len() as f32;
+            for (j, c) in h.bins.iter().enumerate() {
+                let v0 = h.range[0] + (h.range[1] - h.range[0]) * j as f32 / n;
+                let v1 = h.range[0] + (h.range[1] - h.range[0]) * (j + 1) as f32 / n;
+                let r = egui::Rect::from_min_max(
+                    egui::pos2(x_of(v0), y_of(*c)),
+                    egui::pos2(x_of(v1).max(x_of(v0) + 1.0), plot.bottom()),
+                );
+                painter.rect_filled(r, 0.0, egui::Color32::from_gray(70));
+            }
+        }
+        // The colour strip.
+        let steps = (rect.width() as usize / 2).max(2);
+        for k in 0..steps {
+            let x0 = rect.left() + rect.width() * k as f32 / steps as f32;
+            let x1 = rect.left() + rect.width() * (k + 1) as f32 / steps as f32;
+            let c = self.state.tf.eval(v_of(0.5 * (x0 + x1)));
+            painter.rect_filled(
+                egui::Rect::from_min_max(
+                    egui::pos2(x0, plot.bottom()),
+                    egui::pos2(x1, rect.bottom()),
+                ),
+                0.0,
+                rgb(c),
+            );
+        }
+        let line: Vec<egui::Pos2> = std::iter::once(egui::pos2(plot.left(), y_of(pts[0].rgba[3])))
+            .chain(
+                pts.iter()
+                    .map(|p| egui::pos2(x_of(p.value), y_of(p.rgba[3]))),
+            )
+            .chain(std::iter::once(egui::pos2(
+                plot.right(),
+                y_of(pts[pts.len() - 1].rgba[3]),
+            )))
+            .collect();
+        painter.add(egui::Shape::line(
+            line,
+            egui::Stroke::new(1.5, egui::Color32::from_gray(220)),
+        ));
+        for (i, p) in pts.iter().enumerate() {
+            let at = egui::pos2(x_of(p.value), y_of(p.rgba[3]));
+            let stroke = if self.selected == Some(i) {
+                egui::Stroke::new(2.0, egui::Color32::YELLOW)
+            } else {
+                egui::Stroke::new(1.0, egui::Color32::WHITE)
+            };
+            painter.circle(at, 5.0, rgb(p.rgba), stroke);
+        }
+        // Editing: drag a point, click to select or add, right-click to delete.
+        let near = |pos: egui::Pos2| {
+            pts.iter()
+                .enumerate()
+                .map(|(i, p)| (i, egui::pos2(x_of(p.value), y_of(p.rgba[3])).distance(pos)))
+                .filter(|(_, d)| *d <= 8.0)
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+                .map(|(i, _)| i)
+        };
+        let opacity_at = |y: f32| ((plot.bottom() - y) / plot.height().max(1.0)).clamp(0.0, 1.0);
+        let mut act = None;
+        if let Some(pos) = response.interact_pointer_pos() {
+            if response.drag_started() {
+                self.selected = near(pos);
+            }
+            if response.dragged()
+                && let Some(i) = self.selected
+            {
+                act = Some(Action::MovePoint {
+                    index: i,
+                    value: v_of(pos.x),
+                    opacity: opacity_at(pos.y),
+                });
+            }
+            if response.clicked() {
+                match near(pos) {
+                    Some(i) => self.selected = Some(i),
+                    None => {
+                        act = Some(Action::AddPoint {
+                            value: v_of(pos.x),
+                            opacity: opacity_at(pos.y),
+                        })
+                    }
+                }
+            }
+            if response.secondary_clicked()
+                && let Some(i) = near(pos)
+            {
+                act = Some(Action::RemovePoint(i));
+            }
+        }
+        if let Some(a) = act
+            && let Err(e) = self.act(&a)
+        {
+            self.error = Some(e);
+        }
+    }
+
+    /// Sends the request the view needs now, if it differs from the last one.
+    fn ask(&mut self, ctx: &egui::Context) {
+        let full = self.full_size();
+        let moving = ctx.input(|i| i.pointer.any_down())
+            || self
+                .last_wheel
+                .is_some_and(|t| t.elapsed() < MOVING_AFTER_WHEEL);
+        let key = self.key();
+        // Ask again when the view changed, or when it stopped after interactive frames.
+        let again = match &self.asked {
+            None => true,
+            Some(a) => a.key != key || (a.interactive && !moving),
+        };
+        if !again {
+            if self.settled().is_none() || moving {
+                ctx.request_repaint_after(Duration::from_millis(30));
+            }
+            return;
+        }
+        let interactive = moving;
+        let size = if interactive {
+            let px = f64::from(full[0]) * f64::from(full[1]);
+            let s = self
+                .px_cost
+                .map_or(0.5, |c| (INTERACTIVE_SECONDS / (c * px)).sqrt())
+                .clamp(0.125, 1.0);
+            [
+                ((f64::from(full[0]) * s).round() as u32).max(16),
+                ((f64::from(full[1]) * s).round() as u32).max(16),
+            ]
+        } else {
+            full
+        };
+        let resolved = match self.state.resolve(self.store(), size) {
+            Ok(r) => r,
+            Err(e) => {
+                self.error = Some(e.to_string());
+                return;
+            }
+        };
+        let id = self.next_id;
+        self.next_id += 1;
+        self.engine.submit(Request {
+            id,
+            camera: resolved.camera,
+            tf: resolved.tf,
+            options: resolved.options,
+            interactive,
+        });
+        self.asked = Some(Asked {
+            id,
+            key,
+            interactive,
+            size: full,
+        });
+        ctx.request_repaint_after(Duration::from_millis(30));
+    }
+}
+
+fn check_index(i: usize, n: usize) -> Result<usize, String> {
+    if i < n {
+        Ok(i)
+    } else {
+        Err(format!(
+            "control point {i}: the transfer function has points 0..{n}"
+        ))
+    }
+}
+
+fn rgb(c: [f32; 4]) -> egui::Color32 {
+    let q = |v: f32| (v.clamp(0.0, 1.0) * 255.0).round() as u8;
+    egui::Color32::from_rgb(q(c[0]), q(c[1]), q(c[2]))
+}
+
+/// The whole volume's histogram from the coarsest level's brick histograms (each counts the
+/// level-0 voxels under its brick), log-scaled to [0, 1]; None for stores without histograms.
+fn histogram(store: &Store) -> Option<Histogram> {
+    let h = store.brick_histograms()?;
+    let top = store.level_count() - 1;
+    let mut bins = vec![0f64; h.bins()];
+    for (i, r) in store.records().iter().enumerate() {
+        if r.level as usize != top {
+            continue;
+        }
+        for (b, c) in bins.iter_mut().zip(h.row(i)?) {
+            *b += f64::from(*c);
+        }
+    }
+    let max = bins.iter().fold(0f64, |m, v| m.max(v.ln_1p()));
+    let [lo, hi] = h.range();
+    Some(Histogram {
+        range: [lo as f32, hi as f32],
+        bins: bins
+            .iter()
+            .map(|v| {
+                if max > 0.0 {
+                    (v.ln_1p() / max) as f32
+                } else {
+                    0.0
+                }
+            })
+            .collect(),
+    })
+}

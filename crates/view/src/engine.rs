@@ -1,0 +1,342 @@
+//! The render worker: one thread that owns the renderer (the wgpu one, or the CPU one) and draws
+//! what the UI last asked for, progressively, so the UI thread never waits on a brick load, a
+//! decode or a frame. The UI [`Engine::submit`]s a [`Request`] (which cancels the frame in
+//! flight) and [`Engine::poll`]s for [`Delivered`] frames; the worker draws a first frame from
+//! what is resident and the coarsest level, then draws again each time bricks arrive, until the
+//! frame is complete (or, for an interactive request, stops after the first).
+
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use brickvol_frame::{
+    Camera, Cancel, FrameStats, Image, RenderError, RenderOptions, TransferFunction, Wait,
+};
+use brickvol_gpu::{Gpu, GpuOptions, GpuRenderOptions, GpuRenderer};
+use brickvol_render::Renderer;
+use brickvol_store::Store;
+use crossbeam_channel::{Receiver, Sender, TryRecvError};
+
+/// Which renderer draws the volume.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Backend {
+    /// The CPU ray caster with this many decode threads (`--cpu`).
+    Cpu {
+        /// Decode threads of its prefetcher.
+        decode_threads: usize,
+    },
+    /// The wgpu renderer on the adapter `adapter` names (None: the best one), with a brick pool
+    /// of `budget_bytes`.
+    Gpu {
+        /// `--adapter NAME`.
+        adapter: Option<String>,
+        /// The pool's texture bytes (`--gpu-budget`).
+        budget_bytes: u64,
+    },
+}
+
+/// A frame the UI asks for.
+#[derive(Clone, Debug)]
+pub struct Request {
+    /// Increases with every request; a [`Delivered`] frame carries its request's.
+    pub id: u64,
+    /// The camera (its size is the frame's).
+    pub camera: Camera,
+    /// The transfer function.
+    pub tf: TransferFunction,
+    /// The options.
+    pub options: RenderOptions,
+    /// Drawn while the user moves: one frame of what is resident, no refinement.
+    pub interactive: bool,
+}
+
+/// A frame the worker drew.
+#[derive(Clone, Debug)]
+pub struct Delivered {
+    /// Its request's id.
+    pub id: u64,
+    /// The image.
+    pub image: Image,
+    /// What it cost and drew.
+    pub stats: FrameStats,
+    /// Nothing is missing: later frames of this request would be the same.
+    pub complete: bool,
+    /// Wall seconds of this frame on the worker.
+    pub seconds: f64,
+    /// GPU pool occupancy: bricks resident, slots (the wgpu renderer only).
+    pub pool: Option<(usize, u32)>,
+}
+
+/// What the worker says.
+#[derive(Debug)]
+pub enum Report {
+    /// A frame.
+    Frame(Box<Delivered>),
+    /// A frame that failed (a damaged brick, an option the renderer refuses), with the message.
+    Error {
+        /// Its request's id.
+        id: u64,
+        /// What went wrong.
+        message: String,
+    },
+}
+
+/// The UI's handle on the render worker.
+pub struct Engine {
+    requests: Sender<(Request, Cancel)>,
+    reports: Receiver<Report>,
+    cancel: Option<Cancel>,
+    worker: Option<JoinHandle<()>>,
+    label: String,
+    store: Arc<Store>,
+}
+
+/// What the worker draws with.
+enum Drawer {
+    Cpu(Box<Renderer>),
+    Gpu(Box<GpuRenderer>),
+}
+
+impl Drawer {
+    fn frame(
+        &mut self,
+        r: &Request,
+        wait: Wait,
+        cancel: &Cancel,
+        image: &mut Image,
+    ) -> Result<(FrameStats, Option<(usize, u32)>), String> {
+        match self {
+            Drawer::Cpu(cpu) => cpu
+                .frame_into(image, &r.camera, &r.tf, &r.options, wait, cancel)
+                .map(|s| (s, None))
+                .map_err(|e| match e {
+                    RenderError::Cancelled => String::new(),
+                    e => e.to_string(),
+                }),
+            Drawer::Gpu(gpu) => {
+                let (img, s) = gpu
+                    .frame(&r.camera, &r.tf, &r.options, wait == Wait::Complete)
+                    .map_err(|e| e.to_string())?;
+                *image = img;
+                let pool = (gpu.pool().resident_count(), gpu.pool().slot_count());
+                Ok((s.frame, Some(pool)))
+            }
+        }
+    }
+
+    /// Waits up to `timeout` for bricks to arrive; whether any did (the GPU renderer loads in
+    /// its frames: always true).
+    fn wait_for_bricks(&self, timeout: Duration) -> bool {
+        match self {
+            Drawer::Cpu(cpu) => !cpu.wait_for_bricks(timeout).is_empty(),
+            Drawer::Gpu(_) => true,
+        }
+    }
+
+    fn pending(&self) -> usize {
+        match self {
+            Drawer::Cpu(cpu) => cpu.pending(),
+            Drawer::Gpu(_) => 0,
+        }
+    }
+}
+
+impl Engine {
+    /// Starts the worker over `store` on `backend`; `wake` is called after each report (a window
+    /// asks for a repaint). Fails with the renderer's message when it cannot start (no adapter,
+    /// no threads).
+    pub fn start(
+        store: Arc<Store>,
+        backend: &Backend,
+        wake: Arc<dyn Fn() + Send + Sync>,
+    ) -> Result<Engine, String> {
+        let (req_tx, req_rx) = crossbeam_channel::unbounded::<(Request, Cancel)>();
+        let (rep_tx, rep_rx) = crossbeam_channel::unbounded::<Report>();
+        let (ready_tx, ready_rx) = crossbeam_channel::bounded::<Result<String, String>>(1);
+        let backend = backend.clone();
+        let worker_store = store.clone();
+        let worker = std::thread::Builder::new()
+            .name("brickvol-view-render".into())
+            .spawn(move || {
+                let drawer = match &backend {
+                    Backend::Cpu { decode_threads } => Renderer::new(worker_store, *decode_threads)
+                        .map(|r| (Drawer::Cpu(Box::new(r)), "CPU".to_string()))
+                        .map_err(|e| e.to_string()),
+                    Backend::Gpu {
+                        adapter,
+                        budget_bytes,
+                    } => Gpu::new(&GpuOptions {
+                        adapter: adapter.clone(),
+                        ..Default::default()
+                    })
+                    .and_then(|gpu| {
+                        let label = gpu.summary().label();
+                        GpuRenderer::new(
+                            gpu,
+                            worker_store,
+                            GpuRenderOptions {
+                                budget_bytes: *budget_bytes,
+                                ..Default::default()
+                            },
+                        )
+                        .map(|r| (Drawer::Gpu(Box::new(r)), label))
+                    })
+                    .map_err(|e| format!("{e}; or view with --cpu")),
+                };
+                match drawer {
+                    Ok((drawer, label)) => {
+                        let _ = ready_tx.send(Ok(label));
+                        work(drawer, &req_rx, &rep_tx, &*wake);
+                    }
+                    Err(e) => {
+                        let _ = ready_tx.send(Err(e));
+                    }
+                }
+            })
+            .map_err(|e| format!("cannot start the render thread: {e}"))?;
+        let label = ready_rx
+            .recv()
+            .map_err(|_| "the render thread stopped while starting".to_string())??;
+        Ok(Engine {
+            requests: req_tx,
+            reports: rep_rx,
+            cancel: None,
+            worker: Some(worker),
+            label,
+            store,
+        })
+    }
+
+    /// The renderer: `CPU`, or the adapter's label.
+    pub fn label(&self) -> &str {
+        &self.label
+    }
+
+    /// The store.
+    pub fn store(&self) -> &Arc<Store> {
+        &self.store
+    }
+
+    /// Asks for a frame, cancelling the one in flight.
+    pub fn submit(&mut self, request: Request) {
+        if let Some(c) = self.cancel.take() {
+            c.cancel();
+        }
+        let cancel = Cancel::new();
+        self.cancel = Some(cancel.clone());
+        // A send fails only when the worker has stopped; poll reports nothing more then.
+        let _ = self.requests.send((request, cancel));
+    }
+
+    /// Everything the worker reported since the last call (never waits).
+    pub fn poll(&self) -> Vec<Report> {
+        self.reports.try_iter().collect()
+    }
+
+    /// Waits up to `timeout` for one report (for scripts and tests, never the UI thread).
+    pub fn wait(&self, timeout: Duration) -> Option<Report> {
+        self.reports.recv_timeout(timeout).ok()
+    }
+}
+
+impl Drop for Engine {
+    fn drop(&mut self) {
+        if let Some(c) = self.cancel.take() {
+            c.cancel();
+        }
+        // Closing the request channel stops the worker at its next look.
+        let (tx, _) = crossbeam_channel::unbounded();
+        self.requests = tx;
+        if let Some(w) = self.worker.take() {
+            let _ = w.join();
+        }
+    }
+}
+
+/// The worker's loop: the newest request, drawn until complete or replaced.
+fn work(
+    mut drawer: Drawer,
+    requests: &Receiver<(Request, Cancel)>,
+    reports: &Sender<Report>,
+    wake: &(dyn Fn() + Send + Sync),
+) {
+    let mut next: Option<(Request, Cancel)> = None;
+    let mut image = Image::default();
+    loop {
+        let (mut req, mut cancel) = match next.take() {
+            Some(r) => r,
+            None => match requests.recv() {
+                Ok(r) => r,
+                Err(_) => return,
+            },
+        };
+        // Only the newest request matters.
+        for r in requests.try_iter() {
+            (req, cancel) = r;
+        }
+        let mut wait = if req.interactive {
+            Wait::Nothing
+        } else {
+            Wait::Coarse
+        };
+        loop {
+            let started = Instant::now();
+            let drawn = drawer.frame(&req, wait, &cancel, &mut image);
+            let seconds = started.elapsed().as_secs_f64();
+            let complete = match drawn {
+                Ok((stats, pool)) => {
+                    let complete = !stats.progressive;
+                    let frame = Delivered {
+                        id: req.id,
+                        image: std::mem::take(&mut image),
+                        stats,
+                        complete,
+                        seconds,
+                        pool,
+                    };
+                    if reports.send(Report::Frame(Box::new(frame))).is_err() {
+                        return;
+                    }
+                    wake();
+                    complete
+                }
+                // Cancelled: a newer request is waiting.
+                Err(m) if m.is_empty() => break,
+                Err(message) => {
+                    let _ = reports.send(Report::Error {
+                        id: req.id,
+                        message,
+                    });
+                    wake();
+                    break;
+                }
+            };
+            if complete || req.interactive {
+                break;
+            }
+            // Draw again when bricks arrive, unless a newer request comes first; when nothing is
+            // pending any more, the last frame waits for the rest.
+            wait = Wait::Nothing;
+            loop {
+                match requests.try_recv() {
+                    Ok(r) => {
+                        next = Some(r);
+                        break;
+                    }
+                    Err(TryRecvError::Disconnected) => return,
+                    Err(TryRecvError::Empty) => {}
+                }
+                if drawer.wait_for_bricks(Duration::from_millis(30)) {
+                    break;
+                }
+                if drawer.pending() == 0 {
+                    wait = Wait::Complete;
+                    break;
+                }
+            }
+            if next.is_some() {
+                break;
+            }
+        }
+    }
+}
