@@ -25,3 +25,4 @@ mod safety;
 mod slice;
 mod synthetic;
 mod verify;
+mod view;

@@ -1,0 +1,169 @@
+//! Scripted sessions of the viewer, offscreen through egui-wgpu on a software adapter, on the
+//! wgpu renderer (every adapter present) and on the CPU one: a scripted orbit changes the
+//! image, a transfer function edit changes it, and the refined final frame equals
+//! `brickvol_render::render` of the scene the session saved at PSNR ≥ 40 dB. Adapters are found
+//! at run time; none found: under `CI=true` the test fails, elsewhere it says why it skipped.
+
+use std::sync::{Arc, Mutex};
+
+use brickvol_gpu::device::backend_name;
+use brickvol_gpu::{GpuOptions, list_adapters};
+use brickvol_render::{Image, Scene};
+use brickvol_store::{BuildOptions, NoProgress, Store, StoreOptions, build};
+use brickvol_view::{Backend, Engine, Offscreen, Player, Script, Viewer, run_offscreen};
+
+/// One session at a time: the software adapters share the machine's cores.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+fn ct_store(dir: &std::path::Path) -> Arc<Store> {
+    let mut r = brickvol_synthetic::dataset("ct-phantom", Some([48, 48, 64]), 0).unwrap();
+    let out = dir.join("ct.bvol");
+    let opts = BuildOptions {
+        brick: 16,
+        ..Default::default()
+    };
+    build(r.as_mut(), &out, &opts, &NoProgress).unwrap();
+    Arc::new(
+        Store::open_with(
+            &out,
+            &StoreOptions {
+                cache_bytes: 64 << 20,
+            },
+        )
+        .unwrap(),
+    )
+}
+
+/// `"vulkan:NAME"` for each adapter here; none: a failure under `CI=true`, else empty.
+fn adapters() -> Vec<String> {
+    let all: Vec<String> = list_adapters(&GpuOptions::default())
+        .into_iter()
+        .map(|a| format!("{}:{}", backend_name(a.backend), a.name))
+        .collect();
+    if all.is_empty() {
+        assert!(
+            std::env::var("CI").as_deref() != Ok("true"),
+            "no GPU adapter to paint the viewer on: install Mesa (scripts/gpu-setup.sh)"
+        );
+        eprintln!("skipped: no GPU adapter to paint the viewer on");
+    }
+    all
+}
+
+fn psnr(a: &Image, b: &Image) -> f64 {
+    assert_eq!(
+        (a.width, a.height),
+        (b.width, b.height),
+        "frame sizes differ"
+    );
+    let mut se = 0f64;
+    for (p, q) in a.pixels.iter().zip(&b.pixels) {
+        for c in 0..3 {
+            let d = f64::from(p[c].clamp(0.0, 1.0) - q[c].clamp(0.0, 1.0));
+            se += d * d;
+        }
+    }
+    let mse = se / (3 * a.pixels.len()) as f64;
+    if mse == 0.0 {
+        f64::INFINITY
+    } else {
+        10.0 * (1.0 / mse).log10()
+    }
+}
+
+/// The outputs of a session, in order.
+type Outputs = Vec<Vec<u8>>;
+
+fn session(store: &Arc<Store>, backend: &Backend, paint: &str, script: &str) -> (Viewer, Outputs) {
+    let script = Script::from_json(script, "test session").unwrap();
+    let size = script.size.unwrap();
+    let engine = Engine::start(store.clone(), backend, Arc::new(|| {})).unwrap();
+    let scene = Scene {
+        preset: Some("ct-bone".into()),
+        ..Default::default()
+    };
+    let mut viewer = Viewer::new(engine, &scene).unwrap();
+    let mut surface = Offscreen::new(Some(paint), size).unwrap();
+    let mut outputs: Outputs = vec![Vec::new(); script.outputs().len()];
+    let mut player = Player::new(script);
+    let mut write = |i: usize, b: Vec<u8>| {
+        outputs[i] = b;
+        Ok(())
+    };
+    run_offscreen(&mut viewer, &mut player, &mut surface, &mut write).unwrap();
+    (viewer, outputs)
+}
+
+fn decode(png: &[u8]) -> image::RgbImage {
+    image::load_from_memory(png).unwrap().to_rgb8()
+}
+
+/// Pixels that differ between two screenshots.
+fn changed(a: &image::RgbImage, b: &image::RgbImage) -> usize {
+    a.pixels().zip(b.pixels()).filter(|(p, q)| p != q).count()
+}
+
+const SCRIPT: &str = r#"{"size": [480, 360], "steps": [
+    {"wait": "complete"},
+    {"screenshot": "start.png"},
+    {"drag": {"from": [120, 120], "to": [170, 110], "steps": 4}},
+    {"wait": "complete"},
+    {"screenshot": "orbited.png"},
+    {"action": {"move_point": {"index": 1, "value": 300, "opacity": 0.9}}},
+    {"wait": "complete"},
+    {"screenshot": "edited.png"},
+    {"save_scene": "view.json"}
+]}"#;
+
+fn check(store: &Arc<Store>, backend: &Backend, paint: &str) {
+    let (viewer, out) = session(store, backend, paint, SCRIPT);
+    let (start, orbited, edited) = (decode(&out[0]), decode(&out[1]), decode(&out[2]));
+    assert_eq!(start.dimensions(), (480, 360));
+    let n = (480 * 360) as usize;
+    let orbit = changed(&start, &orbited);
+    let edit = changed(&orbited, &edited);
+    assert!(
+        orbit > n / 100,
+        "{backend:?}: the orbit changed {orbit} pixels of {n}"
+    );
+    assert!(
+        edit > n / 100,
+        "{backend:?}: the TF edit changed {edit} pixels of {n}"
+    );
+    // The saved scene, re-rendered by the CPU renderer, is the viewer's final frame.
+    let scene = Scene::from_json(std::str::from_utf8(&out[3]).unwrap(), "view.json").unwrap();
+    let r = scene.resolve(store).unwrap();
+    let (reference, _) = brickvol_render::render(store, &r.camera, &r.tf, &r.options).unwrap();
+    let fin = viewer
+        .settled()
+        .expect("the session ended on a complete frame");
+    let p = psnr(&fin.image, &reference);
+    assert!(
+        p >= 40.0,
+        "{backend:?}: final frame vs render --scene: {p:.1} dB"
+    );
+    eprintln!("{backend:?}: orbit {orbit} px, edit {edit} px, final {p:.1} dB");
+}
+
+#[test]
+fn scripted_sessions_orbit_edit_and_end_on_the_render_of_their_scene() {
+    let _one = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let adapters = adapters();
+    let Some(paint) = adapters.first() else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let store = ct_store(dir.path());
+    check(&store, &Backend::Cpu { decode_threads: 2 }, paint);
+    for a in &adapters {
+        store.cache().clear();
+        check(
+            &store,
+            &Backend::Gpu {
+                adapter: Some(a.clone()),
+                budget_bytes: 32 << 20,
+            },
+            paint,
+        );
+    }
+}
