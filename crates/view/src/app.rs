@@ -86,8 +86,27 @@ pub enum Action {
 struct Shown {
     id: u64,
     frame: Delivered,
-    texture: egui::TextureHandle,
+    /// Its egui texture, where the painter cannot copy frames into the target.
+    texture: Option<egui::TextureHandle>,
 }
+
+/// The volume frame as the painter copies it into the target, beneath the UI: 8-bit RGBA rows
+/// of `size` pixels at `origin` (pixels from the top left).
+#[derive(Clone, Copy, Debug)]
+pub struct Blit<'a> {
+    /// The pixels.
+    pub rgba: &'a [u8],
+    /// Bytes from one row to the next.
+    pub stride: u32,
+    /// Width and height copied.
+    pub size: [u32; 2],
+    /// Where the top-left pixel goes.
+    pub origin: [u32; 2],
+}
+
+/// The colour of the window behind the panels (the painter clears to it; the panels draw no
+/// background of their own, which on a software rasterizer costs as much as the rest of the UI).
+pub const PANEL_FILL: egui::Color32 = egui::Color32::from_gray(27);
 
 /// The request last sent.
 struct Asked {
@@ -118,7 +137,21 @@ pub struct Viewer {
     histogram: Option<Histogram>,
     selected: Option<usize>,
     view_px: [u32; 2],
+    view_origin: [u32; 2],
     range: [f32; 2],
+    received: Received,
+    blit: bool,
+}
+
+/// What the viewer received from the worker over its life.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Received {
+    /// Frames delivered (shown or superseded).
+    pub frames: u64,
+    /// Stored bytes read by those frames.
+    pub bytes_read: u64,
+    /// Bricks decoded by those frames.
+    pub bricks_decoded: u64,
 }
 
 impl Viewer {
@@ -142,6 +175,9 @@ impl Viewer {
             px_cost: None,
             selected: None,
             view_px: [0, 0],
+            view_origin: [0, 0],
+            received: Received::default(),
+            blit: true,
         })
     }
 
@@ -164,6 +200,11 @@ impl Viewer {
         self.state.scene(self.store(), self.full_size())
     }
 
+    /// The volume view: its top-left corner and size in pixels (as of the last UI frame).
+    pub fn view_rect(&self) -> ([u32; 2], [u32; 2]) {
+        (self.view_origin, self.full_size())
+    }
+
     /// The volume view's size in pixels (at least 1×1).
     pub fn full_size(&self) -> [u32; 2] {
         [self.view_px[0].max(1), self.view_px[1].max(1)]
@@ -183,6 +224,36 @@ impl Viewer {
             && asked.size == self.full_size()
             && asked.key == self.key())
         .then_some(&shown.frame)
+    }
+
+    /// Whether the painter copies frames into its target ([`Viewer::blit`]; the default), or
+    /// the UI draws them as an egui texture (for targets that take no copies).
+    pub fn set_blit(&mut self, on: bool) {
+        self.blit = on;
+        if !on {
+            self.shown = None;
+        }
+    }
+
+    /// The frame to copy beneath the UI, clipped to the volume view (None before the first
+    /// frame, or when the UI draws frames itself).
+    pub fn blit(&self) -> Option<Blit<'_>> {
+        let s = self.shown.as_ref().filter(|_| self.blit)?;
+        let [w, h] = s.frame.display;
+        let [vw, vh] = self.full_size();
+        let size = [w.min(vw), h.min(vh)];
+        let stride = w as usize * 4;
+        (size[0] > 0 && size[1] > 0 && s.frame.rgba.len() >= stride * h as usize).then(|| Blit {
+            rgba: &s.frame.rgba,
+            stride: w * 4,
+            size,
+            origin: self.view_origin,
+        })
+    }
+
+    /// What the worker delivered so far.
+    pub fn received(&self) -> Received {
+        self.received
     }
 
     /// The frame on screen (the last one drawn).
@@ -328,17 +399,20 @@ impl Viewer {
         let ctx = ui.ctx().clone();
         self.keys(&ctx);
         if self.panels {
+            let frame = egui::Frame::side_top_panel(ui.style()).fill(egui::Color32::TRANSPARENT);
             egui::Panel::right("controls")
                 .resizable(false)
                 .default_size(270.0)
+                .frame(frame)
                 .show(ui, |ui| self.controls(ui));
             egui::Panel::bottom("tf")
                 .resizable(false)
                 .default_size(150.0)
+                .frame(frame)
                 .show(ui, |ui| self.tf_editor(ui));
         }
         egui::CentralPanel::default()
-            .frame(egui::Frame::NONE.fill(egui::Color32::BLACK))
+            .frame(egui::Frame::NONE)
             .show(ui, |ui| self.volume(ui));
         self.ask(&ctx);
     }
@@ -347,6 +421,9 @@ impl Viewer {
         for report in self.engine.poll() {
             match report {
                 Report::Frame(frame) => {
+                    self.received.frames += 1;
+                    self.received.bytes_read += frame.stats.bytes_read;
+                    self.received.bricks_decoded += frame.stats.bricks_decoded;
                     if self.shown.as_ref().is_some_and(|s| s.id > frame.id) {
                         continue;
                     }
@@ -359,22 +436,22 @@ impl Viewer {
                         let c = frame.seconds / px.max(1.0);
                         self.px_cost = Some(self.px_cost.map_or(c, |p| 0.5 * (p + c)));
                     }
-                    let img = &frame.image;
-                    let colour = egui::ColorImage::from_rgb(
-                        [img.width as usize, img.height as usize],
-                        &img.to_rgb8(),
-                    );
-                    let filter = if [img.width, img.height] == self.full_size() {
-                        egui::TextureOptions::NEAREST
+                    let texture = if self.blit {
+                        None
                     } else {
-                        egui::TextureOptions::LINEAR
-                    };
-                    let texture = match self.shown.take() {
-                        Some(mut s) => {
-                            s.texture.set(colour, filter);
-                            s.texture
-                        }
-                        None => ctx.load_texture("volume", colour, filter),
+                        let colour = egui::ColorImage::from_rgba_unmultiplied(
+                            frame.display.map(|v| v as usize),
+                            &frame.rgba,
+                        );
+                        Some(match self.shown.take().and_then(|s| s.texture) {
+                            Some(mut t) => {
+                                t.set(colour, egui::TextureOptions::NEAREST);
+                                t
+                            }
+                            None => {
+                                ctx.load_texture("volume", colour, egui::TextureOptions::NEAREST)
+                            }
+                        })
                     };
                     self.error = None;
                     self.shown = Some(Shown {
@@ -428,10 +505,19 @@ impl Viewer {
             (rect.height() * ppp).round().max(1.0) as u32,
         ];
         let response = ui.allocate_rect(rect, egui::Sense::click_and_drag());
-        if let Some(s) = &self.shown {
-            let uv = egui::Rect::from_min_max(egui::pos2(0.0, 0.0), egui::pos2(1.0, 1.0));
-            ui.painter()
-                .image(s.texture.id(), rect, uv, egui::Color32::WHITE);
+        self.view_origin = [
+            (rect.left() * ppp).round().max(0.0) as u32,
+            (rect.top() * ppp).round().max(0.0) as u32,
+        ];
+        match self.shown.as_ref().and_then(|s| s.texture.as_ref()) {
+            Some(t) => {
+                let uv = egui::Rect::from_min_max(egui::pos2(0.0, 0.0), egui::pos2(1.0, 1.0));
+                ui.painter().image(t.id(), rect, uv, egui::Color32::WHITE);
+            }
+            None if self.shown.is_none() => {
+                ui.painter().rect_filled(rect, 0.0, egui::Color32::BLACK);
+            }
+            None => {}
         }
         // Orbit with the primary button, pan with the secondary or middle one (or shift).
         let d = response.drag_delta();
@@ -644,7 +730,6 @@ impl Viewer {
             egui::Sense::click_and_drag(),
         );
         let painter = ui.painter_at(rect);
-        painter.rect_filled(rect, 0.0, egui::Color32::from_gray(24));
         let pts = self.state.tf.points().to_vec();
         // The editor spans the store's range and the function's domain.
         let lo = self.range[0].min(pts[0].value);
@@ -801,6 +886,7 @@ impl Viewer {
             tf: resolved.tf,
             options: resolved.options,
             interactive,
+            display: full,
         });
         self.asked = Some(Asked {
             id,

@@ -48,6 +48,9 @@ pub struct Request {
     pub options: RenderOptions,
     /// Drawn while the user moves: one frame of what is resident, no refinement.
     pub interactive: bool,
+    /// The size it is shown at: [`Delivered::rgba`] is scaled to it (nearest voxel), off the
+    /// UI thread.
+    pub display: [u32; 2],
 }
 
 /// A frame the worker drew.
@@ -65,6 +68,32 @@ pub struct Delivered {
     pub seconds: f64,
     /// GPU pool occupancy: bricks resident, slots (the wgpu renderer only).
     pub pool: Option<(usize, u32)>,
+    /// The image as 8-bit RGBA at the request's display size, rows from the top.
+    pub rgba: Vec<u8>,
+    /// That size.
+    pub display: [u32; 2],
+}
+
+/// `image` as 8-bit RGBA (opaque, the background composited as in PNGs) at `display` pixels,
+/// each taking its nearest image pixel.
+pub fn display_rgba(image: &Image, display: [u32; 2]) -> Vec<u8> {
+    let q = |v: f32| (v.clamp(0.0, 1.0) * 255.0).round() as u8;
+    let [dw, dh] = display.map(|v| v as usize);
+    let (w, h) = (image.width as usize, image.height as usize);
+    let mut out = Vec::with_capacity(dw * dh * 4);
+    if w == 0 || h == 0 {
+        out.resize(dw * dh * 4, 0);
+        return out;
+    }
+    let xs: Vec<usize> = (0..dw).map(|x| (x * w / dw.max(1)).min(w - 1)).collect();
+    for y in 0..dh {
+        let row = &image.pixels[(y * h / dh.max(1)).min(h - 1) * w..][..w];
+        for &x in &xs {
+            let p = row[x];
+            out.extend_from_slice(&[q(p[0]), q(p[1]), q(p[2]), 255]);
+        }
+    }
+    out
 }
 
 /// What the worker says.
@@ -85,7 +114,8 @@ pub enum Report {
 pub struct Engine {
     requests: Sender<(Request, Cancel)>,
     reports: Receiver<Report>,
-    cancel: Option<Cancel>,
+    /// The last request's token, and whether it was interactive.
+    cancel: Option<(Cancel, bool)>,
     worker: Option<JoinHandle<()>>,
     label: String,
     store: Arc<Store>,
@@ -217,13 +247,17 @@ impl Engine {
         &self.store
     }
 
-    /// Asks for a frame, cancelling the one in flight.
+    /// Asks for a frame. A refining frame in flight is cancelled; an interactive one finishes
+    /// (cancelling each for the next would starve a moving view of frames), and the worker then
+    /// takes the newest request.
     pub fn submit(&mut self, request: Request) {
-        if let Some(c) = self.cancel.take() {
+        if let Some((c, interactive)) = self.cancel.take()
+            && !interactive
+        {
             c.cancel();
         }
         let cancel = Cancel::new();
-        self.cancel = Some(cancel.clone());
+        self.cancel = Some((cancel.clone(), request.interactive));
         // A send fails only when the worker has stopped; poll reports nothing more then.
         let _ = self.requests.send((request, cancel));
     }
@@ -241,7 +275,7 @@ impl Engine {
 
 impl Drop for Engine {
     fn drop(&mut self) {
-        if let Some(c) = self.cancel.take() {
+        if let Some((c, _)) = self.cancel.take() {
             c.cancel();
         }
         // Closing the request channel stops the worker at its next look.
@@ -288,6 +322,8 @@ fn work(
                     let complete = !stats.progressive;
                     let frame = Delivered {
                         id: req.id,
+                        rgba: display_rgba(&image, req.display),
+                        display: req.display,
                         image: std::mem::take(&mut image),
                         stats,
                         complete,

@@ -22,8 +22,10 @@ pub mod window;
 
 use std::time::{Duration, Instant};
 
-pub use app::{Action, Viewer};
-pub use engine::{Backend, Delivered, Engine, Report, Request};
+pub use app::{Action, Blit, PANEL_FILL, Received, Viewer};
+/// The UI toolkit, for callers that drive a [`Viewer`] themselves.
+pub use egui;
+pub use engine::{Backend, Delivered, Engine, Report, Request, display_rgba};
 pub use paint::{Offscreen, Painter, Target};
 pub use script::{After, OutputKind, Player, Script, Step, png};
 pub use state::ViewState;
@@ -51,9 +53,10 @@ pub fn run_offscreen(
     surface: &mut Offscreen,
     write: &mut Write<'_>,
 ) -> Result<SessionStats, String> {
-    let ctx = egui::Context::default();
+    let ctx = surface.context().clone();
     let [w, h] = surface.size();
     let started = Instant::now();
+    let epoch = surface.epoch();
     let mut stats = SessionStats::default();
     loop {
         let events = player.events();
@@ -63,17 +66,17 @@ pub fn run_offscreen(
                 egui::Pos2::ZERO,
                 egui::vec2(w as f32, h as f32),
             )),
-            time: Some(started.elapsed().as_secs_f64()),
+            time: Some(epoch.elapsed().as_secs_f64()),
             focused: true,
             events,
             ..Default::default()
         };
         let t = Instant::now();
         let output = ctx.run_ui(input, |ui| viewer.ui(ui));
-        surface.paint(&ctx, output);
+        surface.paint(output, viewer.blit());
         stats.frame_seconds.push(t.elapsed().as_secs_f64());
         stats.frames += 1;
-        match player.after(viewer)? {
+        match player.after(viewer, true)? {
             After::Continue => {
                 if idle {
                     std::thread::sleep(Duration::from_millis(10));

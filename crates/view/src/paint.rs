@@ -5,9 +5,14 @@
 
 use brickvol_gpu::{Gpu, GpuOptions};
 
-/// egui's tessellated output painted with egui-wgpu.
+use crate::app::{Blit, PANEL_FILL};
+
+/// egui's tessellated output painted with egui-wgpu, over the volume frame copied into the
+/// target first (a copy costs a memcpy; drawing it as an egui texture costs a textured, blended
+/// full-view quad, ~70 ms a frame at 1280×800 on Mesa's software rasterizers).
 pub struct Painter {
     renderer: egui_wgpu::Renderer,
+    swizzled: Vec<u8>,
 }
 
 impl Painter {
@@ -22,20 +27,58 @@ impl Painter {
                     ..Default::default()
                 },
             ),
+            swizzled: Vec::new(),
         }
     }
 
-    /// Paints `output` of `ctx` into each of `targets` of `size` pixels (cleared first): a
-    /// window's surface and, for a screenshot, a [`Target`] beside it.
+    /// Paints `output` of `ctx` into each of `targets` (texture and view) of `size` pixels:
+    /// cleared to the panels' colour, `blit` copied in (the targets take copies:
+    /// `COPY_DST`), then the UI over it. A window's surface and, for a screenshot, a
+    /// [`Target`] beside it.
+    #[allow(clippy::too_many_arguments)]
     pub fn paint(
         &mut self,
         device: &wgpu::Device,
         queue: &wgpu::Queue,
-        targets: &[&wgpu::TextureView],
+        targets: &[(&wgpu::Texture, &wgpu::TextureView)],
         size: [u32; 2],
         ctx: &egui::Context,
         mut output: egui::FullOutput,
+        blit: Option<Blit<'_>>,
     ) {
+        let fill = PANEL_FILL.to_normalized_gamma_f32().map(f64::from);
+        let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
+            label: Some("clear"),
+        });
+        for (_, view) in targets {
+            enc.begin_render_pass(&wgpu::RenderPassDescriptor {
+                label: Some("clear"),
+                color_attachments: &[Some(wgpu::RenderPassColorAttachment {
+                    view,
+                    resolve_target: None,
+                    depth_slice: None,
+                    ops: wgpu::Operations {
+                        load: wgpu::LoadOp::Clear(wgpu::Color {
+                            r: fill[0],
+                            g: fill[1],
+                            b: fill[2],
+                            a: 1.0,
+                        }),
+                        store: wgpu::StoreOp::Store,
+                    },
+                })],
+                depth_stencil_attachment: None,
+                timestamp_writes: None,
+                occlusion_query_set: None,
+                multiview_mask: None,
+            });
+        }
+        queue.submit([enc.finish()]);
+        if let Some(b) = blit {
+            for (texture, _) in targets {
+                self.copy(queue, texture, &b, size);
+            }
+        }
         let ppp = output.pixels_per_point;
         let mut textures = std::mem::take(&mut output.textures_delta);
         let jobs = ctx.tessellate(std::mem::take(&mut output.shapes), ppp);
@@ -54,15 +97,15 @@ impl Painter {
         let extra = self
             .renderer
             .update_buffers(device, queue, &mut enc, &jobs, &screen);
-        for target in targets {
+        for (_, view) in targets {
             let pass = enc.begin_render_pass(&wgpu::RenderPassDescriptor {
                 label: Some("egui"),
                 color_attachments: &[Some(wgpu::RenderPassColorAttachment {
-                    view: target,
+                    view,
                     resolve_target: None,
                     depth_slice: None,
                     ops: wgpu::Operations {
-                        load: wgpu::LoadOp::Clear(wgpu::Color::BLACK),
+                        load: wgpu::LoadOp::Load,
                         store: wgpu::StoreOp::Store,
                     },
                 })],
@@ -78,6 +121,53 @@ impl Painter {
         for id in textures.free.drain() {
             self.renderer.free_texture(&id);
         }
+    }
+
+    /// Copies `b` into `texture` (of `size`), clipped to it, swizzled for BGRA targets.
+    fn copy(&mut self, queue: &wgpu::Queue, texture: &wgpu::Texture, b: &Blit<'_>, size: [u32; 2]) {
+        let w = b.size[0].min(size[0].saturating_sub(b.origin[0]));
+        let h = b.size[1].min(size[1].saturating_sub(b.origin[1]));
+        if w == 0 || h == 0 {
+            return;
+        }
+        let bgra = matches!(
+            texture.format(),
+            wgpu::TextureFormat::Bgra8Unorm | wgpu::TextureFormat::Bgra8UnormSrgb
+        );
+        let data = if bgra {
+            self.swizzled.clear();
+            self.swizzled.extend(
+                b.rgba
+                    .chunks_exact(4)
+                    .flat_map(|p| [p[2], p[1], p[0], p[3]]),
+            );
+            &self.swizzled[..]
+        } else {
+            b.rgba
+        };
+        queue.write_texture(
+            wgpu::TexelCopyTextureInfo {
+                texture,
+                mip_level: 0,
+                origin: wgpu::Origin3d {
+                    x: b.origin[0],
+                    y: b.origin[1],
+                    z: 0,
+                },
+                aspect: wgpu::TextureAspect::All,
+            },
+            data,
+            wgpu::TexelCopyBufferLayout {
+                offset: 0,
+                bytes_per_row: Some(b.stride),
+                rows_per_image: None,
+            },
+            wgpu::Extent3d {
+                width: w,
+                height: h,
+                depth_or_array_layers: 1,
+            },
+        );
     }
 }
 
@@ -102,7 +192,9 @@ impl Target {
             sample_count: 1,
             dimension: wgpu::TextureDimension::D2,
             format,
-            usage: wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::COPY_SRC,
+            usage: wgpu::TextureUsages::RENDER_ATTACHMENT
+                | wgpu::TextureUsages::COPY_SRC
+                | wgpu::TextureUsages::COPY_DST,
             view_formats: &[],
         });
         let view = texture.create_view(&Default::default());
@@ -116,6 +208,11 @@ impl Target {
     /// The view painted into.
     pub fn view(&self) -> &wgpu::TextureView {
         &self.view
+    }
+
+    /// The texture painted into.
+    pub fn texture(&self) -> &wgpu::Texture {
+        &self.texture
     }
 
     /// The size in pixels.
@@ -198,6 +295,8 @@ pub struct Offscreen {
     gpu: Gpu,
     target: Target,
     painter: Painter,
+    ctx: egui::Context,
+    epoch: std::time::Instant,
 }
 
 /// The offscreen format: 8-bit RGBA in sRGB values (what a PNG holds).
@@ -224,6 +323,8 @@ impl Offscreen {
             gpu,
             target,
             painter,
+            ctx: egui::Context::default(),
+            epoch: std::time::Instant::now(),
         })
     }
 
@@ -237,16 +338,28 @@ impl Offscreen {
         self.gpu.summary().label()
     }
 
-    /// Paints `output` of `ctx`.
-    pub fn paint(&mut self, ctx: &egui::Context, output: egui::FullOutput) {
+    /// The UI's context (kept across sessions on this surface: the textures live in it).
+    pub fn context(&self) -> &egui::Context {
+        &self.ctx
+    }
+
+    /// When the surface was made: the UI's clock starts there (egui's time never goes back,
+    /// across sessions on one surface too).
+    pub fn epoch(&self) -> std::time::Instant {
+        self.epoch
+    }
+
+    /// Paints `output` of the surface's context over `blit`.
+    pub fn paint(&mut self, output: egui::FullOutput, blit: Option<Blit<'_>>) {
         let size = self.target.size();
         self.painter.paint(
             self.gpu.device(),
             self.gpu.queue(),
-            &[self.target.view()],
+            &[(self.target.texture(), self.target.view())],
             size,
-            ctx,
+            &self.ctx,
             output,
+            blit,
         );
     }
 

@@ -225,6 +225,12 @@ impl Player {
         }
     }
 
+    /// Whether the step after the next frame writes a screenshot (the host then paints that
+    /// frame into a [`crate::Target`] too).
+    pub fn screenshot_next(&self) -> bool {
+        matches!(self.script.steps.get(self.at), Some(Step::Screenshot(_)))
+    }
+
     /// The input events of the next frame.
     pub fn events(&mut self) -> Vec<egui::Event> {
         let Some(step) = self.script.steps.get(self.at) else {
@@ -279,8 +285,11 @@ impl Player {
         }
     }
 
-    /// After a frame: applies actions, checks waits, says what to write.
-    pub fn after(&mut self, viewer: &mut Viewer) -> Result<After, String> {
+    /// After a frame: applies actions, checks waits, says what to write. `painted_shot`: the
+    /// host can read back the frame just painted (offscreen always; a window only for a frame
+    /// it painted into a [`crate::Target`] as well, which it does when
+    /// [`Player::screenshot_next`] said so); otherwise a screenshot waits for the next frame.
+    pub fn after(&mut self, viewer: &mut Viewer, painted_shot: bool) -> Result<After, String> {
         loop {
             let Some(step) = self.script.steps.get(self.at).cloned() else {
                 return Ok(After::Done);
@@ -327,6 +336,13 @@ impl Player {
                     let complete_done = !complete || viewer.settled().is_some();
                     if frames_done && complete_done {
                         self.next();
+                        // An input step injects its first events before the next frame.
+                        if matches!(
+                            self.script.steps.get(self.at),
+                            Some(Step::Drag(_) | Step::Scroll { .. } | Step::Key(_))
+                        ) {
+                            return Ok(After::Continue);
+                        }
                         continue;
                     }
                     if started.elapsed() > Duration::from_secs_f64(timeout) {
@@ -338,6 +354,7 @@ impl Player {
                     self.sub += 1;
                     return Ok(After::Continue);
                 }
+                Step::Screenshot(_) if !painted_shot => return Ok(After::Continue),
                 Step::Screenshot(_) => {
                     let index = self.take_output();
                     return Ok(After::Write { index, bytes: None });

@@ -126,8 +126,15 @@ impl App<'_> {
             .or_else(|| caps.formats.first().copied())
             .ok_or_else(|| "the window's surface offers no format".to_string())?;
         let px = window.inner_size();
+        // Frames are copied into the surface where it takes copies, else drawn by egui.
+        let copies = caps.usages.contains(wgpu::TextureUsages::COPY_DST);
+        self.viewer.set_blit(copies);
+        let mut usage = wgpu::TextureUsages::RENDER_ATTACHMENT;
+        if copies {
+            usage |= wgpu::TextureUsages::COPY_DST;
+        }
         let config = wgpu::SurfaceConfiguration {
-            usage: wgpu::TextureUsages::RENDER_ATTACHMENT,
+            usage,
             format,
             width: px.width.max(1),
             height: px.height.max(1),
@@ -192,11 +199,11 @@ impl App<'_> {
         let view = frame.texture.create_view(&Default::default());
         let size = [g.config.width, g.config.height];
         // A screenshot step next: paint into a target beside the surface.
-        let wants_shot = self.player.is_some();
+        let wants_shot = self.player.as_ref().is_some_and(Player::screenshot_next);
         let shot = wants_shot.then(|| Target::new(g.gpu.device(), size, g.config.format));
-        let mut targets = vec![&view];
+        let mut targets = vec![(&frame.texture, &view)];
         if let Some(s) = &shot {
-            targets.push(s.view());
+            targets.push((s.texture(), s.view()));
         }
         g.painter.paint(
             g.gpu.device(),
@@ -205,12 +212,13 @@ impl App<'_> {
             size,
             &self.ctx,
             output,
+            self.viewer.blit(),
         );
         g.gpu.queue().present(frame);
         self.stats.frame_seconds.push(t.elapsed().as_secs_f64());
         self.stats.frames += 1;
         if let Some(p) = self.player.as_mut() {
-            match p.after(&mut self.viewer)? {
+            match p.after(&mut self.viewer, shot.is_some())? {
                 After::Continue => g.window.request_redraw(),
                 After::Write { index, bytes } => {
                     let bytes = match bytes {

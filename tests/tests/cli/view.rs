@@ -254,3 +254,58 @@ fn bad_viewer_input_is_refused_before_a_window_opens() {
         "{o}"
     );
 }
+
+/// `bench view` measures a short orbit on both renderers and writes its table: a row per
+/// renderer whose orbit delivered frames and whose settled frame came; bad flags are refused.
+#[test]
+fn bench_view_reports_a_row_per_renderer() {
+    if !can_paint() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let store = ct_store(dir.path());
+    let out = dir.path().join("bench");
+    let args = |frames: &'static str, more: &[&'static str]| {
+        let mut a = vec![
+            "bench".to_string(),
+            "view".into(),
+            "--store".into(),
+            s(&store).into(),
+            "--out".into(),
+            s(&out).into(),
+            "--size".into(),
+            "640x480".into(),
+            "--frames".into(),
+            frames.into(),
+        ];
+        a.extend(more.iter().map(|m| m.to_string()));
+        a
+    };
+    let a = args("6", &[]);
+    let o = ok(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(o.stdout.contains("| cpu [CPU] |"), "{o}");
+    assert!(o.stdout.contains("| gpu ["), "{o}");
+    let md = std::fs::read_to_string(out.join("view.md")).unwrap();
+    for line in md
+        .lines()
+        .filter(|l| l.starts_with("| cpu") || l.starts_with("| gpu"))
+    {
+        let cells: Vec<&str> = line.split('|').map(str::trim).collect();
+        // renderer, UI frames, p50, p95, max, max after 1st, frames to complete, s, worker frames.
+        let worker: u64 = cells[9].parse().unwrap();
+        assert!(
+            worker >= 2,
+            "the orbit and the settled view delivered frames: {line}"
+        );
+    }
+    let bad = args("6", &["--renderers", "tpu"]);
+    fails(
+        &bad.iter().map(String::as_str).collect::<Vec<_>>(),
+        &["tpu", "cpu"],
+    );
+    let zero = args("0", &[]);
+    fails(
+        &zero.iter().map(String::as_str).collect::<Vec<_>>(),
+        &["--frames 0"],
+    );
+}

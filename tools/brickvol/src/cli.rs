@@ -752,6 +752,41 @@ pub enum BenchCommand {
         #[arg(long, requires = "gpu")]
         adapter: Option<String>,
     },
+    /// The viewer's responsiveness: a scripted orbit offscreen from a cold cache, then until
+    /// the frame is complete; UI-thread frame times (p50, p95, max), frames until complete.
+    View {
+        /// Synthetic dataset to build the store from (when --store is not given).
+        #[arg(long, default_value = "ct-phantom")]
+        dataset: String,
+        #[arg(long, value_parser = parse_dims)]
+        dims: Option<[usize; 3]>,
+        /// An existing store instead of the synthetic one.
+        #[arg(long)]
+        store: Option<PathBuf>,
+        /// Output folder (store, report).
+        #[arg(long, default_value = "out/bench")]
+        out: PathBuf,
+        /// The window, in points.
+        #[arg(long, value_parser = parse_size, default_value = "1280x800")]
+        size: (u32, u32),
+        /// UI frames of the orbit.
+        #[arg(long, default_value_t = 120)]
+        frames: u32,
+        #[arg(long, default_value = "ct-bone")]
+        preset: String,
+        /// Cache budget in MiB.
+        #[arg(long, default_value_t = 1024)]
+        cache: u64,
+        /// Renderers, comma-separated: cpu, gpu.
+        #[arg(long, value_delimiter = ',', default_value = "cpu,gpu")]
+        renderers: Vec<String>,
+        /// The GPU adapter (renderer and painting).
+        #[arg(long)]
+        adapter: Option<String>,
+        /// GPU memory for the brick pool, in MiB.
+        #[arg(long, default_value_t = 512)]
+        gpu_budget: u64,
+    },
     /// Isosurface extraction: culled against a brute-force full scan of our own, per method
     /// and per level (time against Hausdorff distance and area error to level 0), and time
     /// against the fraction of active bricks over a sweep of isovalues.

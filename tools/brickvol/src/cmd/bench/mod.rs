@@ -4,6 +4,7 @@
 mod build;
 mod iso;
 pub mod render;
+mod view;
 
 use std::process::ExitCode;
 
@@ -50,6 +51,45 @@ pub fn run(cmd: BenchCommand) -> Result<ExitCode> {
                 out,
                 runs: runs.max(1),
                 sweep,
+            })
+        }
+        BenchCommand::View {
+            dataset,
+            dims,
+            store,
+            out,
+            size,
+            frames,
+            preset,
+            cache,
+            renderers,
+            adapter,
+            gpu_budget,
+        } => {
+            check_out(&out)?;
+            if !(16..=16384).contains(&size.0) || !(16..=16384).contains(&size.1) {
+                bail!(
+                    "--size {}x{}: give each side within 16..=16384",
+                    size.0,
+                    size.1
+                );
+            }
+            if frames == 0 {
+                bail!("--frames 0: the orbit takes at least 1 frame");
+            }
+            view::run(&view::ViewBench {
+                cache_bytes: cache_bytes(cache)?,
+                dataset,
+                dims,
+                store,
+                out,
+                size,
+                frames,
+                preset,
+                cache_mib: cache,
+                renderers,
+                adapter,
+                gpu_budget_mib: gpu_budget,
             })
         }
         BenchCommand::Render {
