@@ -45,8 +45,12 @@ pub struct SessionStats {
 /// (who checked every path before the session began).
 pub type Write<'a> = dyn FnMut(usize, Vec<u8>) -> Result<(), String> + 'a;
 
+/// The longest pause between idle frames of an offscreen session.
+const IDLE_FRAME: Duration = Duration::from_millis(100);
+
 /// Runs `player`'s session on `viewer` painted into `surface`, UI frame after UI frame, until it
-/// is over; frames between steps that wait are paced so the render worker keeps the CPU.
+/// is over; frames without input come when the UI asks for them (as a window's would), so
+/// the render worker keeps the CPU.
 pub fn run_offscreen(
     viewer: &mut Viewer,
     player: &mut Player,
@@ -73,13 +77,20 @@ pub fn run_offscreen(
         };
         let t = Instant::now();
         let output = ctx.run_ui(input, |ui| viewer.ui(ui));
+        // Idle frames come when the UI asks for them, as a window's would (30 ms while a frame
+        // refines), not as fast as the loop can paint.
+        let delay = output
+            .viewport_output
+            .get(&egui::ViewportId::ROOT)
+            .map_or(IDLE_FRAME, |v| v.repaint_delay)
+            .clamp(Duration::from_millis(10), IDLE_FRAME);
         surface.paint(output, viewer.blit());
         stats.frame_seconds.push(t.elapsed().as_secs_f64());
         stats.frames += 1;
         match player.after(viewer, true)? {
             After::Continue => {
                 if idle {
-                    std::thread::sleep(Duration::from_millis(10));
+                    std::thread::sleep(delay.saturating_sub(t.elapsed()));
                 }
             }
             After::Write { index, bytes } => {

@@ -144,7 +144,7 @@ pub fn run(b: &ViewBench) -> Result<ExitCode> {
         ("UI p50 ms", Align::Right),
         ("UI p95 ms", Align::Right),
         ("UI max ms", Align::Right),
-        ("max after 1st", Align::Right),
+        ("max, frames 11+", Align::Right),
         ("frames to complete", Align::Right),
         ("s to complete", Align::Right),
         ("worker frames", Align::Right),
@@ -182,9 +182,10 @@ pub fn run(b: &ViewBench) -> Result<ExitCode> {
          {} MiB, cold brick cache per renderer (the OS page cache may be warm). A drag orbits \
          the camera over {} UI frames, then the UI runs until the full-resolution frame is \
          complete. UI frame: the UI code and painting on the UI thread, which never waits for \
-         the renderer (frames arrive from its worker thread); the first one also compiles the \
-         UI's pipelines and uploads its font atlas. Worker frames: frames the renderer \
-         delivered (interactive ones at a lower resolution while the camera moves).\n",
+         the renderer (frames arrive from its worker thread). The first frames also compile the \
+         UI's pipelines and rasterize its glyphs while the first frame's bricks decode on every \
+         core: the max over frames 11 and later is the steady state. Worker frames: frames the \
+         renderer delivered (interactive ones at a lower resolution while the camera moves).\n",
         path.display(),
         dims[0],
         dims[1],
