@@ -412,3 +412,53 @@ pub fn png(image: &brickvol_frame::Image) -> Result<Vec<u8>, String> {
     .map_err(|e| format!("cannot encode the frame as PNG: {e}"))?;
     Ok(out.into_inner())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sessions_parse_and_bad_ones_say_what_is_wrong() {
+        let s = Script::from_json(
+            r#"{"size": [640, 480], "steps": [{"wait": "complete"}, {"screenshot": "a.png"},
+                {"drag": {"from": [1, 2], "to": [3, 4], "button": "secondary"}},
+                {"wait": {"frames": 3}}, {"action": {"preset": "ct-bone"}},
+                {"action": {"move_point": {"index": 0, "value": 1, "opacity": 0.5}}},
+                {"frame_shot": "f.png"}, {"save_scene": "v.json"}, {"key": "ArrowLeft"},
+                {"scroll": {"at": [5, 5], "delta": -40}}]}"#,
+            "s.json",
+        )
+        .unwrap();
+        let outs: Vec<_> = s
+            .outputs()
+            .into_iter()
+            .map(|(p, k)| (p.display().to_string(), k))
+            .collect();
+        assert_eq!(
+            outs,
+            [
+                ("a.png".into(), OutputKind::Screenshot),
+                ("f.png".into(), OutputKind::FrameShot),
+                ("v.json".into(), OutputKind::Scene)
+            ]
+        );
+        for (text, hint) in [
+            (r#"{"steps": [{"jump": 1}]}"#, "not a viewer session"),
+            (r#"{"stepz": []}"#, "not a viewer session"),
+            (r#"{"steps": [{"key": "Hyper"}]}"#, "not a key name"),
+            (
+                r#"{"steps": [{"drag": {"from": [0, 0], "to": [1, 1], "button": "left"}}]}"#,
+                "primary",
+            ),
+            (
+                r#"{"steps": [{"drag": {"from": [0, 0], "to": [1, 1], "steps": 0}}]}"#,
+                "at least 1",
+            ),
+            (r#"{"size": [8, 8], "steps": []}"#, "16..=16384"),
+            (r#"{"steps": [{"action": {"mode": "xray"}}]}"#, "mode"),
+        ] {
+            let e = Script::from_json(text, "s.json").unwrap_err();
+            assert!(e.contains("s.json") && e.contains(hint), "{text}: {e}");
+        }
+    }
+}

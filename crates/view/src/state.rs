@@ -205,3 +205,69 @@ fn orbit_distance(bounds: &Aabb, fov_deg: f32, zoom: f32, size: [u32; 2]) -> f32
     let half = ((fov_deg.to_radians() * 0.5).tan() * aspect_min).atan();
     radius / half.sin().max(1e-6) / zoom
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use brickvol_store::{BuildOptions, NoProgress, build};
+
+    fn store(dir: &std::path::Path) -> Store {
+        let mut r = brickvol_synthetic::dataset("sphere", Some([16, 16, 24]), 0).unwrap();
+        let out = dir.join("s.bvol");
+        let opts = BuildOptions {
+            brick: 8,
+            ..Default::default()
+        };
+        build(r.as_mut(), &out, &opts, &NoProgress).unwrap();
+        Store::open(&out).unwrap()
+    }
+
+    fn close(a: Vec3, b: Vec3, what: &str) {
+        assert!(
+            (a - b).length() < 1e-3 * (1.0 + a.length()),
+            "{what}: {a} vs {b}"
+        );
+    }
+
+    /// A state's scene opens as the same state, and both draw the same camera: orbiting,
+    /// zoomed and panned (an explicit eye), on a wide and a tall view.
+    #[test]
+    fn scenes_of_a_state_open_as_the_same_view() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = store(dir.path());
+        let mut s = ViewState::from_scene(&Scene::default(), &store).unwrap();
+        assert_eq!(
+            (s.azimuth, s.elevation, s.zoom, s.pan),
+            (0.0, 0.0, 1.0, [0.0; 3])
+        );
+        for size in [[320, 200], [200, 320]] {
+            s.pan = [0.0; 3];
+            s.orbit(40.0, 25.0);
+            s.zoom_by(1.5);
+            let orbiting = s.scene(&store, size);
+            assert!(orbiting.camera.as_ref().unwrap().eye.is_none());
+            s.pan_by(0.1, -0.05, s.view_height(&store, size));
+            let panned = s.scene(&store, size);
+            assert!(panned.camera.as_ref().unwrap().eye.is_some());
+            let back = ViewState::from_scene(&panned, &store).unwrap();
+            assert!((back.azimuth - s.azimuth).abs() < 1e-2, "{back:?} vs {s:?}");
+            assert!((back.elevation - s.elevation).abs() < 1e-2);
+            assert!((back.zoom - s.zoom).abs() < 1e-3 * s.zoom);
+            close(back.pan.into(), s.pan.into(), "pan");
+            let (a, b) = (
+                s.resolve(&store, size).unwrap().camera,
+                back.resolve(&store, size).unwrap().camera,
+            );
+            close(a.eye(), b.eye(), "eye");
+            let (ra, rb) = (a.ray(10.0, 20.0), b.ray(10.0, 20.0));
+            close(ra.dir, rb.dir, "a pixel's ray");
+        }
+        // The elevation stays within the orbit's limits; zoom and pan refuse non-finite input.
+        s.orbit(0.0, 500.0);
+        assert_eq!(s.elevation, MAX_ELEVATION);
+        let (z, p) = (s.zoom, s.pan);
+        s.zoom_by(f32::NAN);
+        s.pan_by(f32::INFINITY, 0.0, 1.0);
+        assert_eq!((s.zoom, s.pan), (z, p));
+    }
+}
