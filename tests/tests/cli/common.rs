@@ -545,6 +545,22 @@ pub fn run_in(cwd: &Path, args: &[&str]) -> Out {
     }
 }
 
+/// A small CT phantom store `ct.bvol` (48×48×64, 16³ bricks: three levels) in `dir`.
+pub fn ct_store(dir: &Path) -> PathBuf {
+    let store = dir.join("ct.bvol");
+    ok(&[
+        "build",
+        "synthetic:ct-phantom",
+        "--dims",
+        "48,48,64",
+        "--brick",
+        "16",
+        "-o",
+        s(&store),
+    ]);
+    store
+}
+
 /// A small u8 store `NAME` in `dir` (20³ ramp, brick 8: three levels), built from `in-NAME.raw`.
 pub fn small_store(dir: &Path, name: &str) -> PathBuf {
     let vol = Vol::from_fn(Ty::U8, [20, 20, 20], |x, y, z| {

@@ -2,7 +2,7 @@
 //! llvmpipe through GL/EGL and lavapipe through Vulkan run everywhere), held to the CPU
 //! renderer's frame; adapters listed; bad input refused with the CPU renderer's words.
 
-use crate::common::{fails, ok, run, s};
+use crate::common::{ct_store, fails, ok, run, s};
 
 /// The backends with an adapter here, from `--adapter list` (`… (vulkan) — …`). None found:
 /// under `CI=true` that is a failure, else the test says why it skips.
@@ -44,22 +44,6 @@ fn pfm(path: &std::path::Path) -> (usize, usize, Vec<f32>) {
         .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
         .collect();
     (dims[0], dims[1], px)
-}
-
-/// A small CT phantom store (48×48×64, 16³ bricks) in `dir`.
-fn ct_store(dir: &std::path::Path) -> std::path::PathBuf {
-    let store = dir.join("ct.bvol");
-    ok(&[
-        "build",
-        "synthetic:ct-phantom",
-        "--dims",
-        "48,48,64",
-        "--brick",
-        "16",
-        "-o",
-        s(&store),
-    ]);
-    store
 }
 
 /// PSNR (dB, peak 1) and the largest channel difference of two float images.

@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use crate::common::{Out, bin, fails, ok, s};
+use crate::common::{Out, bin, ct_store, fails, ok, s};
 
 /// Runs `brickvol ARGS` with `env` set (and `unset` removed).
 fn run_env(args: &[&str], env: &[(&str, &str)], unset: &[&str]) -> Out {
@@ -35,21 +35,6 @@ fn can_paint() -> bool {
         eprintln!("skipped: {why}");
     }
     found
-}
-
-fn ct_store(dir: &Path) -> PathBuf {
-    let store = dir.join("ct.bvol");
-    ok(&[
-        "build",
-        "synthetic:ct-phantom",
-        "--dims",
-        "48,48,64",
-        "--brick",
-        "16",
-        "-o",
-        s(&store),
-    ]);
-    store
 }
 
 /// A session that orbits, waits for the complete frame and writes a screenshot, the frame and
