@@ -305,6 +305,23 @@ impl Store {
         self.brick_histograms()?.row(i as usize)
     }
 
+    /// The whole volume's value histogram, in the bins of [`BrickHistograms`], from the index
+    /// alone: every level-0 voxel is counted once in each level (coarse bricks sum their
+    /// children), so the coarsest level's bricks sum to it. None for a store without histograms
+    /// (format 1.0).
+    pub fn volume_histogram(&self) -> Option<Vec<f64>> {
+        let h = self.brick_histograms()?;
+        let top = self.level_count() - 1;
+        let mut bins = vec![0f64; h.bins()];
+        for rec in self.level_table(top).ok()?.iter() {
+            let row = self.histogram(BrickKey::new(top as u32, rec.coord))?;
+            for (b, &c) in bins.iter_mut().zip(row) {
+                *b += f64::from(c);
+            }
+        }
+        Some(bins)
+    }
+
     fn record_or_err(&self, key: BrickKey) -> Result<&BrickRecord> {
         self.record(key).ok_or(StoreError::NoSuchBrick(key))
     }

@@ -917,16 +917,7 @@ fn rgb(c: [f32; 4]) -> egui::Color32 {
 /// level-0 voxels under its brick), log-scaled to [0, 1]; None for stores without histograms.
 fn histogram(store: &Store) -> Option<Histogram> {
     let h = store.brick_histograms()?;
-    let top = store.level_count() - 1;
-    let mut bins = vec![0f64; h.bins()];
-    for (i, r) in store.records().iter().enumerate() {
-        if r.level as usize != top {
-            continue;
-        }
-        for (b, c) in bins.iter_mut().zip(h.row(i)?) {
-            *b += f64::from(*c);
-        }
-    }
+    let bins = store.volume_histogram()?;
     let max = bins.iter().fold(0f64, |m, v| m.max(v.ln_1p()));
     let [lo, hi] = h.range();
     Some(Histogram {

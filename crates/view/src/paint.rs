@@ -221,20 +221,17 @@ impl Target {
     }
 
     /// What was painted last, as RGBA8 rows from the top (waits for the device).
-    pub fn read(
-        &self,
-        device: &wgpu::Device,
-        queue: &wgpu::Queue,
-    ) -> Result<image::RgbaImage, String> {
+    pub fn read(&self, gpu: &Gpu) -> Result<image::RgbaImage, String> {
         let [w, h] = self.size;
         let row = (w * 4).div_ceil(256) * 256;
-        let buffer = device.create_buffer(&wgpu::BufferDescriptor {
+        let d = gpu.device();
+        let buffer = d.create_buffer(&wgpu::BufferDescriptor {
             label: Some("screenshot"),
             size: u64::from(row) * u64::from(h),
-            usage: wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::MAP_READ,
+            usage: wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::COPY_SRC,
             mapped_at_creation: false,
         });
-        let mut enc = device.create_command_encoder(&Default::default());
+        let mut enc = d.create_command_encoder(&Default::default());
         enc.copy_texture_to_buffer(
             self.texture.as_image_copy(),
             wgpu::TexelCopyBufferInfo {
@@ -251,41 +248,25 @@ impl Target {
                 depth_or_array_layers: 1,
             },
         );
-        queue.submit([enc.finish()]);
-        let (tx, rx) = std::sync::mpsc::channel();
-        buffer.slice(..).map_async(wgpu::MapMode::Read, move |r| {
-            let _ = tx.send(r);
-        });
-        device
-            .poll(wgpu::PollType::wait_indefinitely())
-            .map_err(|e| format!("screenshot: the device failed: {e}"))?;
-        match rx.recv() {
-            Ok(Ok(())) => {}
-            Ok(Err(e)) => return Err(format!("screenshot: cannot map the copy: {e}")),
-            Err(_) => return Err("screenshot: the map callback never ran".into()),
-        }
+        gpu.queue().submit([enc.finish()]);
+        let data = gpu
+            .read_buffer(&buffer, "the viewer's screenshot")
+            .map_err(|e| e.to_string())?;
         let bgra = matches!(
             self.texture.format(),
             wgpu::TextureFormat::Bgra8Unorm | wgpu::TextureFormat::Bgra8UnormSrgb
         );
         let mut out = Vec::with_capacity((w * h * 4) as usize);
-        {
-            let data = buffer
-                .slice(..)
-                .get_mapped_range()
-                .map_err(|e| format!("screenshot: cannot read the copy: {e}"))?;
-            for y in 0..h as usize {
-                let start = y * row as usize;
-                for px in data[start..start + w as usize * 4].chunks_exact(4) {
-                    if bgra {
-                        out.extend_from_slice(&[px[2], px[1], px[0], px[3]]);
-                    } else {
-                        out.extend_from_slice(px);
-                    }
+        for y in 0..h as usize {
+            let start = y * row as usize;
+            for px in data[start..start + w as usize * 4].chunks_exact(4) {
+                if bgra {
+                    out.extend_from_slice(&[px[2], px[1], px[0], px[3]]);
+                } else {
+                    out.extend_from_slice(px);
                 }
             }
         }
-        buffer.unmap();
         image::RgbaImage::from_raw(w, h, out).ok_or_else(|| "screenshot size".to_string())
     }
 }
@@ -365,6 +346,6 @@ impl Offscreen {
 
     /// What was painted last, as RGBA8 rows from the top.
     pub fn read(&self) -> Result<image::RgbaImage, String> {
-        self.target.read(self.gpu.device(), self.gpu.queue())
+        self.target.read(&self.gpu)
     }
 }

@@ -224,7 +224,7 @@ impl App<'_> {
                     let bytes = match bytes {
                         Some(b) => b,
                         None => match &shot {
-                            Some(s) => rgba_png(&s.read(g.gpu.device(), g.gpu.queue())?)?,
+                            Some(s) => rgba_png(&s.read(&g.gpu)?)?,
                             None => return Err("no screenshot target".into()),
                         },
                     };

@@ -75,19 +75,9 @@ pub fn run(args: &HistogramArgs) -> Result<ExitCode> {
             args.store.display()
         );
     };
-    // Every level-0 voxel is counted once in each level (coarse bricks sum their children), so
-    // the coarsest level's bricks sum to the volume's histogram.
-    let top = store.level_count() - 1;
-    let mut bins = vec![0f64; hists.bins()];
-    for rec in store.level_table(top)?.iter() {
-        let key = brickvol_store::BrickKey::new(top as u32, rec.coord);
-        let row = store
-            .histogram(key)
-            .with_context(|| format!("no histogram for brick {key:?}"))?;
-        for (b, &c) in bins.iter_mut().zip(row) {
-            *b += f64::from(c);
-        }
-    }
+    let bins = store
+        .volume_histogram()
+        .context("the store's index has no histogram for a brick of its coarsest level")?;
     let [lo, hi] = hists.range();
     let tf = load_tf(tf_file, args, [lo, hi])?;
     if png {
