@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use brickvol_volume::{Grid, Result, Scalar, VolumeError, VolumeInfo, VolumeReader};
+use brickvol_volume::{Grid, Orientation, Result, Scalar, VolumeError, VolumeInfo, VolumeReader};
 use rayon::prelude::*;
 
 /// A procedurally defined volume: rows of voxels computed from their indices alone.
@@ -57,9 +57,16 @@ impl<F: Field> Synthetic<F> {
                 source_type: scalar.source(),
                 format: "synthetic",
                 path,
+                orientation: None,
             },
             field,
         })
+    }
+
+    /// The same volume, its voxel axes pointing towards `orientation` in the patient.
+    pub fn with_orientation(mut self, orientation: Orientation) -> Synthetic<F> {
+        self.info.orientation = Some(orientation);
+        self
     }
 
     pub fn field(&self) -> &F {

@@ -26,7 +26,7 @@ use std::path::Path;
 use std::sync::OnceLock;
 
 use brickvol_volume::{
-    Grid, Result, ScalarType, VolumeError, VolumeReader, create_writer, with_scalar,
+    Grid, Orientation, Result, ScalarType, VolumeError, VolumeReader, create_writer, with_scalar,
 };
 
 pub use analytic::{Implicit, Sphere, Torus, gaussian_pair, marschner_lobb, sphere_product};
@@ -102,6 +102,16 @@ fn ramp(req: &Request, r: Ramp) -> Result<Box<dyn VolumeReader>> {
     with_scalar!(req.scalar, T => boxed(req, Grid::new(req.dims), RampField::<T>::new(r)))
 }
 
+/// The CT phantom over a field of view: +x to the patient's left, +y posterior, +z from the head
+/// down (slice 0 above the head, as the Visible Human is numbered), so LPI.
+fn phantom(req: &Request, fov_mm: [f64; 3]) -> Result<Box<dyn VolumeReader>> {
+    let ph = CtPhantom::new(req.dims, fov_mm, req.seed);
+    let lpi = Orientation::parse("LPI").expect("a valid code");
+    Ok(Box::new(
+        Synthetic::new(req.name, ph.grid(), ph)?.with_orientation(lpi),
+    ))
+}
+
 fn sdf_sphere(req: &Request) -> Result<Box<dyn VolumeReader>> {
     let s = Sphere::for_dims(req.dims);
     let (grid, f) = Implicit::in_voxels(req.dims, move |p| s.sdf(p));
@@ -115,20 +125,14 @@ static TABLE: &[Entry] = &[
                 spine, ribs, pelvis, legs, table; Gaussian-like noise sigma 20 HU everywhere; 0.7x0.7x1.0 mm",
         dims: [512, 512, 1871],
         types: &[I16],
-        build: |r| {
-            let ph = CtPhantom::new(r.dims, CT_FOV_MM, r.seed);
-            boxed(r, ph.grid(), ph)
-        },
+        build: |r| phantom(r, CT_FOV_MM),
     },
     Entry {
         name: "ct-phantom-vh",
         about: "the CT phantom at the Visible Human cryosection grid, 2048x1216x1871 at 0.33x0.33x1.0 mm (9.3 GB)",
         dims: [2048, 1216, 1871],
         types: &[I16],
-        build: |r| {
-            let ph = CtPhantom::new(r.dims, VH_FOV_MM, r.seed);
-            boxed(r, ph.grid(), ph)
-        },
+        build: |r| phantom(r, VH_FOV_MM),
     },
     Entry {
         name: "marschner-lobb",

@@ -2,8 +2,13 @@
 //!
 //! Image pixel `(i, j)` covers `[i, i + 1) × [j, j + 1)` with `j` growing downwards; its centre ray
 //! is `ray(i + 0.5, j + 0.5)`. The view looks from `eye` to `target`; `up` fixes the roll.
+//!
+//! **The patient.** Orbits are anatomical ([`Camera::orbit_in`]): azimuth 0 looks at the patient's
+//! front, the head up, the patient's right on the image's left, whichever way the voxel axes run
+//! ([`PatientAxes`] from the store's orientation; unknown is taken as DICOM's LPS, where this is
+//! the plain +z-up orbit about z it always was).
 
-use brickvol_volume::Grid;
+use brickvol_volume::{Direction, Grid, Orientation};
 use glam::Vec3;
 
 /// How the camera projects.
@@ -108,6 +113,90 @@ impl Aabb {
     }
 }
 
+/// The patient's axes in a grid's world axes: unit vectors towards the patient's left, posterior
+/// and superior (the head), from a store's [`Orientation`]. A store without one is taken as DICOM's
+/// LPS ([`PatientAxes::LPS`]: x left, y posterior, z up), the convention the renderers always had.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PatientAxes {
+    /// Towards the patient's left.
+    pub left: Vec3,
+    /// Towards the patient's back.
+    pub posterior: Vec3,
+    /// Towards the head.
+    pub superior: Vec3,
+    /// Whether (left, posterior, superior) in grid axes is right-handed; a left-handed grid
+    /// renders mirrored back ([`Camera::look_at_in`]).
+    pub right_handed: bool,
+    /// The orientation these come from; `None`: unknown, LPS assumed.
+    pub orientation: Option<Orientation>,
+}
+
+impl PatientAxes {
+    /// Grid axes that are DICOM's LPS (also what an unknown orientation is taken as).
+    pub const LPS: PatientAxes = PatientAxes {
+        left: Vec3::X,
+        posterior: Vec3::Y,
+        superior: Vec3::Z,
+        right_handed: true,
+        orientation: None,
+    };
+
+    /// The axes of `orientation`; [`PatientAxes::LPS`] when it is unknown.
+    pub fn of(orientation: Option<Orientation>) -> PatientAxes {
+        let Some(o) = orientation else {
+            return PatientAxes::LPS;
+        };
+        let v = |d: Direction| Vec3::from(o.toward(d).map(|c| c as f32));
+        PatientAxes {
+            left: v(Direction::Left),
+            posterior: v(Direction::Posterior),
+            superior: v(Direction::Superior),
+            right_handed: o.right_handed(),
+            orientation: Some(o),
+        }
+    }
+
+    /// Towards the head, in grid axes.
+    pub fn superior(&self) -> Vec3 {
+        self.superior
+    }
+
+    /// A vector of LPS components (left, posterior, superior) in grid axes.
+    pub fn to_world(&self, lps: Vec3) -> Vec3 {
+        self.left * lps.x + self.posterior * lps.y + self.superior * lps.z
+    }
+
+    /// A grid-axes vector in LPS components.
+    pub fn to_patient(&self, world: Vec3) -> Vec3 {
+        Vec3::new(
+            world.dot(self.left),
+            world.dot(self.posterior),
+            world.dot(self.superior),
+        )
+    }
+
+    /// The anatomical label of a grid-axes direction: the letter it points to most (R, L, A, P, S
+    /// or I), followed by the second one when that makes up more than sin 22.5° of it (e.g. "LA"
+    /// for a view edge halfway between left and anterior); empty for the zero vector.
+    pub fn label(&self, world: Vec3) -> String {
+        let p = self.to_patient(world).normalize_or_zero();
+        let letter = |a: usize| {
+            let (pos, neg) = [('L', 'R'), ('P', 'A'), ('S', 'I')][a];
+            if p[a] >= 0.0 { pos } else { neg }
+        };
+        let mut order = [0usize, 1, 2];
+        order.sort_by(|&a, &b| p[b].abs().total_cmp(&p[a].abs()));
+        if p[order[0]] == 0.0 {
+            return String::new();
+        }
+        let mut out = letter(order[0]).to_string();
+        if p[order[1]].abs() > std::f32::consts::FRAC_PI_8.sin() {
+            out.push(letter(order[1]));
+        }
+        out
+    }
+}
+
 /// What is wrong with a camera, and what would be accepted.
 #[derive(Debug, thiserror::Error)]
 #[error("camera: {0}")]
@@ -199,11 +288,35 @@ impl Camera {
         })
     }
 
-    /// A camera orbiting `bounds`: looking at its centre from azimuth `azimuth_deg` (about the
-    /// world z axis, 0 = from −y, the patient's front in DICOM's LPS axes) and elevation
-    /// `elevation_deg` (towards +z, within ±89.9°), far enough that the box's bounding sphere fills
-    /// the view's shorter side at `zoom` 1 (2 shows half as much).
+    /// A camera orbiting `bounds` in DICOM's LPS axes: [`Camera::orbit_in`] with
+    /// [`PatientAxes::LPS`] (x left, y posterior, z up), for volumes whose orientation is unknown.
     pub fn orbit(
+        bounds: &Aabb,
+        azimuth_deg: f32,
+        elevation_deg: f32,
+        zoom: f32,
+        projection: Projection,
+        size: [u32; 2],
+    ) -> Result<Camera, CameraError> {
+        Camera::orbit_in(
+            &PatientAxes::LPS,
+            bounds,
+            azimuth_deg,
+            elevation_deg,
+            zoom,
+            projection,
+            size,
+        )
+    }
+
+    /// A camera orbiting `bounds`, looking at its centre from azimuth `azimuth_deg` (about the
+    /// patient's long axis, 0 = from the front, 90 = from the patient's left) and elevation
+    /// `elevation_deg` (towards the head, within ±89.9°), the head up; far enough that the box's
+    /// bounding sphere fills the view's shorter side at `zoom` 1 (2 shows half as much). A
+    /// left-handed grid is shown mirrored back ([`Camera::look_at_in`]), so the patient's right is
+    /// on the left of a front view whatever the voxel order.
+    pub fn orbit_in(
+        axes: &PatientAxes,
         bounds: &Aabb,
         azimuth_deg: f32,
         elevation_deg: f32,
@@ -225,8 +338,12 @@ impl Camera {
         let center = bounds.center();
         let radius = ((bounds.max - bounds.min).length() * 0.5).max(f32::MIN_POSITIVE.sqrt());
         let (az, el) = (azimuth_deg.to_radians(), elevation_deg.to_radians());
-        // Unit vector from the centre to the eye.
-        let back = Vec3::new(az.sin() * el.cos(), -az.cos() * el.cos(), el.sin());
+        // Unit vector from the centre to the eye, in LPS components, then in the grid's axes.
+        let back = axes.to_world(Vec3::new(
+            az.sin() * el.cos(),
+            -az.cos() * el.cos(),
+            el.sin(),
+        ));
         let [w, h] = size;
         let aspect_min = (w.min(h) as f32 / h.max(1) as f32).min(1.0);
         let (eye, projection) = match projection {
@@ -244,7 +361,25 @@ impl Camera {
                 )
             }
         };
-        Camera::look_at(eye, center, Vec3::Z, projection, size)
+        Camera::look_at_in(axes, eye, center, axes.superior(), projection, size)
+    }
+
+    /// [`Camera::look_at`] for a grid whose axes are `axes`: when they are left-handed (e.g. LPI,
+    /// slices numbered from the head) the image's right vector is reversed, so the picture shows
+    /// the patient rather than its mirror image.
+    pub fn look_at_in(
+        axes: &PatientAxes,
+        eye: Vec3,
+        target: Vec3,
+        up: Vec3,
+        projection: Projection,
+        size: [u32; 2],
+    ) -> Result<Camera, CameraError> {
+        let mut camera = Camera::look_at(eye, target, up, projection, size)?;
+        if !axes.right_handed {
+            camera.right = -camera.right;
+        }
+        Ok(camera)
     }
 
     /// The image size, `[width, height]`.
@@ -356,6 +491,52 @@ mod tests {
 
     fn close(a: Vec3, b: Vec3, eps: f32) -> bool {
         (a - b).length() <= eps
+    }
+
+    /// Every orientation's front view shows the head up and the patient's right on the left; a
+    /// view from the left shows the front on the left; LPS is the orbit it always was.
+    #[test]
+    fn orbits_are_anatomical_in_every_orientation() {
+        let bounds = Aabb {
+            min: Vec3::splat(-10.0),
+            max: Vec3::splat(10.0),
+        };
+        let persp = Projection::Perspective { fov_y_deg: 30.0 };
+        let size = [64, 64];
+        for code in ["LPS", "RAS", "LPI", "RAI", "ASL", "IRP", "SLA"] {
+            let axes = PatientAxes::of(Some(Orientation::parse(code).unwrap()));
+            let at = |cam: &Camera, d: Direction| {
+                let p = axes.to_world(Vec3::from(
+                    Orientation::LPS.toward(d).map(|c| c as f32 * 5.0),
+                ));
+                cam.project(p).unwrap().0
+            };
+            let front = Camera::orbit_in(&axes, &bounds, 0.0, 0.0, 1.0, persp, size).unwrap();
+            assert!(at(&front, Direction::Superior)[1] < 32.0, "{code}: head up");
+            assert!(at(&front, Direction::Inferior)[1] > 32.0, "{code}");
+            assert!(
+                at(&front, Direction::Right)[0] < 32.0,
+                "{code}: right on the left"
+            );
+            assert!(at(&front, Direction::Left)[0] > 32.0, "{code}");
+            assert_eq!(axes.label(front.right), "L", "{code}");
+            assert_eq!(axes.label(front.up), "S", "{code}");
+            assert_eq!(axes.label(-front.right), "R", "{code}");
+            let side = Camera::orbit_in(&axes, &bounds, 90.0, 0.0, 1.0, persp, size).unwrap();
+            assert!(
+                at(&side, Direction::Anterior)[0] < 32.0,
+                "{code}: from the left"
+            );
+            assert!(at(&side, Direction::Superior)[1] < 32.0, "{code}");
+            let oblique = Camera::orbit_in(&axes, &bounds, 45.0, 0.0, 1.0, persp, size).unwrap();
+            assert_eq!(axes.label(oblique.right), "LP", "{code}");
+        }
+        let plain = Camera::orbit(&bounds, 30.0, 20.0, 1.3, persp, size).unwrap();
+        let lps = PatientAxes::of(Some(Orientation::LPS));
+        assert_eq!(
+            Camera::orbit_in(&lps, &bounds, 30.0, 20.0, 1.3, persp, size).unwrap(),
+            plain
+        );
     }
 
     #[test]

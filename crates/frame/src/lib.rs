@@ -40,7 +40,7 @@ mod tables;
 mod tf;
 mod tf2d;
 
-pub use camera::{Aabb, Camera, CameraError, MAX_PIXELS, Projection, Ray};
+pub use camera::{Aabb, Camera, CameraError, MAX_PIXELS, PatientAxes, Projection, Ray};
 pub use classify::{Classifier, Classifier2D, Columns2D, TABLE, domain, domain_2d};
 pub use composite::{Accumulator, composite, lattice_range};
 pub use options::{Cancel, FrameStats, Image, Mode, RenderError, RenderOptions, Shading, Wait};

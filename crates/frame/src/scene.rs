@@ -18,22 +18,22 @@
 //! The transfer function is a `preset`, or `tf`: inline `{"points": [[v, r, g, b, a], ...]}`.
 
 use brickvol_store::Store;
-use glam::Vec3;
 use serde::{Deserialize, Serialize};
 
 use crate::limits::{finite, num, within};
 use crate::{
-    Aabb, Camera, CameraError, Mode, Projection, RenderOptions, Shading, TfError, TransferFunction,
-    TransferFunction2D,
+    Aabb, Camera, CameraError, Mode, PatientAxes, Projection, RenderOptions, Shading, TfError,
+    TransferFunction, TransferFunction2D,
 };
 
 /// The camera of a scene.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SceneCamera {
-    /// Degrees about the volume's z axis (0 = from −y).
+    /// Degrees about the patient's long axis (0 = from the front, 90 = from the patient's left;
+    /// for a store of unknown orientation, about z from −y).
     pub azimuth: Option<f32>,
-    /// Degrees above the xy plane.
+    /// Degrees towards the head (unknown orientation: above the xy plane).
     pub elevation: Option<f32>,
     /// 1 frames the volume.
     pub zoom: Option<f32>,
@@ -45,7 +45,8 @@ pub struct SceneCamera {
     pub eye: Option<[f32; 3]>,
     /// What the explicit camera looks at.
     pub target: Option<[f32; 3]>,
-    /// The explicit camera's up direction (default +z).
+    /// The explicit camera's up direction in world units (default: towards the head, +z for a
+    /// store of unknown orientation).
     pub up: Option<[f32; 3]>,
 }
 
@@ -257,8 +258,9 @@ impl Scene {
     }
 
     /// The scene's camera over `store`'s volume: an explicit `eye` (looking at `target`, the
-    /// volume's centre by default, `up` +z by default) or an orbit (azimuth, elevation, zoom),
-    /// perspective with `fov` (30° by default) or orthographic.
+    /// volume's centre by default, `up` towards the patient's head by default) or an orbit
+    /// (azimuth, elevation, zoom; anatomical, [`Camera::orbit_in`]), perspective with `fov` (30° by
+    /// default) or orthographic. Both follow the store's orientation ([`PatientAxes`]).
     pub fn camera(&self, store: &Store) -> Result<Camera, SceneError> {
         let [w, h] = self.size.unwrap_or(DEFAULT_SIZE);
         let c = self.camera.clone().unwrap_or_default();
@@ -270,6 +272,7 @@ impl Scene {
             }
         };
         let bounds = Aabb::of_grid(store.layout().grid());
+        let axes = PatientAxes::of(store.orientation());
         Ok(match (c.eye, c.target) {
             (Some(eye), target) => {
                 let projection = match projection {
@@ -279,10 +282,11 @@ impl Scene {
                     },
                     p => p,
                 };
-                Camera::look_at(
+                Camera::look_at_in(
+                    &axes,
                     eye.into(),
                     target.map_or(bounds.center(), Into::into),
-                    c.up.map_or(Vec3::Z, Into::into),
+                    c.up.map_or(axes.superior(), Into::into),
                     projection,
                     [w, h],
                 )?
@@ -294,7 +298,8 @@ impl Scene {
                         .into(),
                 ));
             }
-            (None, None) => Camera::orbit(
+            (None, None) => Camera::orbit_in(
+                &axes,
                 &bounds,
                 c.azimuth.unwrap_or(0.0),
                 c.elevation.unwrap_or(0.0),

@@ -17,6 +17,17 @@
 //! is right-handed for x- and z-dominant normals and left-handed for y-dominant ones, the price of
 //! showing z up the rows of coronal slices as the axis slices always have.
 //!
+//! **Oriented stores.** For a store that knows its orientation ([`SliceOptions::orientation`]) the
+//! in-plane axes are anatomical, as radiologists read slices and as `render` shows the patient:
+//! for a normal mostly along the patient's long axis (axial) `u` runs to the patient's left and `v`
+//! to the back (the right on the image's left, the front up); mostly front–back (coronal) `u` to
+//! the left and `v` to the feet (the head up); mostly left–right (sagittal) `u` to the back and
+//! `v` to the feet (the front on the left, the head up). The same projection and Gram–Schmidt
+//! steps follow, from those signed world axes. `brickvol slice` and the viewer pass the store's
+//! orientation, LPS when it has none, so their slices match the 3D views (z up the rows of a
+//! coronal or sagittal slice of an unoriented store); `None` keeps the world-axis rule above, which
+//! `brickvol contour` uses so that its coordinates are the layer's own.
+//!
 //! **Extent and pixels.** The image is the bounding rectangle, in `(u, v)`, of the plane's
 //! intersection with the level's voxel-centre box (from voxel `0` to voxel `dims − 1` of that
 //! level, in world units); pixel `(0, 0)` is its `(u_min, v_min)` corner and pixels are
@@ -43,7 +54,7 @@
 //! [`Window`], [`Colormap`], [`Slice::to_grey8`], [`Slice::to_rgb8`], [`draw_polyline`].
 
 use brickvol_store::{Accessor, Layout, Store, StoreError};
-use brickvol_volume::{Scalar, ScalarType};
+use brickvol_volume::{Direction, Orientation, Scalar, ScalarType};
 use rayon::prelude::*;
 
 use crate::{IsolineError, MAX_PIXELS, Polyline};
@@ -71,6 +82,9 @@ pub struct SliceOptions {
     /// spacing along both (square pixels). An axis slice with one pixel per voxel passes the
     /// level's spacing along its two axes ([`SliceFrame::voxel_pixels`]).
     pub pixel: Option<[f64; 2]>,
+    /// The store's orientation ([`brickvol_store::Store::orientation`]): with one, the in-plane
+    /// axes are anatomical (see the module documentation); `None`, the world-axis rule.
+    pub orientation: Option<Orientation>,
 }
 
 /// What is wrong with a slice request: what, where, and what would be accepted.
@@ -180,13 +194,31 @@ fn normalized(v: [f64; 3]) -> [f64; 3] {
     v.map(|c| c / len)
 }
 
-/// The in-plane axes `(a_u, a_v)` for a normal whose dominant axis is `k`.
-fn plane_axes(k: usize) -> (usize, usize) {
-    match k {
-        0 => (1, 2),
-        1 => (0, 2),
-        _ => (0, 1),
-    }
+/// The in-plane axes `(a_u, a_v)`, each a world axis and its sign, for a normal whose dominant
+/// axis is `k`: the world rule without an orientation, the anatomical one with.
+fn plane_axes(k: usize, orientation: Option<Orientation>) -> ((usize, f64), (usize, f64)) {
+    let Some(o) = orientation else {
+        let (a, b) = match k {
+            0 => (1, 2),
+            1 => (0, 2),
+            _ => (0, 1),
+        };
+        return ((a, 1.0), (b, 1.0));
+    };
+    let (du, dv) = match o.directions()[k].lps_axis().0 {
+        // Sagittal: the front on the left, the head up.
+        0 => (Direction::Posterior, Direction::Inferior),
+        // Coronal: the patient's right on the left, the head up.
+        1 => (Direction::Left, Direction::Inferior),
+        // Axial, as radiologists read it: the right on the left, the front up.
+        _ => (Direction::Left, Direction::Posterior),
+    };
+    let signed = |d: Direction| {
+        let v = o.toward(d);
+        let a = (0..3).find(|&a| v[a] != 0.0).unwrap_or(0);
+        (a, v[a])
+    };
+    (signed(du), signed(dv))
 }
 
 impl Plane {
@@ -221,9 +253,14 @@ impl Plane {
         })
     }
 
-    /// The unit in-plane axes and the unit normal (see the module documentation), the normal's
-    /// dominant component positive.
+    /// The unit in-plane axes and the unit normal by the world-axis rule (see the module
+    /// documentation), the normal's dominant component positive.
     pub fn basis(&self) -> Result<Basis, SliceError> {
+        self.basis_in(None)
+    }
+
+    /// [`Plane::basis`] for a store of `orientation`: anatomical in-plane axes when it is known.
+    pub fn basis_in(&self, orientation: Option<Orientation>) -> Result<Basis, SliceError> {
         let n = self.normal;
         let big = n.iter().fold(0.0f64, |m, c| m.max(c.abs()));
         if !(big > 0.0 && big.is_finite()) || n.iter().any(|c| c.is_nan()) {
@@ -240,10 +277,12 @@ impl Plane {
         if n[k] < 0.0 {
             n = n.map(|c| -c);
         }
-        let (au, av) = plane_axes(k);
-        let e = |a: usize| -> [f64; 3] { std::array::from_fn(|c| f64::from(u8::from(c == a))) };
-        let u = normalized(axpy(-n[au], n, e(au)));
-        let v0 = axpy(-n[av], n, e(av));
+        let ((au, su), (av, sv)) = plane_axes(k, orientation);
+        let e = |a: usize, s: f64| -> [f64; 3] {
+            std::array::from_fn(|c| if c == a { s } else { 0.0 })
+        };
+        let u = normalized(axpy(-n[au] * su, n, e(au, su)));
+        let v0 = axpy(-n[av] * sv, n, e(av, sv));
         let v = normalized(axpy(-dot(v0, u), u, v0));
         Ok(Basis { u, v, normal: n })
     }
@@ -296,7 +335,7 @@ impl SliceFrame {
             level,
             levels: layout.level_count(),
         })?;
-        let Basis { u, v, normal: n } = plane.basis()?;
+        let Basis { u, v, normal: n } = plane.basis_in(opts.orientation)?;
         if plane.point.iter().any(|c| !c.is_finite()) {
             return Err(SliceError::BadPoint(plane.point));
         }
@@ -395,10 +434,16 @@ impl SliceFrame {
     }
 
     /// World units per pixel along the two in-plane axes of an axis slice along `axis` (0, 1, 2)
-    /// of `level` that put one pixel on each voxel: the level's spacing along those axes.
-    pub fn voxel_pixels(layout: &Layout, level: usize, axis: usize) -> Option<[f64; 2]> {
+    /// of `level` that put one pixel on each voxel: the level's spacing along those axes (which
+    /// are anatomical for a store of known `orientation`).
+    pub fn voxel_pixels(
+        layout: &Layout,
+        level: usize,
+        axis: usize,
+        orientation: Option<Orientation>,
+    ) -> Option<[f64; 2]> {
         let g = layout.level_grid(level)?;
-        let (a, b) = plane_axes(axis.min(2));
+        let ((a, _), (b, _)) = plane_axes(axis.min(2), orientation);
         Some([g.spacing[a], g.spacing[b]])
     }
 
@@ -608,7 +653,7 @@ mod tests {
             let k = (0..3)
                 .rev()
                 .fold(2, |k, a| if un[a].abs() > un[k].abs() { a } else { k });
-            let (au, av) = plane_axes(k);
+            let ((au, _), (av, _)) = plane_axes(k, None);
             assert!(u[au] > 0.5 && v[av] > 0.5, "{n:?}: {u:?} {v:?}");
             // Continuity: a small tilt moves the axes a little.
             let m = [n[0] + 1e-7, n[1] - 1e-7, n[2] + 1e-7];
@@ -656,10 +701,11 @@ mod tests {
                     let plane = Plane::axis(lay, level, axis, index).unwrap();
                     let opts = SliceOptions {
                         level,
-                        pixel: SliceFrame::voxel_pixels(lay, level, axis),
+                        pixel: SliceFrame::voxel_pixels(lay, level, axis, None),
+                        orientation: None,
                     };
                     let s = slice(&store, &plane, &opts).unwrap();
-                    let (ua, va) = plane_axes(axis);
+                    let ((ua, _), (va, _)) = plane_axes(axis, None);
                     assert_eq!((s.frame.width, s.frame.height), (d[ua], d[va]));
                     let mut lo = [0; 3];
                     let mut hi = d;
@@ -672,6 +718,60 @@ mod tests {
                         .zip(&want)
                         .all(|(a, b)| a.to_bits() == b.to_bits() || a.is_nan() && b.is_nan());
                     assert!(same, "level {level} axis {axis} index {index}");
+                }
+            }
+        }
+    }
+
+    /// With an orientation, the axis slices' axes are anatomical (the right on the left, the head or
+    /// the front up), and every pixel still reads the voxel at its world position.
+    #[test]
+    fn oriented_axis_slices_are_anatomical_and_read_their_voxels() {
+        let dir = tempfile::tempdir().unwrap();
+        let grid = Grid {
+            dims: [5, 6, 7],
+            spacing: [1.0, 0.5, 2.0],
+            origin: [-3.0, 1.0, 10.0],
+        };
+        let store = store_of::<u16>(dir.path(), "o.bvol", grid, |x, y, z| {
+            (x + 10 * y + 100 * z) as u16
+        });
+        let lay = store.layout();
+        let all: Vec<u16> = store.read_region(0, Region::whole(grid.dims)).unwrap();
+        for code in ["LPS", "LPI", "RAS", "ASL", "IRP"] {
+            let o = Orientation::parse(code).unwrap();
+            for axis in 0..3 {
+                let opts = SliceOptions {
+                    level: 0,
+                    pixel: SliceFrame::voxel_pixels(lay, 0, axis, Some(o)),
+                    orientation: Some(o),
+                };
+                let plane = Plane::axis(lay, 0, axis, 3).unwrap();
+                let s = slice(&store, &plane, &opts).unwrap();
+                let f = s.frame;
+                // Which anatomical directions the image's right and down point to.
+                let dir_of = |w: [f64; 3]| o.nearest(w).map(|(d, share)| (d, share == 1.0));
+                let (right, down) = (dir_of(f.u).unwrap(), dir_of(f.v).unwrap());
+                assert!(right.1 && down.1, "{code} axis {axis}: {:?} {:?}", f.u, f.v);
+                let want = match o.directions()[axis].lps_axis().0 {
+                    0 => (Direction::Posterior, Direction::Inferior),
+                    1 => (Direction::Left, Direction::Inferior),
+                    _ => (Direction::Left, Direction::Posterior),
+                };
+                assert_eq!((right.0, down.0), want, "{code} axis {axis}");
+                for r in 0..f.height {
+                    for c in 0..f.width {
+                        let w: [f64; 3] = std::array::from_fn(|a| {
+                            f.origin[a]
+                                + c as f64 * f.pixel[0] * f.u[a]
+                                + r as f64 * f.pixel[1] * f.v[a]
+                        });
+                        let i: [usize; 3] = std::array::from_fn(|a| {
+                            ((w[a] - grid.origin[a]) / grid.spacing[a]).round() as usize
+                        });
+                        let voxel = all[i[0] + 5 * (i[1] + 6 * i[2])];
+                        assert_eq!(s.values[c + f.width * r], f32::from(voxel), "{code} {axis}");
+                    }
                 }
             }
         }
@@ -729,7 +829,10 @@ mod tests {
             (0, [10.0, -5.0, 3.0], [1.0, 1.0, 1.0]), // through a corner: a single point
         ] {
             let plane = Plane::new(point, normal);
-            let opts = SliceOptions { level, pixel: None };
+            let opts = SliceOptions {
+                level,
+                ..Default::default()
+            };
             let s = slice(&store, &plane, &opts).unwrap();
             let f = s.frame;
             assert_eq!(f.pixel, [0.5 * (1 << level) as f64; 2]);
@@ -808,14 +911,23 @@ mod tests {
                     &a,
                     &SliceOptions {
                         level,
-                        pixel: SliceFrame::voxel_pixels(lay, level, axis),
+                        pixel: SliceFrame::voxel_pixels(lay, level, axis, None),
+                        orientation: None,
                     },
                 )
                 .unwrap();
                 let mut n = [0.0; 3];
                 n[axis] = -2.0;
                 let b = Plane::new(a.point, n);
-                let by_plane = slice(&store, &b, &SliceOptions { level, pixel: None }).unwrap();
+                let by_plane = slice(
+                    &store,
+                    &b,
+                    &SliceOptions {
+                        level,
+                        ..Default::default()
+                    },
+                )
+                .unwrap();
                 assert_eq!(by_axis.values, by_plane.values, "level {level} axis {axis}");
                 assert_eq!(by_axis.frame.width, by_plane.frame.width);
             }
@@ -854,6 +966,7 @@ mod tests {
         let tiny = SliceOptions {
             level: 0,
             pixel: Some([1e-4, 1e-4]),
+            orientation: None,
         };
         let e = err(Plane::new([5.0; 3], [0.0, 0.0, 1.0]), &tiny);
         assert!(matches!(e, SliceError::TooLarge { .. }), "{e}");
@@ -863,6 +976,7 @@ mod tests {
                 &SliceOptions {
                     level: 0,
                     pixel: Some(p),
+                    orientation: None,
                 },
             );
             assert!(matches!(e, SliceError::BadPixel(_)), "{e}");
@@ -871,7 +985,7 @@ mod tests {
             Plane::new([5.0; 3], [0.0, 0.0, 1.0]),
             &SliceOptions {
                 level: 9,
-                pixel: None,
+                ..Default::default()
             },
         );
         assert!(

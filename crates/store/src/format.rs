@@ -18,15 +18,17 @@ use std::mem::offset_of;
 use bytemuck::{Pod, Zeroable};
 use serde::{Deserialize, Serialize};
 
-use brickvol_volume::{Grid, ScalarType};
+use brickvol_volume::{Grid, Orientation, ScalarType};
 
 use crate::layout::{Layout, morton3};
 
 /// The major version: changes exactly when the byte layout does.
 pub const FORMAT_MAJOR: u32 = 1;
 /// The minor version this code writes. 1.1 adds `histograms.bin`; 1.0 stores (without it) stay
-/// readable, and 1.0 readers ignore the file.
-pub const FORMAT_MINOR: u32 = 1;
+/// readable, and 1.0 readers ignore the file. 1.2 adds the manifest's optional `orientation`
+/// (written only when known; a 1.1 reader refuses a manifest that has one, as it refuses any
+/// field it does not know).
+pub const FORMAT_MINOR: u32 = 2;
 /// The first 8 bytes of `index.bin`.
 pub const INDEX_MAGIC: [u8; 8] = *b"BVOLIDX\0";
 /// The first 8 bytes of `data.bin`.
@@ -394,6 +396,9 @@ pub struct Manifest {
     pub spacing: [f64; 3],
     /// World position of voxel (0, 0, 0).
     pub origin: [f64; 3],
+    /// Where the voxel axes point in the patient (format 1.2; absent when unknown).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub orientation: Option<Orientation>,
     /// The stored voxel type.
     #[serde(rename = "type")]
     pub scalar: ScalarType,
@@ -917,6 +922,7 @@ mod tests {
             dims: [1, 2, 3],
             spacing: [0.5, 0.5, 1.0],
             origin: [0.0; 3],
+            orientation: None,
             scalar: ScalarType::U8,
             source_type: "u8".into(),
             source: "x".into(),

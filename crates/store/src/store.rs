@@ -239,6 +239,13 @@ impl Store {
         &self.manifest
     }
 
+    /// Where the voxel axes point in the patient, when the input or the build said; `None` for
+    /// stores without one (renderers then take the axes as DICOM's LPS, see
+    /// [`brickvol_volume::Orientation::LPS`]).
+    pub fn orientation(&self) -> Option<brickvol_volume::Orientation> {
+        self.manifest.orientation
+    }
+
     /// Level, brick and world geometry.
     pub fn layout(&self) -> &Layout {
         &self.layout

@@ -164,7 +164,7 @@ fn histograms_are_bound_to_their_store() {
     let a = build_store(d1.path(), dims, &v, &opts);
     let w: Vec<u16> = v.iter().map(|x| x / 2).collect();
     let b = build_store(d2.path(), dims, &w, &opts);
-    assert_eq!(a.manifest().format_minor, 1);
+    assert_eq!(a.manifest().format_minor, 2);
     let whole: Vec<u16> = a.read_region(0, Region::whole(dims)).unwrap();
     assert_eq!(whole, v);
     let (pa, pb) = (a.path().to_path_buf(), b.path().to_path_buf());

@@ -3,17 +3,21 @@
 //! `brickvol render --scene`, so a viewed frame can be re-rendered offline and a saved view
 //! opened again.
 
-use brickvol_frame::{Aabb, Mode, Resolved, Scene, SceneCamera, SceneError, TransferFunction};
+use brickvol_frame::{
+    Aabb, Mode, PatientAxes, Resolved, Scene, SceneCamera, SceneError, TransferFunction,
+};
 use brickvol_store::Store;
 use glam::Vec3;
 
 /// The viewer's state (see the module documentation).
 #[derive(Clone, Debug, PartialEq)]
 pub struct ViewState {
-    /// Degrees about the volume's z axis (0 = from −y), as a scene's orbit.
+    /// Degrees about the patient's long axis (0 = from the front), as a scene's orbit.
     pub azimuth: f32,
-    /// Degrees above the xy plane, within ±89.
+    /// Degrees towards the head, within ±89.
     pub elevation: f32,
+    /// The store's patient axes: where the orbit's front and up are.
+    pub axes: PatientAxes,
     /// 1 frames the volume.
     pub zoom: f32,
     /// The point looked at, from the volume's centre, in world units.
@@ -45,6 +49,7 @@ impl ViewState {
         let resolved = scene.resolve(store)?;
         let cam = scene.camera.clone().unwrap_or_default();
         let bounds = Aabb::of_grid(store.layout().grid());
+        let axes = PatientAxes::of(store.orientation());
         let (mut azimuth, mut elevation, mut zoom, mut pan) = (
             cam.azimuth.unwrap_or(0.0),
             cam.elevation.unwrap_or(0.0),
@@ -55,7 +60,7 @@ impl ViewState {
             let target = cam.target.map_or(bounds.center(), Vec3::from);
             let back = Vec3::from(eye) - target;
             let dist = back.length().max(f32::MIN_POSITIVE);
-            let b = back / dist;
+            let b = axes.to_patient(back / dist);
             elevation = b.z.clamp(-1.0, 1.0).asin().to_degrees();
             azimuth = b.x.atan2(-b.y).to_degrees();
             // The orbit's distance at zoom 1 (see `Camera::orbit`), for a 1:1 view.
@@ -72,6 +77,7 @@ impl ViewState {
         base.size = None;
         Ok(ViewState {
             azimuth,
+            axes,
             elevation: elevation.clamp(-MAX_ELEVATION, MAX_ELEVATION),
             zoom,
             pan,
@@ -110,7 +116,7 @@ impl ViewState {
             let eye = target + self.back() * dist;
             cam.eye = Some(eye.to_array());
             cam.target = Some(target.to_array());
-            cam.up = Some([0.0, 0.0, 1.0]);
+            cam.up = Some(self.axes.superior().to_array());
             if !base_cam.ortho.unwrap_or(false) {
                 cam.zoom = None;
             }
@@ -138,8 +144,23 @@ impl ViewState {
         self.scene(store, size).resolve(store)
     }
 
-    /// The unit vector from the target to the eye.
+    /// The unit vector from the target to the eye, in world axes.
     pub fn back(&self) -> Vec3 {
+        self.axes.to_world(self.patient_back())
+    }
+
+    /// The image's right and up, unit vectors in world axes: found in the patient's
+    /// (right-handed) frame and then taken to the grid's axes, so they are the camera's own,
+    /// mirrored grids included.
+    pub fn screen_axes(&self) -> (Vec3, Vec3) {
+        let back = self.patient_back();
+        let r = Vec3::Z.cross(back).normalize_or_zero();
+        let u = back.cross(r).normalize_or_zero();
+        (self.axes.to_world(r), self.axes.to_world(u))
+    }
+
+    /// The unit vector from the target to the eye in LPS components (the orbit's own frame).
+    fn patient_back(&self) -> Vec3 {
         let (az, el) = (self.azimuth.to_radians(), self.elevation.to_radians());
         Vec3::new(az.sin() * el.cos(), -az.cos() * el.cos(), el.sin())
     }
@@ -161,9 +182,7 @@ impl ViewState {
     /// Moves the target by `right`, `up` in fractions of the view's height (the image follows
     /// the pointer), for a view whose orbit camera shows `view_height` world units at the target.
     pub fn pan_by(&mut self, right: f32, up: f32, view_height: f32) {
-        let back = self.back();
-        let r = Vec3::Z.cross(back).normalize_or_zero();
-        let u = back.cross(r).normalize_or_zero();
+        let (r, u) = self.screen_axes();
         let p = Vec3::from(self.pan) - (r * right + u * up) * view_height;
         if p.is_finite() {
             self.pan = p.to_array();
@@ -211,11 +230,12 @@ mod tests {
     use super::*;
     use brickvol_store::{BuildOptions, NoProgress, build};
 
-    fn store(dir: &std::path::Path) -> Store {
+    fn store(dir: &std::path::Path, orientation: Option<&str>) -> Store {
         let mut r = brickvol_synthetic::dataset("sphere", Some([16, 16, 24]), 0).unwrap();
-        let out = dir.join("s.bvol");
+        let out = dir.join(format!("s{}.bvol", orientation.unwrap_or("")));
         let opts = BuildOptions {
             brick: 8,
+            orientation: orientation.map(|o| brickvol_volume::Orientation::parse(o).unwrap()),
             ..Default::default()
         };
         build(r.as_mut(), &out, &opts, &NoProgress).unwrap();
@@ -230,12 +250,18 @@ mod tests {
     }
 
     /// A state's scene opens as the same state, and both draw the same camera: orbiting,
-    /// zoomed and panned (an explicit eye), on a wide and a tall view.
+    /// zoomed and panned (an explicit eye), on a wide and a tall view, whatever the store's
+    /// orientation (mirrored grids included); a pan moves the image with the pointer.
     #[test]
     fn scenes_of_a_state_open_as_the_same_view() {
         let dir = tempfile::tempdir().unwrap();
-        let store = store(dir.path());
-        let mut s = ViewState::from_scene(&Scene::default(), &store).unwrap();
+        for orientation in [None, Some("LPI"), Some("ASL")] {
+            same_view(&store(dir.path(), orientation));
+        }
+    }
+
+    fn same_view(store: &Store) {
+        let mut s = ViewState::from_scene(&Scene::default(), store).unwrap();
         assert_eq!(
             (s.azimuth, s.elevation, s.zoom, s.pan),
             (0.0, 0.0, 1.0, [0.0; 3])
@@ -244,19 +270,27 @@ mod tests {
             s.pan = [0.0; 3];
             s.orbit(40.0, 25.0);
             s.zoom_by(1.5);
-            let orbiting = s.scene(&store, size);
+            let orbiting = s.scene(store, size);
             assert!(orbiting.camera.as_ref().unwrap().eye.is_none());
-            s.pan_by(0.1, -0.05, s.view_height(&store, size));
-            let panned = s.scene(&store, size);
+            let before = s.resolve(store, size).unwrap().camera;
+            let target = Aabb::of_grid(store.layout().grid()).center();
+            let ([x0, y0], _) = before.project(target).unwrap();
+            s.pan_by(0.1, -0.05, s.view_height(store, size));
+            let after = s.resolve(store, size).unwrap().camera;
+            let ([x1, y1], _) = after.project(target).unwrap();
+            let h = size[1] as f32;
+            assert!((x1 - x0 - 0.1 * h).abs() < 0.5, "pan right: {x0} → {x1}");
+            assert!((y1 - y0 - 0.05 * h).abs() < 0.5, "pan down: {y0} → {y1}");
+            let panned = s.scene(store, size);
             assert!(panned.camera.as_ref().unwrap().eye.is_some());
-            let back = ViewState::from_scene(&panned, &store).unwrap();
+            let back = ViewState::from_scene(&panned, store).unwrap();
             assert!((back.azimuth - s.azimuth).abs() < 1e-2, "{back:?} vs {s:?}");
             assert!((back.elevation - s.elevation).abs() < 1e-2);
             assert!((back.zoom - s.zoom).abs() < 1e-3 * s.zoom);
             close(back.pan.into(), s.pan.into(), "pan");
             let (a, b) = (
-                s.resolve(&store, size).unwrap().camera,
-                back.resolve(&store, size).unwrap().camera,
+                s.resolve(store, size).unwrap().camera,
+                back.resolve(store, size).unwrap().camera,
             );
             close(a.eye(), b.eye(), "eye");
             let (ra, rb) = (a.ray(10.0, 20.0), b.ray(10.0, 20.0));

@@ -7,6 +7,8 @@
 //!   raw (+ JSON sidecar), NRRD, NIfTI-1, VTK legacy, or a directory of PNG/TIFF slices.
 //!   Uncompressed data is memory-mapped ([`MappedReader`]); compressed data streams ([`StreamReader`]).
 //!   [`open_memory`] opens the same formats from bytes in memory (what the fuzz targets drive).
+//! - [`Orientation`]: where the voxel axes point in the patient (NIfTI qform/sform, NRRD `space
+//!   directions`), read where the file says it.
 //! - [`VolumeWriter`]: the reverse, for raw, NRRD and VTK legacy ([`create_writer`]).
 //!
 //! ```
@@ -31,6 +33,7 @@ pub mod grid;
 mod input;
 pub mod memory;
 mod mmap;
+pub mod orientation;
 pub mod reader;
 pub mod scalar;
 pub mod writer;
@@ -38,6 +41,7 @@ pub mod writer;
 pub use error::{Result, VolumeError};
 pub use grid::{AXES, Grid, Region, checked_product};
 pub use memory::MemoryReader;
+pub use orientation::{Direction, Orientation};
 pub use reader::{
     MappedReader, OpenOptions, RawLayout, StreamReader, VolumeInfo, VolumeReader, open,
     open_memory, open_raw, read_all,

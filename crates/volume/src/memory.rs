@@ -28,6 +28,7 @@ impl MemoryReader {
                 source_type: T::TYPE.source(),
                 format: "memory",
                 path: PathBuf::from("memory"),
+                orientation: None,
             },
             bytes: bytemuck::cast_slice(values).to_vec(),
         }

@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use crate::error::{Result, VolumeError};
 use crate::grid::Grid;
 use crate::input::{Bytes, Input};
+use crate::orientation::Orientation;
 use crate::scalar::{Decoder, Endian, Lost, ScalarType, SourceType};
 
 /// What a reader knows about its volume before reading any voxel.
@@ -20,6 +21,9 @@ pub struct VolumeInfo {
     /// Short format name: "raw", "nrrd", "nifti", "vtk", "slices", "synthetic".
     pub format: &'static str,
     pub path: PathBuf,
+    /// Where the voxel axes point in the patient, when the file says (NIfTI qform/sform, NRRD
+    /// `space` and `space directions`); `None` when it does not.
+    pub orientation: Option<Orientation>,
 }
 
 impl VolumeInfo {
@@ -150,6 +154,7 @@ impl MappedReader {
                 source_type: decoder.source,
                 format,
                 path: path.into(),
+                orientation: None,
             },
             map,
             offset: offset as usize,
@@ -233,6 +238,7 @@ impl StreamReader {
                 source_type: decoder.source,
                 format,
                 path: path.into(),
+                orientation: None,
             },
             stream,
             decoder,

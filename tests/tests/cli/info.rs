@@ -240,7 +240,7 @@ fn info_shows_brick_histograms() {
         "16",
     ]);
     let j = info_json(&store);
-    assert_eq!(j["format_version"], "1.1", "{j}");
+    assert_eq!(j["format_version"], "1.2", "{j}");
     assert_eq!(j["brick_histograms"]["bins"], 64, "{j}");
     assert_eq!(
         j["brick_histograms"]["range"],

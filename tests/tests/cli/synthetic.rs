@@ -73,7 +73,10 @@ fn build_from_synthetic() {
 }
 
 /// Slices have the right size for each axis and, with a window mapping values 0..255 onto
-/// themselves, the voxel values as pixels (rows along the slice's second axis).
+/// themselves, the voxel values as pixels, in anatomical order: an unoriented store is taken as
+/// LPS (columns along +x or +y, rows from the top down along −z for coronal and sagittal slices:
+/// z up, as `render` shows it), one built `--orientation LPI` (z towards the feet) has its rows
+/// along +z, and `RAS` (x to the patient's right, y to the front) reverses the columns too.
 #[test]
 fn slice_png_size_and_pixels() {
     let dir = tempfile::tempdir().unwrap();
@@ -84,6 +87,65 @@ fn slice_png_size_and_pixels() {
     let input = dir.path().join("in.raw");
     vol.write_raw(&input);
     let store = dir.path().join("s.bvol");
+    for orientation in [None, Some("LPI"), Some("RAS")] {
+        let mut args = vec![
+            "build",
+            s(&input),
+            "--dims",
+            "23,17,11",
+            "--type",
+            "u8",
+            "-o",
+            s(&store),
+            "--brick",
+            "8",
+            "--force",
+        ];
+        if let Some(o) = orientation {
+            args.extend(["--orientation", o]);
+        }
+        ok(&args);
+        let info = ok(&["info", s(&store)]).stdout;
+        match orientation {
+            Some(o) => assert!(info.contains(&format!("orientation {o}")), "{info}"),
+            None => assert!(info.contains("orientation unknown"), "{info}"),
+        }
+        let (nx, ny, nz) = (dims[0] - 1, dims[1] - 1, dims[2] - 1);
+        for (axis, index, size) in [("z", 4, (23, 17)), ("y", 9, (23, 11)), ("x", 20, (17, 11))] {
+            let png = dir.path().join(format!("{axis}.png"));
+            ok(&[
+                "slice",
+                s(&store),
+                "--axis",
+                axis,
+                "--index",
+                &index.to_string(),
+                "--window",
+                "127.5,255",
+                "-o",
+                s(&png),
+            ]);
+            let img = image::open(&png).unwrap().to_luma8();
+            assert_eq!(img.dimensions(), size, "axis {axis}");
+            for (c, r, p) in img.enumerate_pixels() {
+                let (c, r) = (c as usize, r as usize);
+                let v = match (orientation, axis) {
+                    (_, "z") if orientation == Some("RAS") => vol.at(nx - c, ny - r, index),
+                    (_, "z") => vol.at(c, r, index),
+                    (None, "y") => vol.at(c, index, nz - r),
+                    (None, _) => vol.at(index, c, nz - r),
+                    (Some("LPI"), "y") => vol.at(c, index, r),
+                    (Some("LPI"), _) => vol.at(index, c, r),
+                    (_, "y") => vol.at(nx - c, index, nz - r),
+                    (_, _) => vol.at(index, ny - c, nz - r),
+                };
+                assert_eq!(
+                    p.0[0] as f64, v,
+                    "{orientation:?} axis {axis} pixel ({c},{r})"
+                );
+            }
+        }
+    }
     ok(&[
         "build",
         s(&input),
@@ -95,33 +157,24 @@ fn slice_png_size_and_pixels() {
         s(&store),
         "--brick",
         "8",
+        "--force",
     ]);
-    for (axis, index, size) in [("z", 4, (23, 17)), ("y", 9, (23, 11)), ("x", 20, (17, 11))] {
-        let png = dir.path().join(format!("{axis}.png"));
-        ok(&[
-            "slice",
-            s(&store),
-            "--axis",
-            axis,
-            "--index",
-            &index.to_string(),
-            "--window",
-            "127.5,255",
+    fails(
+        &[
+            "build",
+            s(&input),
+            "--dims",
+            "23,17,11",
+            "--type",
+            "u8",
             "-o",
-            s(&png),
-        ]);
-        let img = image::open(&png).unwrap().to_luma8();
-        assert_eq!(img.dimensions(), size, "axis {axis}");
-        for (c, r, p) in img.enumerate_pixels() {
-            let (c, r) = (c as usize, r as usize);
-            let v = match axis {
-                "z" => vol.at(c, r, index),
-                "y" => vol.at(c, index, r),
-                _ => vol.at(index, c, r),
-            };
-            assert_eq!(p.0[0] as f64, v, "axis {axis} pixel ({c},{r})");
-        }
-    }
+            s(&store),
+            "--force",
+            "--orientation",
+            "LRS",
+        ],
+        &["orientation 'LRS'", "one from each pair R/L, A/P and S/I"],
+    );
     // Default: the middle slice of level 0, and a coarser level has the coarser size.
     let png = dir.path().join("mid.png");
     ok(&["slice", s(&store), "-o", s(&png)]);

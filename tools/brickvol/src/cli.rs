@@ -597,6 +597,11 @@ pub struct BuildArgs {
     /// Raw input: spacing X,Y,Z.
     #[arg(long, value_parser = parse_f3)]
     pub spacing: Option<[f64; 3]>,
+    /// Where +x, +y, +z point in the patient: three letters from R/L, A/P, S/I (LPS = DICOM, RAS =
+    /// NIfTI, LPI = slices numbered from the head). Overrides what a NIfTI or NRRD header says;
+    /// recorded in the store so that views show the head up and the sides labelled.
+    #[arg(long, value_parser = parse_orientation)]
+    pub orientation: Option<brickvol_volume::Orientation>,
     /// Raw input: bytes to skip before the first voxel.
     #[arg(long, default_value_t = 0)]
     pub offset: u64,
@@ -825,6 +830,10 @@ pub fn parse_brick(s: &str) -> Result<[u32; 4], String> {
         .map(|t| t.trim().parse::<u32>().map_err(|_| bad()))
         .collect::<Result<_, _>>()?;
     v.try_into().map_err(|_| bad())
+}
+
+pub fn parse_orientation(s: &str) -> Result<brickvol_volume::Orientation, String> {
+    brickvol_volume::Orientation::parse(s)
 }
 
 pub fn parse_dims(s: &str) -> Result<[usize; 3], String> {

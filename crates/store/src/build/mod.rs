@@ -28,7 +28,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use brickvol_volume::{Scalar, ScalarType, VolumeReader, with_scalar};
+use brickvol_volume::{Orientation, Scalar, ScalarType, VolumeReader, with_scalar};
 use rayon::prelude::*;
 
 mod encode;
@@ -81,6 +81,9 @@ pub struct BuildOptions {
     /// Keep the slab rings of levels with large slices in scratch files instead of memory: `None`
     /// decides per level by size (a ring over an eighth of `memory`), `Some` forces every level.
     pub spill: Option<bool>,
+    /// The voxel axes' anatomical orientation, recorded in the manifest. `None` keeps what the
+    /// input says (NIfTI, NRRD); raw, VTK and slice stacks say nothing.
+    pub orientation: Option<Orientation>,
 }
 
 impl Default for BuildOptions {
@@ -95,6 +98,7 @@ impl Default for BuildOptions {
             shuffle: true,
             overwrite: false,
             spill: None,
+            orientation: None,
         }
     }
 }
@@ -849,6 +853,7 @@ fn build_typed<T: Scalar>(
         dims: dims0,
         spacing: info.grid.spacing,
         origin: info.grid.origin,
+        orientation: opts.orientation.or(info.orientation),
         scalar: info.scalar,
         source_type: info.source_type.name().into(),
         source: info.path.display().to_string(),

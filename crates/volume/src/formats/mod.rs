@@ -10,6 +10,7 @@ use std::path::Path;
 
 use crate::error::Result;
 use crate::grid::Grid;
+use crate::orientation::Orientation;
 use crate::reader::{VolumeInfo, VolumeReader};
 use crate::scalar::ScalarType;
 use crate::writer::VolumeWriter;
@@ -52,27 +53,38 @@ pub fn create_vtk(path: &Path, grid: Grid, scalar: ScalarType) -> Result<Box<dyn
     vtk::create(path, grid, scalar)
 }
 
-/// A reader plus warnings its format found in the header (such as a replaced zero spacing or a
-/// dropped rotation), reported before the inner reader's own warnings.
+/// A reader plus what its format found in the header: warnings (such as a replaced zero spacing),
+/// reported before the inner reader's own, and the volume's orientation.
 pub(crate) struct Annotated {
     inner: Box<dyn VolumeReader>,
+    info: VolumeInfo,
     notes: Vec<String>,
 }
 
 impl Annotated {
     /// Wraps `inner` only when there is something to say.
     pub(crate) fn wrap(inner: Box<dyn VolumeReader>, notes: Vec<String>) -> Box<dyn VolumeReader> {
-        if notes.is_empty() {
-            inner
-        } else {
-            Box::new(Annotated { inner, notes })
+        Annotated::oriented(inner, notes, None)
+    }
+
+    /// Wraps `inner`, giving it `orientation` (when the header told one).
+    pub(crate) fn oriented(
+        inner: Box<dyn VolumeReader>,
+        notes: Vec<String>,
+        orientation: Option<Orientation>,
+    ) -> Box<dyn VolumeReader> {
+        if notes.is_empty() && orientation.is_none() {
+            return inner;
         }
+        let mut info = inner.info().clone();
+        info.orientation = orientation.or(info.orientation);
+        Box::new(Annotated { inner, info, notes })
     }
 }
 
 impl VolumeReader for Annotated {
     fn info(&self) -> &VolumeInfo {
-        self.inner.info()
+        &self.info
     }
 
     fn read_slices(&mut self, z0: usize, dst: &mut [u8]) -> Result<()> {

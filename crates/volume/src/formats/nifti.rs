@@ -20,10 +20,15 @@
 //!   range is an error.
 //! - origin: the translation of the sform (`srow_*[3]`) when `sform_code > 0`, else
 //!   `qoffset_x/y/z` when `qform_code > 0`, else zero.
+//! - orientation: the sform's matrix when `sform_code > 0`, else the qform's quaternion (with
+//!   `qfac` from the sign of `pixdim[0]`) when `qform_code > 0`, reduced to the nearest axis codes
+//!   in NIfTI's RAS world ([`Orientation::from_directions`]); neither code set: unknown.
 //!
 //! Not supported: NIfTI-2 (540-byte header) and Analyze 7.5 (no NIfTI magic), refused with a
-//! hint. Orientation is not kept: brickvol grids are axis-aligned, so the rotation and flips of the
-//! qform/sform are dropped and voxel (i, j, k) sits at `origin + (i, j, k) · |pixdim|`.
+//! hint. brickvol grids are axis-aligned: voxel (i, j, k) sits at `origin + (i, j, k) · |pixdim|`, and the
+//! qform/sform's rotation and flips are kept only as the orientation's axis codes (which end of each
+//! axis is the head, the left, the front), which is what the renderers need to show the patient
+//! upright and labelled.
 
 use std::io::Read;
 use std::path::Path;
@@ -36,6 +41,7 @@ use crate::formats::util::{
 };
 use crate::grid::Grid;
 use crate::input::Input;
+use crate::orientation::Orientation;
 use crate::reader::{MappedReader, StreamReader, VolumeReader};
 use crate::scalar::{Decoder, Endian, SourceType, short_num};
 
@@ -56,6 +62,8 @@ pub struct NiftiHeader {
     pub pair: bool,
     /// Things the header got wrong that were repaired, reported as warnings.
     pub notes: Vec<String>,
+    /// The axis codes of the sform or qform (see the module documentation).
+    pub orientation: Option<Orientation>,
 }
 
 impl NiftiHeader {
@@ -233,6 +241,19 @@ pub fn parse_header(h: &[u8; HEADER_SIZE], path: &Path) -> Result<NiftiHeader> {
     } else {
         [0.0; 3]
     };
+    let orientation = if sform_code > 0 {
+        let row = |o: usize| [f32_at(o), f32_at(o + 4), f32_at(o + 8)];
+        let (x, y, z) = (row(280), row(296), row(312));
+        Orientation::from_directions(
+            std::array::from_fn(|a| [x[a], y[a], z[a]]),
+            Orientation::RAS,
+        )
+    } else if qform_code > 0 {
+        let qfac = if f32_at(76) < 0.0 { -1.0 } else { 1.0 };
+        qform_orientation([f32_at(256), f32_at(260), f32_at(264)], qfac)
+    } else {
+        None
+    };
     let grid = Grid {
         dims,
         spacing,
@@ -240,6 +261,7 @@ pub fn parse_header(h: &[u8; HEADER_SIZE], path: &Path) -> Result<NiftiHeader> {
     };
     grid.validate(&path.display().to_string())?;
     Ok(NiftiHeader {
+        orientation,
         endian,
         grid,
         source,
@@ -249,6 +271,35 @@ pub fn parse_header(h: &[u8; HEADER_SIZE], path: &Path) -> Result<NiftiHeader> {
         pair,
         notes,
     })
+}
+
+/// The orientation of a qform's quaternion `(b, c, d)` (`a = √(1 − b² − c² − d²)`) and `qfac`
+/// (−1 flips the third axis): the rotation matrix of `nifti1.h`, whose columns are the voxel axes
+/// in RAS.
+fn qform_orientation([b, c, d]: [f64; 3], qfac: f64) -> Option<Orientation> {
+    let a = (1.0 - (b * b + c * c + d * d)).max(0.0).sqrt();
+    let r = [
+        [
+            a * a + b * b - c * c - d * d,
+            2.0 * (b * c - a * d),
+            2.0 * (b * d + a * c),
+        ],
+        [
+            2.0 * (b * c + a * d),
+            a * a + c * c - b * b - d * d,
+            2.0 * (c * d - a * b),
+        ],
+        [
+            2.0 * (b * d - a * c),
+            2.0 * (c * d + a * b),
+            a * a + d * d - c * c - b * b,
+        ],
+    ];
+    let column = |j: usize| {
+        let s = if j == 2 { qfac } else { 1.0 };
+        [r[0][j] * s, r[1][j] * s, r[2][j] * s]
+    };
+    Orientation::from_directions([column(0), column(1), column(2)], Orientation::RAS)
 }
 
 /// The scaling of the voxels: `(scl_slope, scl_inter)`, or `(0, 0)` for none.
@@ -454,7 +505,7 @@ pub(crate) fn open_input(input: &Input) -> Result<Box<dyn VolumeReader>> {
             "nifti",
         )?)
     };
-    Ok(Annotated::wrap(reader, notes))
+    Ok(Annotated::oriented(reader, notes, header.orientation))
 }
 
 #[cfg(test)]
@@ -477,6 +528,10 @@ pub(crate) mod tests {
         pub sform: i16,
         pub qoffset: [f32; 3],
         pub srow_t: [f32; 3],
+        /// The sform's 3×3 matrix, row by row.
+        pub srow_m: [[f32; 3]; 3],
+        /// The qform's quaternion `(b, c, d)`.
+        pub quatern: [f32; 3],
         pub magic: [u8; 4],
     }
 
@@ -494,6 +549,8 @@ pub(crate) mod tests {
                 sform: 0,
                 qoffset: [0.0; 3],
                 srow_t: [0.0; 3],
+                srow_m: [[0.0; 3]; 3],
+                quatern: [0.0; 3],
                 magic: *b"n+1\0",
             }
         }
@@ -541,6 +598,11 @@ pub(crate) mod tests {
                 h[268 + 4 * i..272 + 4 * i].copy_from_slice(&f32b(self.qoffset[i]));
                 let o = 280 + 16 * i + 12;
                 h[o..o + 4].copy_from_slice(&f32b(self.srow_t[i]));
+                h[256 + 4 * i..260 + 4 * i].copy_from_slice(&f32b(self.quatern[i]));
+                for j in 0..3 {
+                    let o = 280 + 16 * i + 4 * j;
+                    h[o..o + 4].copy_from_slice(&f32b(self.srow_m[i][j]));
+                }
             }
             h[344..348].copy_from_slice(&self.magic);
             h
@@ -638,6 +700,36 @@ pub(crate) mod tests {
                 &[-1.0, 0.0, 1.0, 2.0, 3.0, 4.0]
             );
         }
+    }
+
+    #[test]
+    fn orientation_from_the_sform_else_the_qform() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("o.nii");
+        let orientation = |fx: &Fixture| {
+            let mut file = fx.bytes();
+            file.extend_from_slice(&i16_data(false).1);
+            std::fs::write(&p, file).unwrap();
+            open(&p).unwrap().info().orientation.map(|o| o.code())
+        };
+        let unknown = Fixture::default();
+        assert_eq!(orientation(&unknown), None);
+        // Identity quaternion: RAS; qfac −1 (pixdim[0] < 0) flips z: RAI.
+        let mut fx = Fixture {
+            qform: 1,
+            ..Fixture::default()
+        };
+        assert_eq!(orientation(&fx).as_deref(), Some("RAS"));
+        fx.pixdim[0] = -1.0;
+        assert_eq!(orientation(&fx).as_deref(), Some("RAI"));
+        // 180° about z (d = 1): x and y reversed, DICOM's LPS.
+        fx.pixdim[0] = 1.0;
+        fx.quatern = [0.0, 0.0, 1.0];
+        assert_eq!(orientation(&fx).as_deref(), Some("LPS"));
+        // The sform wins over the qform: x anterior, y left (spacing 0.5), z inferior, tilted.
+        fx.sform = 1;
+        fx.srow_m = [[0.05, -0.5, 0.0], [0.5, 0.0, 0.1], [0.0, 0.02, -2.0]];
+        assert_eq!(orientation(&fx).as_deref(), Some("ALI"));
     }
 
     #[test]

@@ -15,7 +15,10 @@
 //! - geometry: `space directions` (per axis, `none` for non-spatial axes; the spacing of an axis
 //!   is the length of its vector, so rotations and flips are dropped), else `spacings` (sign
 //!   dropped, `nan` = 1), else unit spacing; `space origin`, else `axis mins`, else zero.
-//!   `space`, `kinds`, `centers` and other fields are accepted and ignored.
+//!   `kinds`, `centers` and other fields are accepted and ignored.
+//! - orientation: with a `space` that names patient axes (RAS, LAS, LPS, with or without `-time`),
+//!   the `space directions` of the three spatial axes, reduced to the nearest axis codes
+//!   ([`Orientation::from_directions`]); other spaces (`scanner-xyz`, `3D-right-handed`): unknown.
 //! - `line skip` (lines of the data file, before decompression) and `byte skip` (for gzip, bytes
 //!   of the decompressed stream; `-1` with raw means "the data is the last bytes of the file").
 //!
@@ -28,6 +31,7 @@ use std::io::Write;
 use std::path::Path;
 
 use crate::error::{Result, VolumeError};
+use crate::formats::Annotated;
 use crate::formats::gzip::GzipReader;
 use crate::formats::text::TextReader;
 use crate::formats::util::{
@@ -36,6 +40,7 @@ use crate::formats::util::{
 };
 use crate::grid::{Grid, checked_product};
 use crate::input::Input;
+use crate::orientation::Orientation;
 use crate::reader::{MappedReader, StreamReader, VolumeInfo, VolumeReader, check_request};
 use crate::scalar::{Decoder, Endian, ScalarType, SourceType};
 use crate::writer::{RawWriter, VolumeWriter};
@@ -78,6 +83,8 @@ struct Header {
     spacings: Option<Vec<f64>>,
     directions: Option<Vec<Option<Vec<f64>>>>,
     origin: Option<Vec<f64>>,
+    /// `space`, when it names patient axes (RAS, LAS, LPS).
+    space: Option<Orientation>,
     axis_mins: Option<Vec<f64>>,
     byte_skip: i64,
     line_skip: u64,
@@ -165,6 +172,20 @@ fn parse_vectors(text: &str, field: &str, path: &Path) -> Result<Vec<Option<Vec<
         }
     }
     Ok(out)
+}
+
+/// The patient axes a NRRD `space` names (`right-anterior-superior` or `RAS`, `LAS`, `LPS`, with or
+/// without `-time`); `None` for spaces without anatomy (`scanner-xyz`, `3D-right-handed`, …).
+fn patient_space(value: &str) -> Option<Orientation> {
+    let v = value.trim().to_ascii_lowercase();
+    let v = v.strip_suffix("-time").unwrap_or(&v);
+    let code = match v {
+        "right-anterior-superior" | "ras" => "RAS",
+        "left-anterior-superior" | "las" => "LAS",
+        "left-posterior-superior" | "lps" => "LPS",
+        _ => return None,
+    };
+    Orientation::parse(code).ok()
 }
 
 fn parse_floats(text: &str, field: &str, path: &Path) -> Result<Vec<f64>> {
@@ -347,6 +368,7 @@ fn parse_header(input: &Input) -> Result<Header> {
             "spacings" => h.spacings = Some(parse_floats(value, "spacings", path)?),
             "axis mins" | "axismins" => h.axis_mins = Some(parse_floats(value, "axis mins", path)?),
             "space directions" => h.directions = Some(parse_vectors(value, &field, path)?),
+            "space" => h.space = patient_space(value),
             "space origin" => {
                 let v = parse_vectors(value, &field, path)?;
                 match v.as_slice() {
@@ -665,6 +687,20 @@ pub(crate) fn open_input(input: &Input) -> Result<Box<dyn VolumeReader>> {
         origin,
     };
     grid.validate(&path.display().to_string())?;
+    // The anatomical orientation: the space directions of the three spatial axes in `space`.
+    let orientation = match (h.space, &h.directions) {
+        (Some(space), Some(d)) => {
+            let column = |i: usize| d[axes[i]].as_ref().filter(|v| v.len() == 3);
+            match (column(0), column(1), column(2)) {
+                (Some(x), Some(y), Some(z)) => {
+                    Orientation::from_directions([x, y, z].map(|v| [v[0], v[1], v[2]]), space)
+                }
+                _ => None,
+            }
+        }
+        _ => None,
+    };
+    let oriented = |r: Box<dyn VolumeReader>| Annotated::oriented(r, Vec::new(), orientation);
     let spec = PieceSpec {
         encoding,
         decoder: Decoder::new(source, endian),
@@ -691,10 +727,10 @@ pub(crate) fn open_input(input: &Input) -> Result<Box<dyn VolumeReader>> {
                      line before the data",
                 ));
             }
-            return open_piece(&spec, input, h.header_end, grid);
+            return open_piece(&spec, input, h.header_end, grid).map(oriented);
         }
         Some(DataFile::Single(name)) => {
-            return open_piece(&spec, &resolve(name)?, 0, grid);
+            return open_piece(&spec, &resolve(name)?, 0, grid).map(oriented);
         }
         Some(DataFile::List { names, subdim }) => (
             names
@@ -739,7 +775,7 @@ pub(crate) fn open_input(input: &Input) -> Result<Box<dyn VolumeReader>> {
             (names, *subdim)
         }
     };
-    open_multi(path, grid, &sizes, spec, files, subdim)
+    open_multi(path, grid, &sizes, spec, files, subdim).map(oriented)
 }
 
 /// Most data files one header may name.
@@ -827,6 +863,7 @@ fn open_multi(
             source_type: spec.decoder.source,
             format: "nrrd",
             path: path.into(),
+            orientation: None,
         },
         files,
         nz,
@@ -965,8 +1002,39 @@ mod tests {
         assert_eq!(info.grid.spacing, [0.5, 0.5, 2.0]);
         assert_eq!(info.grid.origin, [10.0, -20.5, 30.0]);
         assert_eq!(info.scalar, ScalarType::I16);
+        // In LPS space, (-0.5, 0, 0) runs to the right.
+        assert_eq!(info.orientation.map(|o| o.code()).as_deref(), Some("RPS"));
         let all = read_all(r.as_mut()).unwrap();
         assert_eq!(bytemuck::cast_slice::<u8, i16>(&all), &vals[..]);
+    }
+
+    #[test]
+    fn orientation_needs_a_patient_space() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("o.nrrd");
+        let code = |space: &str, dirs: &str| {
+            write(
+                &p,
+                &format!(
+                    "NRRD0004\ntype: uchar\ndimension: 4\nsizes: 1 2 2 2\n{space}\
+                     space directions: none {dirs}\nencoding: raw\n\n"
+                ),
+                &[0; 8],
+            );
+            open(&p).unwrap().info().orientation.map(|o| o.code())
+        };
+        let sag = "(0,1,0) (0,0,-1) (1,0,0)";
+        assert_eq!(code("space: RAS\n", sag).as_deref(), Some("AIR"));
+        assert_eq!(
+            code("space: left-posterior-superior\n", sag).as_deref(),
+            Some("PIL")
+        );
+        assert_eq!(
+            code("space: right-anterior-superior-time\n", sag).as_deref(),
+            Some("AIR")
+        );
+        assert_eq!(code("space: 3D-right-handed\n", sag), None);
+        assert_eq!(code("", sag), None);
     }
 
     #[test]

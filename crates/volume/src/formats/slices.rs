@@ -234,6 +234,7 @@ pub fn open(dir: &Path) -> Result<Box<dyn VolumeReader>> {
             source_type: scalar.source(),
             format: "slices",
             path: dir.into(),
+            orientation: None,
         },
         files,
         warnings,

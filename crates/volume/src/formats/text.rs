@@ -48,6 +48,7 @@ impl TextReader {
                 source_type: source,
                 format,
                 path: path.into(),
+                orientation: None,
             },
             input,
             next_z: 0,

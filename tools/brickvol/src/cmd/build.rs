@@ -59,6 +59,7 @@ pub fn build_options(args: &BuildArgs) -> Result<BuildOptions> {
         shuffle: !args.no_shuffle,
         overwrite: args.force,
         spill: args.spill.into(),
+        orientation: args.orientation,
     })
 }
 

@@ -134,10 +134,12 @@ pub fn run(args: &ContourArgs) -> Result<ExitCode> {
         );
     }
     let plane = Plane::axis(layout, level, a, index)?;
-    // One pixel per voxel, whatever the spacing: pixel (x, y) is voxel (x, y) of the layer.
+    // One pixel per voxel, whatever the spacing: pixel (x, y) is voxel (x, y) of the layer (the
+    // world-axis rule, so contour coordinates are the layer's own whatever the orientation).
     let opts = SliceOptions {
         level,
-        pixel: SliceFrame::voxel_pixels(layout, level, a),
+        pixel: SliceFrame::voxel_pixels(layout, level, a, None),
+        orientation: None,
     };
 
     let t = Instant::now();

@@ -45,6 +45,7 @@ pub fn run(path: &Path, json: bool, brick: Option<[u32; 4]>) -> Result<ExitCode>
             "dims": m.dims,
             "spacing": m.spacing,
             "origin": m.origin,
+            "orientation": m.orientation,
             "type": m.scalar,
             "source_type": m.source_type,
             "levels": m.levels.len(),
@@ -80,6 +81,15 @@ pub fn run(path: &Path, json: bool, brick: Option<[u32; 4]>) -> Result<ExitCode>
         m.scalar
     );
     outln!("spacing    {:?}   origin {:?}", m.spacing, m.origin);
+    match m.orientation {
+        Some(o) => {
+            let [x, y, z] = o.directions().map(|d| format!("{d:?}").to_lowercase());
+            outln!("orientation {o} (+x {x}, +y {y}, +z {z})");
+        }
+        None => outln!(
+            "orientation unknown: views take the axes as LPS (rebuild with --orientation to set it)"
+        ),
+    }
     match m.value_range {
         Some([a, b]) => outln!(
             "range      [{a}, {b}]   NaN voxels {}   Inf voxels {}",

@@ -3,6 +3,10 @@
 //!
 //! A grey slice without isolines is an 8-bit grey PNG (as it always was); a colormap or
 //! isolines make it RGB. The sampling, colours and drawing are `brickvol_render::slice`'s.
+//!
+//! Rows and columns are anatomical, as radiologists read slices and as `render` shows the
+//! volume: the patient's right on the left, the head (coronal, sagittal) or the front (axial) up,
+//! from the store's orientation (DICOM's LPS when it has none).
 
 use std::path::Path;
 use std::process::ExitCode;
@@ -13,6 +17,7 @@ use brickvol_render::{
     Colormap, Plane, Polyline, SliceFrame, SliceOptions, Window, draw_polyline, slice,
 };
 use brickvol_store::StoreOptions;
+use brickvol_volume::Orientation;
 
 use crate::cli::{Axis, ColormapArg, SliceArgs};
 use crate::output::Output;
@@ -60,10 +65,17 @@ fn write_slice(args: &SliceArgs) -> Result<()> {
     super::check_level(&store, path, args.level)?;
     let layout = store.layout();
     let level = args.level;
+    // Anatomical axes, as `render` and `view` show the volume: LPS when the store does not say.
+    let orientation = store.orientation().unwrap_or(Orientation::LPS);
     let (plane, opts, axis_index) = match args.plane {
         Some(p) => {
             let plane = Plane::new([p[0], p[1], p[2]], [p[3], p[4], p[5]]);
-            (plane, SliceOptions { level, pixel: None }, None)
+            let opts = SliceOptions {
+                level,
+                pixel: None,
+                orientation: Some(orientation),
+            };
+            (plane, opts, None)
         }
         None => {
             let a = args.axis.unwrap_or(Axis::Z).index();
@@ -78,8 +90,13 @@ fn write_slice(args: &SliceArgs) -> Result<()> {
             }
             let plane = Plane::axis(layout, level, a, i)?;
             // One pixel per voxel, whatever the spacing, as axis slices have always been.
-            let pixel = SliceFrame::voxel_pixels(layout, level, a);
-            (plane, SliceOptions { level, pixel }, Some((a, i)))
+            let pixel = SliceFrame::voxel_pixels(layout, level, a, Some(orientation));
+            let opts = SliceOptions {
+                level,
+                pixel,
+                orientation: Some(orientation),
+            };
+            (plane, opts, Some((a, i)))
         }
     };
     let window = match args.window {
