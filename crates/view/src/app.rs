@@ -7,14 +7,21 @@
 //! asked for as interactive: a lower resolution (chosen from the last interactive frames' cost
 //! per pixel so that one takes about 40 ms) drawn from what is resident. When the user stops,
 //! the full-resolution frame is asked for and refined until it is complete.
+//!
+//! **Slices.** The `mpr` layout puts the 3D view on the left and four slices on the right
+//! ([`crate::mpr`]): axial, coronal, sagittal and an oblique plane facing the 3D view, all through
+//! a cursor point drawn as a crosshair. Clicking or dragging in a slice moves the cursor there, the
+//! wheel pages through slices, a right-drag sets window (sideways) and level (up and down).
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use brickvol_frame::{ControlPoint, Mode, PRESETS, Scene, TransferFunction};
+use brickvol_frame::{ControlPoint, Mode, PRESETS, PatientAxes, Scene, TransferFunction};
+use brickvol_render::Window as SliceWindow;
 use brickvol_store::Store;
 
 use crate::engine::{Delivered, Engine, Report, Request};
+use crate::mpr::{Pane, SliceImage, SliceReport, SliceRequest, Slicer};
 use crate::state::ViewState;
 
 /// How long after a wheel turn the view counts as moving.
@@ -80,6 +87,52 @@ pub enum Action {
         /// The new width (data units, > 0).
         width: f32,
     },
+    /// The 3D view alone (`volume`), or beside the four slices (`mpr`).
+    Layout(Layout),
+    /// Put the slices' cursor at this world point (clamped into the volume).
+    Cursor([f64; 3]),
+    /// Move the cursor `steps` voxels (of level 0) along a pane's normal: paging through slices.
+    Page {
+        /// Whose normal.
+        pane: Pane,
+        /// How far, in voxels (negative: back).
+        steps: f64,
+    },
+    /// The slices' window/level (data units; the width positive).
+    SliceWindow {
+        /// The value shown mid-grey.
+        center: f64,
+        /// The range from black to white.
+        width: f64,
+    },
+}
+
+/// How the central area is laid out.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Layout {
+    /// The 3D view fills it.
+    #[default]
+    Volume,
+    /// The 3D view on the left half, the four slices on the right.
+    Mpr,
+}
+
+/// A slice on screen.
+struct ShownSlice {
+    image: SliceImage,
+    texture: egui::TextureHandle,
+}
+
+/// The slices: what was asked, what is shown, where the panes are.
+struct Slices {
+    slicer: Slicer,
+    asked: Option<SliceRequest>,
+    shown: [Option<ShownSlice>; 4],
+    errors: [Option<String>; 4],
+    rects: [egui::Rect; 4],
+    /// The panes' sizes in pixels.
+    sizes: [[u32; 2]; 4],
 }
 
 /// The frame on screen.
@@ -141,6 +194,10 @@ pub struct Viewer {
     range: [f32; 2],
     received: Received,
     blit: bool,
+    layout: Layout,
+    cursor: [f64; 3],
+    slice_window: SliceWindow,
+    slices: Option<Slices>,
 }
 
 /// What the viewer received from the worker over its life.
@@ -160,7 +217,12 @@ impl Viewer {
         let store = engine.store().clone();
         let state = ViewState::from_scene(scene, &store).map_err(|e| e.to_string())?;
         let r = store.manifest().value_range.unwrap_or([0.0, 1.0]);
+        let centre = brickvol_frame::Aabb::of_grid(store.layout().grid()).center();
         Ok(Viewer {
+            layout: Layout::Volume,
+            cursor: centre.to_array().map(f64::from),
+            slice_window: SliceWindow::of_range(r),
+            slices: None,
             histogram: histogram(&store),
             range: [r[0] as f32, r[1] as f32],
             engine,
@@ -222,8 +284,55 @@ impl Viewer {
             && shown.id == asked.id
             && shown.frame.complete
             && asked.size == self.full_size()
-            && asked.key == self.key())
+            && asked.key == self.key()
+            && self.slices_settled())
         .then_some(&shown.frame)
+    }
+
+    /// Whether every slice of the `mpr` layout shows its request at the level wanted (true in
+    /// the `volume` layout).
+    pub fn slices_settled(&self) -> bool {
+        if self.layout != Layout::Mpr {
+            return true;
+        }
+        let Some(sl) = &self.slices else {
+            return false;
+        };
+        let Some(asked) = &sl.asked else {
+            return false;
+        };
+        (0..4).all(|i| {
+            sl.errors[i].is_some()
+                || sl.shown[i]
+                    .as_ref()
+                    .is_some_and(|s| s.image.id == asked.id && s.image.complete)
+        })
+    }
+
+    /// The slice a pane shows, once drawn.
+    pub fn slice_image(&self, pane: Pane) -> Option<&SliceImage> {
+        let i = Pane::ALL.iter().position(|p| *p == pane)?;
+        self.slices.as_ref()?.shown[i].as_ref().map(|s| &s.image)
+    }
+
+    /// A pane's rectangle on screen, in pixels: top-left corner and size (as of the last UI
+    /// frame; `None` outside the `mpr` layout).
+    pub fn pane_rect(&self, pane: Pane, pixels_per_point: f32) -> Option<([f32; 2], [f32; 2])> {
+        let i = Pane::ALL.iter().position(|p| *p == pane)?;
+        let r = self
+            .slices
+            .as_ref()
+            .filter(|_| self.layout == Layout::Mpr)?
+            .rects[i];
+        Some((
+            [r.left() * pixels_per_point, r.top() * pixels_per_point],
+            [r.width() * pixels_per_point, r.height() * pixels_per_point],
+        ))
+    }
+
+    /// The slices' cursor (world units).
+    pub fn cursor(&self) -> [f64; 3] {
+        self.cursor
     }
 
     /// Whether the painter copies frames into its target ([`Viewer::blit`]; the default), or
@@ -377,6 +486,33 @@ impl Viewer {
                     .collect();
                 self.set_points(pts)?;
             }
+            Action::Layout(l) => self.layout = *l,
+            Action::Cursor(p) => {
+                if !p.iter().all(|c| c.is_finite()) {
+                    return Err(format!("cursor {p:?}: give a finite world point"));
+                }
+                let b = brickvol_frame::Aabb::of_grid(self.store().layout().grid());
+                self.cursor =
+                    std::array::from_fn(|a| p[a].clamp(f64::from(b.min[a]), f64::from(b.max[a])));
+            }
+            Action::Page { pane, steps } => {
+                if !steps.is_finite() {
+                    return Err(format!("page by {steps}: give a finite number of voxels"));
+                }
+                let axes = PatientAxes::of(Some(crate::mpr::orientation_of(self.store())));
+                let n = pane.normal(&axes, -self.state.back()).normalize_or_zero();
+                let spacing = self.store().layout().grid().spacing;
+                // One voxel along the normal: the spacing of the axis it runs most along.
+                let a = (0..3)
+                    .max_by(|&a, &b| n[a].abs().total_cmp(&n[b].abs()))
+                    .unwrap_or(2);
+                let step = spacing[a] * steps;
+                let p: [f64; 3] = std::array::from_fn(|k| self.cursor[k] + f64::from(n[k]) * step);
+                return self.act(&Action::Cursor(p));
+            }
+            Action::SliceWindow { center, width } => {
+                self.slice_window = SliceWindow::new(*center, *width).map_err(|e| e.to_string())?;
+            }
         }
         Ok(())
     }
@@ -417,7 +553,50 @@ impl Viewer {
         self.ask(&ctx);
     }
 
+    fn take_slices(&mut self, ctx: &egui::Context) {
+        let Some(sl) = &mut self.slices else {
+            return;
+        };
+        for report in sl.slicer.poll() {
+            match report {
+                SliceReport::Image(image) => {
+                    let i = Pane::ALL.iter().position(|p| *p == image.pane).unwrap_or(0);
+                    if sl.asked.as_ref().is_some_and(|a| image.id < a.id) && sl.shown[i].is_some() {
+                        continue;
+                    }
+                    let colour = egui::ColorImage::from_rgba_unmultiplied(
+                        [image.frame.width, image.frame.height],
+                        &image.rgba,
+                    );
+                    let texture = match sl.shown[i].take() {
+                        Some(mut s) => {
+                            s.texture.set(colour, egui::TextureOptions::NEAREST);
+                            s.texture
+                        }
+                        None => ctx.load_texture(
+                            format!("slice-{}", image.pane.name()),
+                            colour,
+                            egui::TextureOptions::NEAREST,
+                        ),
+                    };
+                    sl.errors[i] = None;
+                    sl.shown[i] = Some(ShownSlice {
+                        image: *image,
+                        texture,
+                    });
+                }
+                SliceReport::Error { id, pane, message } => {
+                    let i = Pane::ALL.iter().position(|p| *p == pane).unwrap_or(0);
+                    if sl.asked.as_ref().is_some_and(|a| a.id == id) {
+                        sl.errors[i] = Some(message);
+                    }
+                }
+            }
+        }
+    }
+
     fn take_reports(&mut self, ctx: &egui::Context) {
+        self.take_slices(ctx);
         for report in self.engine.poll() {
             match report {
                 Report::Frame(frame) => {
@@ -479,6 +658,13 @@ impl Viewer {
             for (key, act) in [
                 (Key::R, Action::ResetView),
                 (Key::H, Action::Panels(!self.panels)),
+                (
+                    Key::M,
+                    Action::Layout(match self.layout {
+                        Layout::Volume => Layout::Mpr,
+                        Layout::Mpr => Layout::Volume,
+                    }),
+                ),
                 (Key::ArrowLeft, Action::Orbit([-5.0, 0.0])),
                 (Key::ArrowRight, Action::Orbit([5.0, 0.0])),
                 (Key::ArrowUp, Action::Orbit([0.0, 5.0])),
@@ -498,7 +684,12 @@ impl Viewer {
     }
 
     fn volume(&mut self, ui: &mut egui::Ui) {
-        let rect = ui.max_rect();
+        let mut rect = ui.max_rect();
+        if self.layout == Layout::Mpr {
+            let (left, right) = rect.split_left_right_at_fraction(0.5);
+            rect = left;
+            self.slice_panes(ui, right);
+        }
         let ppp = ui.ctx().pixels_per_point();
         self.view_px = [
             (rect.width() * ppp).round().max(1.0) as u32,
@@ -612,6 +803,11 @@ impl Viewer {
                 lines.push(l);
             }
         }
+        let axes = self.state.axes;
+        if axes.orientation.is_none() {
+            lines.push("orientation unknown: axes taken as LPS".into());
+        }
+        self.labels(ui, rect);
         let font = egui::FontId::monospace(12.0);
         let mut y = rect.top() + 6.0;
         for l in lines {
@@ -623,6 +819,195 @@ impl Viewer {
                 egui::Color32::from_rgb(230, 230, 160),
             );
             y += 15.0;
+        }
+    }
+
+    /// The four slice panes in `area` (2 × 2): each slice fitted with its aspect, the cursor's
+    /// crosshair and the anatomical labels; clicks move the cursor, the wheel pages, a right-drag
+    /// sets window/level.
+    fn slice_panes(&mut self, ui: &mut egui::Ui, area: egui::Rect) {
+        if self.slices.is_none() {
+            self.slices = Some(Slices {
+                slicer: Slicer::start(self.store().clone(), self.engine.waker()),
+                asked: None,
+                shown: [None, None, None, None],
+                errors: [None, None, None, None],
+                rects: [egui::Rect::NOTHING; 4],
+                sizes: [[1, 1]; 4],
+            });
+        }
+        let (top, bottom) = area.split_top_bottom_at_fraction(0.5);
+        let (a, b) = top.split_left_right_at_fraction(0.5);
+        let (c, d) = bottom.split_left_right_at_fraction(0.5);
+        let axes = PatientAxes::of(Some(crate::mpr::orientation_of(self.store())));
+        let mut acts = Vec::new();
+        for (i, rect) in [a, b, c, d].into_iter().enumerate() {
+            let rect = rect.shrink(1.0);
+            let pane = Pane::ALL[i];
+            let response = ui.allocate_rect(rect, egui::Sense::click_and_drag());
+            let sl = self.slices.as_mut().expect("made above");
+            sl.rects[i] = rect;
+            let ppp = ui.ctx().pixels_per_point();
+            sl.sizes[i] = [
+                (rect.width() * ppp).round().max(1.0) as u32,
+                (rect.height() * ppp).round().max(1.0) as u32,
+            ];
+            let painter = ui.painter_at(rect);
+            painter.rect_filled(rect, 0.0, egui::Color32::BLACK);
+            let text = egui::Color32::from_rgb(255, 210, 90);
+            let font = egui::FontId::proportional(14.0);
+            let mut title = pane.name().to_string();
+            if let Some(s) = &sl.shown[i] {
+                let f = &s.image.frame;
+                // Fit the slice's world rectangle into the pane.
+                let (ww, wh) = (f.width as f64 * f.pixel[0], f.height as f64 * f.pixel[1]);
+                let scale =
+                    (f64::from(rect.width()) / ww).min(f64::from(rect.height()) / wh) as f32;
+                let size = egui::vec2(ww as f32 * scale, wh as f32 * scale);
+                let img = egui::Rect::from_center_size(rect.center(), size);
+                let uv = egui::Rect::from_min_max(egui::pos2(0.0, 0.0), egui::pos2(1.0, 1.0));
+                painter.image(s.texture.id(), img, uv, egui::Color32::WHITE);
+                // The cursor in the slice's pixels, then on screen.
+                let d: [f64; 3] = std::array::from_fn(|k| self.cursor[k] - f.origin[k]);
+                let dot = |u: [f64; 3]| d[0] * u[0] + d[1] * u[1] + d[2] * u[2];
+                let (cx, cy) = (
+                    (dot(f.u) / f.pixel[0] + 0.5) / f.width as f64,
+                    (dot(f.v) / f.pixel[1] + 0.5) / f.height as f64,
+                );
+                let at = img.min + egui::vec2(cx as f32 * img.width(), cy as f32 * img.height());
+                let line =
+                    egui::Stroke::new(1.0, egui::Color32::from_rgba_unmultiplied(80, 220, 80, 160));
+                painter.hline(rect.x_range(), at.y, line);
+                painter.vline(at.x, rect.y_range(), line);
+                let (u, v) = (
+                    glam::Vec3::from(f.u.map(|c| c as f32)),
+                    glam::Vec3::from(f.v.map(|c| c as f32)),
+                );
+                let c = rect.center();
+                for (dir, pos, align) in [
+                    (
+                        -u,
+                        egui::pos2(rect.left() + 4.0, c.y),
+                        egui::Align2::LEFT_CENTER,
+                    ),
+                    (
+                        u,
+                        egui::pos2(rect.right() - 4.0, c.y),
+                        egui::Align2::RIGHT_CENTER,
+                    ),
+                    (
+                        -v,
+                        egui::pos2(c.x, rect.top() + 4.0),
+                        egui::Align2::CENTER_TOP,
+                    ),
+                    (
+                        v,
+                        egui::pos2(c.x, rect.bottom() - 4.0),
+                        egui::Align2::CENTER_BOTTOM,
+                    ),
+                ] {
+                    painter.text(pos, align, axes.label(dir), font.clone(), text);
+                }
+                title += &format!("  L{}", s.image.level);
+                if !s.image.complete {
+                    title += " …";
+                }
+                // Clicks and drags put the cursor under the pointer.
+                if (response.clicked() || response.dragged_by(egui::PointerButton::Primary))
+                    && let Some(p) = response.interact_pointer_pos()
+                {
+                    let x = f64::from((p.x - img.left()) / img.width()) * f.width as f64 - 0.5;
+                    let y = f64::from((p.y - img.top()) / img.height()) * f.height as f64 - 0.5;
+                    acts.push(Action::Cursor(f.world(x, y)));
+                }
+            }
+            if let Some(e) = &sl.errors[i] {
+                painter.text(
+                    rect.center(),
+                    egui::Align2::CENTER_CENTER,
+                    e,
+                    egui::FontId::proportional(12.0),
+                    egui::Color32::from_rgb(255, 120, 120),
+                );
+            }
+            painter.text(
+                rect.left_top() + egui::vec2(4.0, 4.0),
+                egui::Align2::LEFT_TOP,
+                title,
+                egui::FontId::monospace(11.0),
+                text,
+            );
+            if response.dragged_by(egui::PointerButton::Secondary) {
+                let dl = response.drag_delta();
+                let w = self.slice_window;
+                let k = w.width / f64::from(rect.height().max(1.0));
+                acts.push(Action::SliceWindow {
+                    center: w.center - f64::from(dl.y) * k,
+                    width: (w.width * (f64::from(dl.x) / 200.0).exp()).max(1e-9),
+                });
+            }
+            if response.hovered() {
+                let scroll: f32 = ui.input(|i| {
+                    i.raw
+                        .events
+                        .iter()
+                        .map(|e| match e {
+                            egui::Event::MouseWheel { delta, .. } => delta.y.signum(),
+                            _ => 0.0,
+                        })
+                        .sum()
+                });
+                if scroll != 0.0 {
+                    acts.push(Action::Page {
+                        pane,
+                        steps: f64::from(scroll),
+                    });
+                }
+            }
+        }
+        for a in acts {
+            if let Err(e) = self.act(&a) {
+                self.error = Some(e);
+            }
+        }
+    }
+
+    /// The anatomical labels at the view's edges: where the image's left, right, top and bottom
+    /// point in the patient (R/L, A/P, S/I; two letters for an edge between two).
+    fn labels(&self, ui: &egui::Ui, rect: egui::Rect) {
+        let axes = self.state.axes;
+        let (right, up) = self.state.screen_axes();
+        let colour = if axes.orientation.is_some() {
+            egui::Color32::from_rgb(255, 210, 90)
+        } else {
+            egui::Color32::from_rgb(150, 140, 110)
+        };
+        let font = egui::FontId::proportional(18.0);
+        let c = rect.center();
+        for (dir, pos, align) in [
+            (
+                -right,
+                egui::pos2(rect.left() + 8.0, c.y),
+                egui::Align2::LEFT_CENTER,
+            ),
+            (
+                right,
+                egui::pos2(rect.right() - 8.0, c.y),
+                egui::Align2::RIGHT_CENTER,
+            ),
+            (
+                up,
+                egui::pos2(c.x, rect.top() + 6.0),
+                egui::Align2::CENTER_TOP,
+            ),
+            (
+                -up,
+                egui::pos2(c.x, rect.bottom() - 6.0),
+                egui::Align2::CENTER_BOTTOM,
+            ),
+        ] {
+            ui.painter()
+                .text(pos, align, axes.label(dir), font.clone(), colour);
         }
     }
 
@@ -711,6 +1096,42 @@ impl Viewer {
                     acts.push(Action::RemovePoint(i));
                 }
             });
+        }
+        ui.separator();
+        let mut layout = self.layout;
+        ui.horizontal(|ui| {
+            ui.selectable_value(&mut layout, Layout::Volume, "3D");
+            ui.selectable_value(&mut layout, Layout::Mpr, "3D + slices (M)");
+        });
+        if layout != self.layout {
+            acts.push(Action::Layout(layout));
+        }
+        if self.layout == Layout::Mpr {
+            let sw = self.slice_window;
+            let (mut c, mut w) = (sw.center, sw.width);
+            let span = f64::from((self.range[1] - self.range[0]).abs()).max(1e-3);
+            ui.horizontal(|ui| {
+                ui.label("slices");
+                let a = ui.add(
+                    egui::DragValue::new(&mut c)
+                        .speed(span / 500.0)
+                        .prefix("level "),
+                );
+                let b = ui.add(
+                    egui::DragValue::new(&mut w)
+                        .speed(span / 500.0)
+                        .range(span * 1e-4..=span * 100.0)
+                        .prefix("width "),
+                );
+                if a.changed() || b.changed() {
+                    acts.push(Action::SliceWindow {
+                        center: c,
+                        width: w,
+                    });
+                }
+            });
+            let p = self.cursor;
+            ui.label(format!("cursor ({:.1}, {:.1}, {:.1})", p[0], p[1], p[2]));
         }
         ui.separator();
         if ui.button("reset view (R)").clicked() {
@@ -838,8 +1259,38 @@ impl Viewer {
         }
     }
 
+    /// Sends the slices the panes need now, if they differ from the last ones.
+    fn ask_slices(&mut self) {
+        let view = (-self.state.back()).to_array().map(f64::from);
+        let (cursor, window) = (self.cursor, self.slice_window);
+        let Some(sl) = self.slices.as_mut().filter(|_| self.layout == Layout::Mpr) else {
+            return;
+        };
+        let sizes = sl.sizes;
+        let same = sl.asked.as_ref().is_some_and(|a| {
+            a.cursor == cursor && a.view == view && a.window == window && a.sizes == sizes
+        });
+        if same {
+            return;
+        }
+        let id = sl.asked.as_ref().map_or(1, |a| a.id + 1);
+        let req = SliceRequest {
+            id,
+            cursor,
+            view,
+            window,
+            sizes,
+        };
+        sl.slicer.submit(req.clone());
+        sl.asked = Some(req);
+    }
+
     /// Sends the request the view needs now, if it differs from the last one.
     fn ask(&mut self, ctx: &egui::Context) {
+        self.ask_slices();
+        if !self.slices_settled() {
+            ctx.request_repaint_after(Duration::from_millis(30));
+        }
         let full = self.full_size();
         let moving = ctx.input(|i| i.pointer.any_down())
             || self

@@ -119,6 +119,7 @@ pub struct Engine {
     worker: Option<JoinHandle<()>>,
     label: String,
     store: Arc<Store>,
+    wake: Arc<dyn Fn() + Send + Sync>,
 }
 
 /// What the worker draws with.
@@ -185,6 +186,7 @@ impl Engine {
         let (ready_tx, ready_rx) = crossbeam_channel::bounded::<Result<String, String>>(1);
         let backend = backend.clone();
         let worker_store = store.clone();
+        let waker = wake.clone();
         let worker = std::thread::Builder::new()
             .name("brickvol-view-render".into())
             .spawn(move || {
@@ -234,7 +236,13 @@ impl Engine {
             worker: Some(worker),
             label,
             store,
+            wake: waker,
         })
+    }
+
+    /// What wakes the UI (for other workers that report to it, such as the slices').
+    pub fn waker(&self) -> Arc<dyn Fn() + Send + Sync> {
+        self.wake.clone()
     }
 
     /// The renderer: `CPU`, or the adapter's label.

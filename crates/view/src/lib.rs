@@ -15,6 +15,7 @@
 
 mod app;
 mod engine;
+pub mod mpr;
 mod paint;
 mod script;
 mod state;
@@ -22,7 +23,7 @@ pub mod window;
 
 use std::time::{Duration, Instant};
 
-pub use app::{Action, Blit, PANEL_FILL, Received, Viewer};
+pub use app::{Action, Blit, Layout, PANEL_FILL, Received, Viewer};
 /// The UI toolkit, for callers that drive a [`Viewer`] themselves.
 pub use egui;
 pub use engine::{Backend, Delivered, Engine, Report, Request, display_rgba};

@@ -167,3 +167,119 @@ fn scripted_sessions_orbit_edit_and_end_on_the_render_of_their_scene() {
         );
     }
 }
+
+/// The `mpr` layout: the four panes show the slices through the cursor, the axial one equal to
+/// `brickvol_render::slice` of that voxel layer with the same window (grey bytes), its axes
+/// anatomical (the phantom is LPI: the patient's left to the image's right, the back down); a
+/// drag in the coronal pane moves the cursor within that plane, and the axial slice follows it.
+#[test]
+fn mpr_panes_show_the_slices_through_the_cursor() {
+    use brickvol_render::{Plane, SliceOptions, Window, slice};
+    use brickvol_view::mpr::Pane;
+    use brickvol_volume::Direction;
+    let _one = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let adapters = adapters();
+    let Some(paint) = adapters.first() else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let store = ct_store(dir.path());
+    let layout = store.layout();
+    let voxel = [24usize, 20, 30];
+    let cursor = layout.level_to_world(0, voxel.map(|v| v as f64));
+    let script = format!(
+        r#"{{"size": [640, 400], "steps": [
+        {{"action": {{"panels": false}}}},
+        {{"action": {{"layout": "mpr"}}}},
+        {{"action": {{"cursor": [{}, {}, {}]}}}},
+        {{"wait": "complete"}},
+        {{"screenshot": "mpr.png"}}
+    ]}}"#,
+        cursor[0], cursor[1], cursor[2]
+    );
+    let backend = Backend::Cpu { decode_threads: 2 };
+    let (viewer, out) = session(&store, &backend, paint, &script);
+    assert!(viewer.slices_settled());
+    let shot = decode(&out[0]);
+    let axial = viewer.slice_image(Pane::Axial).expect("an axial slice");
+    assert_eq!(axial.level, 0, "a 48 × 48 slice fits its pane at level 0");
+    let o = store.orientation().expect("the phantom is oriented");
+    let dir_of = |v: [f64; 3]| o.nearest(v).unwrap().0;
+    assert_eq!(dir_of(axial.frame.u), Direction::Left);
+    assert_eq!(dir_of(axial.frame.v), Direction::Posterior);
+    let direct = slice(
+        &store,
+        &Plane::axis(layout, 0, 2, voxel[2]).unwrap(),
+        &SliceOptions {
+            level: 0,
+            pixel: None,
+            orientation: Some(o),
+        },
+    )
+    .unwrap();
+    let window = Window::of_range(store.manifest().value_range.unwrap());
+    let grey: Vec<u8> = axial.rgba.chunks(4).map(|p| p[0]).collect();
+    assert_eq!((axial.frame.width, axial.frame.height), (48, 48));
+    assert_eq!(grey, direct.to_grey8(&window), "the axial pane's pixels");
+    let coronal = viewer.slice_image(Pane::Coronal).expect("a coronal slice");
+    assert_eq!(dir_of(coronal.frame.v), Direction::Inferior, "head up");
+    assert!(
+        coronal.level >= 1,
+        "a 250-pixel-tall coronal slice is drawn coarser"
+    );
+    for pane in Pane::ALL {
+        let img = viewer.slice_image(pane).unwrap();
+        assert!(
+            img.complete && img.rgba.chunks(4).any(|p| p[0] > 0),
+            "{pane:?}"
+        );
+    }
+    // The slices are on screen: the right half of the shot is not all background.
+    let right: usize = (320..640)
+        .flat_map(|x| (0..400).map(move |y| (x, y)))
+        .filter(|&(x, y)| shot.get_pixel(x, y).0 != [0, 0, 0])
+        .count();
+    assert!(
+        right > 320 * 400 / 10,
+        "{right} lit pixels in the slice panes"
+    );
+
+    // Drag in the coronal pane (top right): the cursor moves within the coronal plane.
+    let ([x, y], [w, h]) = viewer.pane_rect(Pane::Coronal, 1.0).unwrap();
+    let (cx, cy) = (x + w / 2.0, y + h / 2.0);
+    let script = format!(
+        r#"{{"size": [640, 400], "steps": [
+        {{"action": {{"panels": false}}}},
+        {{"action": {{"layout": "mpr"}}}},
+        {{"action": {{"cursor": [{}, {}, {}]}}}},
+        {{"wait": "complete"}},
+        {{"drag": {{"from": [{cx}, {cy}], "to": [{}, {}], "steps": 3}}}},
+        {{"wait": "complete"}}
+    ]}}"#,
+        cursor[0],
+        cursor[1],
+        cursor[2],
+        cx + w / 5.0,
+        cy - h / 5.0
+    );
+    let (viewer, _) = session(&store, &backend, paint, &script);
+    let moved = viewer.cursor();
+    // LPI: the coronal plane's normal is y; x and z change, y does not.
+    assert!(
+        (moved[1] - cursor[1]).abs() < 1e-6,
+        "{moved:?} vs {cursor:?}"
+    );
+    assert!(
+        moved[0] > cursor[0] + 1.0,
+        "right on screen is the patient's left, +x: {moved:?}"
+    );
+    assert!(
+        moved[2] < cursor[2] - 1.0,
+        "up on screen is the head, −z: {moved:?}"
+    );
+    let axial = viewer.slice_image(Pane::Axial).unwrap();
+    assert!(
+        (axial.frame.origin[2] - moved[2]).abs() < 1e-6,
+        "the axial slice follows"
+    );
+}
