@@ -26,7 +26,8 @@ use std::path::Path;
 use std::sync::OnceLock;
 
 use brickvol_volume::{
-    Grid, Orientation, Result, ScalarType, VolumeError, VolumeReader, create_writer, with_scalar,
+    Grid, Orientation, Result, ScalarType, VolumeError, VolumeReader, create_writer_oriented,
+    with_scalar,
 };
 
 pub use analytic::{Implicit, Sphere, Torus, gaussian_pair, marschner_lobb, sphere_product};
@@ -460,7 +461,7 @@ pub fn write_dataset(
     };
     // The slab fits the budget, so these sizes fit in usize.
     let slice_bytes = info.slice_bytes();
-    let mut writer = create_writer(path, info.grid, info.scalar)?;
+    let mut writer = create_writer_oriented(path, info.grid, info.scalar, info.orientation)?;
     std::thread::scope(|s| -> Result<()> {
         let (full_tx, full_rx) = std::sync::mpsc::sync_channel::<Result<(usize, Vec<u8>)>>(1);
         let (empty_tx, empty_rx) = std::sync::mpsc::channel::<Vec<u8>>();

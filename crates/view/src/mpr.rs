@@ -6,7 +6,7 @@
 //! convention ([`brickvol_render::slice`]: the patient's right on the left, the head or the front
 //! up). Slices are sampled on their own worker thread, so the UI never waits on a brick: each
 //! request is drawn first from the coarsest level (a few bricks), then from the finest level whose
-//! slice fits its pane pixel for pixel. A newer request abandons the one being drawn.
+//! slice has at most twice its pane's pixels along each side. A newer request abandons the one being drawn.
 
 use std::sync::Arc;
 use std::thread::JoinHandle;
@@ -161,8 +161,9 @@ pub fn plane_of(pane: Pane, axes: &PatientAxes, cursor: [f64; 3], view: [f64; 3]
     Plane::new(cursor, n)
 }
 
-/// The finest level whose slice of `plane` fits `size` pixel for pixel (else the coarsest), and
-/// the coarsest level.
+/// The finest level whose slice of `plane` has at most twice `size`'s pixels along each side
+/// (enough for a sharp pane, a few bricks more than pixel for pixel; else the coarsest), and the
+/// coarsest level.
 fn levels_for(
     store: &Store,
     plane: &Plane,
@@ -178,7 +179,7 @@ fn levels_for(
             orientation: Some(orientation),
         };
         SliceFrame::new(layout, plane, &opts).is_ok_and(|f| {
-            f.width as u64 <= u64::from(size[0]) && f.height as u64 <= u64::from(size[1])
+            f.width as u64 <= 2 * u64::from(size[0]) && f.height as u64 <= 2 * u64::from(size[1])
         })
     };
     let wanted = (0..=coarsest).find(|&l| fits(l)).unwrap_or(coarsest);

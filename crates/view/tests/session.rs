@@ -223,16 +223,36 @@ fn mpr_panes_show_the_slices_through_the_cursor() {
     assert_eq!(grey, direct.to_grey8(&window), "the axial pane's pixels");
     let coronal = viewer.slice_image(Pane::Coronal).expect("a coronal slice");
     assert_eq!(dir_of(coronal.frame.v), Direction::Inferior, "head up");
-    assert!(
-        coronal.level >= 1,
-        "a 250-pixel-tall coronal slice is drawn coarser"
-    );
     for pane in Pane::ALL {
         let img = viewer.slice_image(pane).unwrap();
         assert!(
             img.complete && img.rgba.chunks(4).any(|p| p[0] > 0),
             "{pane:?}"
         );
+        // Its level is the finest whose slice has at most twice the pane's pixels a side.
+        let (_, [w, h]) = viewer.pane_rect(pane, 1.0).unwrap();
+        let (w, h) = (2.0 * w.round(), 2.0 * h.round());
+        let fits = |f: &brickvol_render::SliceFrame| f.width as f32 <= w && f.height as f32 <= h;
+        assert!(
+            fits(&img.frame),
+            "{pane:?} level {}: {:?}",
+            img.level,
+            img.frame
+        );
+        if img.level > 0 {
+            let plane = Plane::new(img.frame.world(0.0, 0.0), img.frame.normal);
+            let finer = brickvol_render::SliceFrame::new(
+                layout,
+                &plane,
+                &SliceOptions {
+                    level: img.level - 1,
+                    pixel: None,
+                    orientation: Some(o),
+                },
+            )
+            .unwrap();
+            assert!(!fits(&finer), "{pane:?}: level {} would fit", img.level - 1);
+        }
     }
     // The slices are on screen: the right half of the shot is not all background.
     let right: usize = (320..640)

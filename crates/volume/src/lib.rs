@@ -47,4 +47,4 @@ pub use reader::{
     open_memory, open_raw, read_all,
 };
 pub use scalar::{Decoder, Endian, Lost, Scalar, ScalarType, SourceType};
-pub use writer::{RawWriter, VolumeWriter, WriteFormat, create_writer};
+pub use writer::{RawWriter, VolumeWriter, WriteFormat, create_writer, create_writer_oriented};

@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 
 use crate::error::{Result, VolumeError};
 use crate::grid::Grid;
+use crate::orientation::Orientation;
 use crate::reader::RawLayout;
 use crate::scalar::{Endian, ScalarType};
 
@@ -49,10 +50,21 @@ impl WriteFormat {
 
 /// Creates a writer for `path`, choosing the format by extension.
 pub fn create_writer(path: &Path, grid: Grid, scalar: ScalarType) -> Result<Box<dyn VolumeWriter>> {
+    create_writer_oriented(path, grid, scalar, None)
+}
+
+/// [`create_writer`] for a volume of known `orientation`, which NRRD files keep (as `space:
+/// left-posterior-superior` and signed `space directions`); raw and VTK legacy files cannot.
+pub fn create_writer_oriented(
+    path: &Path,
+    grid: Grid,
+    scalar: ScalarType,
+    orientation: Option<Orientation>,
+) -> Result<Box<dyn VolumeWriter>> {
     grid.validate(&path.display().to_string())?;
     match WriteFormat::from_path(path)? {
         WriteFormat::Raw => Ok(Box::new(RawWriter::create(path, grid, scalar, true)?)),
-        WriteFormat::Nrrd => crate::formats::create_nrrd(path, grid, scalar),
+        WriteFormat::Nrrd => crate::formats::create_nrrd(path, grid, scalar, orientation),
         WriteFormat::Vtk => crate::formats::create_vtk(path, grid, scalar),
     }
 }

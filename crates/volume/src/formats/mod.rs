@@ -44,8 +44,13 @@ pub fn open_slices(path: &Path) -> Result<Box<dyn VolumeReader>> {
 }
 
 /// Creates an attached, raw, little-endian NRRD file.
-pub fn create_nrrd(path: &Path, grid: Grid, scalar: ScalarType) -> Result<Box<dyn VolumeWriter>> {
-    nrrd::create(path, grid, scalar)
+pub fn create_nrrd(
+    path: &Path,
+    grid: Grid,
+    scalar: ScalarType,
+    orientation: Option<Orientation>,
+) -> Result<Box<dyn VolumeWriter>> {
+    nrrd::create(path, grid, scalar, orientation)
 }
 
 /// Creates a VTK legacy BINARY (big-endian) `STRUCTURED_POINTS` file.

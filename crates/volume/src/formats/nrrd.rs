@@ -22,9 +22,11 @@
 //! - `line skip` (lines of the data file, before decompression) and `byte skip` (for gzip, bytes
 //!   of the decompressed stream; `-1` with raw means "the data is the last bytes of the file").
 //!
-//! Writer: attached header (`NRRD0004`), `raw` encoding, little endian, `space: 3D-right-handed`,
-//! diagonal `space directions` and `space origin`: the form ITK, 3D Slicer and teem read. Voxels
-//! stream out through [`RawWriter`] right after the header.
+//! Writer: attached header (`NRRD0004`), `raw` encoding, little endian, `space: 3D-right-handed`
+//! with diagonal `space directions` (or, for a volume of known orientation, `space:
+//! left-posterior-superior` with each axis's spacing signed towards its direction, which this
+//! reader reads back as the same orientation) and `space origin`: the form ITK, 3D Slicer and teem
+//! read. Voxels stream out through [`RawWriter`] right after the header.
 
 use std::fs::File;
 use std::io::Write;
@@ -926,7 +928,12 @@ impl VolumeReader for MultiFileReader {
 }
 
 /// Writes an attached raw little-endian NRRD header, then streams voxels after it.
-pub fn create(path: &Path, grid: Grid, scalar: ScalarType) -> Result<Box<dyn VolumeWriter>> {
+pub fn create(
+    path: &Path,
+    grid: Grid,
+    scalar: ScalarType,
+    orientation: Option<Orientation>,
+) -> Result<Box<dyn VolumeWriter>> {
     grid.validate(&path.display().to_string())?;
     let mut file = File::create(path).map_err(|e| VolumeError::io(path, e))?;
     let [sx, sy, sz] = grid.spacing.map(fmt_f64);
@@ -937,14 +944,39 @@ pub fn create(path: &Path, grid: Grid, scalar: ScalarType) -> Result<Box<dyn Vol
     header.push_str("# http://teem.sourceforge.net/nrrd/format.html\n");
     header.push_str(&format!("type: {}\n", nrrd_type_name(scalar)));
     header.push_str("dimension: 3\n");
-    header.push_str("space: 3D-right-handed\n");
     header.push_str(&format!(
         "sizes: {} {} {}\n",
         grid.dims[0], grid.dims[1], grid.dims[2]
     ));
-    header.push_str(&format!(
-        "space directions: ({sx},0,0) (0,{sy},0) (0,0,{sz})\n"
-    ));
+    match orientation {
+        None => {
+            header.push_str("space: 3D-right-handed\n");
+            header.push_str(&format!(
+                "space directions: ({sx},0,0) (0,{sy},0) (0,0,{sz})\n"
+            ));
+        }
+        Some(o) => {
+            // Each axis's vector in LPS: its spacing towards its anatomical direction.
+            header.push_str("space: left-posterior-superior\n");
+            let dirs: Vec<String> = o
+                .directions()
+                .iter()
+                .zip(grid.spacing)
+                .map(|(d, s)| {
+                    let (axis, sign) = d.lps_axis();
+                    let v: [String; 3] = std::array::from_fn(|k| {
+                        if k == axis {
+                            fmt_f64(sign * s)
+                        } else {
+                            "0".into()
+                        }
+                    });
+                    format!("({},{},{})", v[0], v[1], v[2])
+                })
+                .collect();
+            header.push_str(&format!("space directions: {}\n", dirs.join(" ")));
+        }
+    }
     header.push_str("kinds: domain domain domain\n");
     if scalar.size() > 1 {
         header.push_str("endian: little\n");
@@ -1035,6 +1067,26 @@ mod tests {
         );
         assert_eq!(code("space: 3D-right-handed\n", sag), None);
         assert_eq!(code("", sag), None);
+    }
+
+    #[test]
+    fn oriented_files_read_back_oriented() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("w.nrrd");
+        let grid = Grid {
+            dims: [2, 3, 4],
+            spacing: [0.5, 0.7, 2.0],
+            origin: [1.0, 2.0, 3.0],
+        };
+        for code in [None, Some("LPI"), Some("ASR")] {
+            let o = code.map(|c| Orientation::parse(c).unwrap());
+            let mut w = create(&p, grid, ScalarType::U8, o).unwrap();
+            w.write_slices(&[7; 24]).unwrap();
+            w.finish().unwrap();
+            let r = open(&p).unwrap();
+            assert_eq!(r.info().orientation, o, "{code:?}");
+            assert_eq!(r.info().grid, grid, "{code:?}");
+        }
     }
 
     #[test]
@@ -1284,7 +1336,7 @@ mod tests {
         let grid = Grid::new([3, 1, 2])
             .with_spacing([0.1, 2.0, 1e-7])
             .with_origin([-1.5, 0.0, 1e10]);
-        let mut w = create(&p, grid, ScalarType::U8).unwrap();
+        let mut w = create(&p, grid, ScalarType::U8, None).unwrap();
         w.write_slices(&[1, 2, 3, 4, 5, 6]).unwrap();
         w.finish().unwrap();
         let h = header_of(&p);

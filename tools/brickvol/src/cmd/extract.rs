@@ -3,7 +3,7 @@
 use std::process::ExitCode;
 
 use anyhow::{Context, Result};
-use brickvol_volume::{Region, WriteFormat, create_writer};
+use brickvol_volume::{Region, WriteFormat, create_writer_oriented};
 
 use crate::cli::ExtractArgs;
 use crate::output::{Output, Rules};
@@ -44,7 +44,8 @@ pub fn run(args: &ExtractArgs) -> Result<ExitCode> {
         .layout()
         .region_grid(level, region)
         .context("the level was checked")?;
-    let mut writer = create_writer(out.begin()?, grid, store.scalar())?;
+    let mut writer =
+        create_writer_oriented(out.begin()?, grid, store.scalar(), store.orientation())?;
     let bar = progress::Bar::bytes("extracting", grid.checked_bytes(store.scalar(), "extract")?);
     let mut done = 0u64;
     store.for_each_slab(level, region, |_, bytes| {
