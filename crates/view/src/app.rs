@@ -1062,28 +1062,17 @@ impl Viewer {
         }
         let pts = self.state.tf.points();
         let (lo, hi) = (pts[0].value, pts[pts.len() - 1].value);
-        let (mut c, mut w) = (0.5 * (lo + hi), (hi - lo).max(f32::MIN_POSITIVE));
-        let span = (self.range[1] - self.range[0]).abs().max(1e-3);
-        ui.horizontal(|ui| {
-            ui.label("window");
-            let a = ui.add(
-                egui::DragValue::new(&mut c)
-                    .speed(span / 500.0)
-                    .prefix("level "),
-            );
-            let b = ui.add(
-                egui::DragValue::new(&mut w)
-                    .speed(span / 500.0)
-                    .range(span * 1e-4..=span * 100.0)
-                    .prefix("width "),
-            );
-            if a.changed() || b.changed() {
-                acts.push(Action::Window {
-                    center: c,
-                    width: w,
-                });
-            }
-        });
+        let (mut c, mut w) = (
+            f64::from(0.5 * (lo + hi)),
+            f64::from((hi - lo).max(f32::MIN_POSITIVE)),
+        );
+        let span = f64::from((self.range[1] - self.range[0]).abs()).max(1e-3);
+        if level_width(ui, "window", &mut c, &mut w, span) {
+            acts.push(Action::Window {
+                center: c as f32,
+                width: w as f32,
+            });
+        }
         if let Some(i) = self.selected.filter(|i| *i < pts.len()) {
             let p = pts[i];
             let mut rgb = [p.rgba[0], p.rgba[1], p.rgba[2]];
@@ -1110,26 +1099,12 @@ impl Viewer {
             let sw = self.slice_window;
             let (mut c, mut w) = (sw.center, sw.width);
             let span = f64::from((self.range[1] - self.range[0]).abs()).max(1e-3);
-            ui.horizontal(|ui| {
-                ui.label("slices");
-                let a = ui.add(
-                    egui::DragValue::new(&mut c)
-                        .speed(span / 500.0)
-                        .prefix("level "),
-                );
-                let b = ui.add(
-                    egui::DragValue::new(&mut w)
-                        .speed(span / 500.0)
-                        .range(span * 1e-4..=span * 100.0)
-                        .prefix("width "),
-                );
-                if a.changed() || b.changed() {
-                    acts.push(Action::SliceWindow {
-                        center: c,
-                        width: w,
-                    });
-                }
-            });
+            if level_width(ui, "slices", &mut c, &mut w, span) {
+                acts.push(Action::SliceWindow {
+                    center: c,
+                    width: w,
+                });
+            }
             let p = self.cursor;
             ui.label(format!("cursor ({:.1}, {:.1}, {:.1})", p[0], p[1], p[2]));
         }
@@ -1347,6 +1322,22 @@ impl Viewer {
         });
         ctx.request_repaint_after(Duration::from_millis(30));
     }
+}
+
+/// Level and width fields for a window over values spanning `span`; true when either changed.
+fn level_width(ui: &mut egui::Ui, label: &str, c: &mut f64, w: &mut f64, span: f64) -> bool {
+    ui.horizontal(|ui| {
+        ui.label(label);
+        let a = ui.add(egui::DragValue::new(c).speed(span / 500.0).prefix("level "));
+        let b = ui.add(
+            egui::DragValue::new(w)
+                .speed(span / 500.0)
+                .range(span * 1e-4..=span * 100.0)
+                .prefix("width "),
+        );
+        a.changed() || b.changed()
+    })
+    .inner
 }
 
 fn check_index(i: usize, n: usize) -> Result<usize, String> {
