@@ -12,6 +12,9 @@
 //! ([`crate::mpr`]): axial, coronal, sagittal and an oblique plane facing the 3D view, all through
 //! a cursor point drawn as a crosshair. Clicking or dragging in a slice moves the cursor there, the
 //! wheel pages through slices, a right-drag sets window (sideways) and level (up and down).
+//!
+//! **Surfaces.** The isosurface of the view's isovalue is extracted in the background to a mesh
+//! file ([`crate::surface`]), its progress in bricks on screen, cancellable.
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -23,6 +26,7 @@ use brickvol_store::Store;
 use crate::engine::{Delivered, Engine, Report, Request};
 use crate::mpr::{Pane, SliceImage, SliceReport, SliceRequest, Slicer};
 use crate::state::ViewState;
+use crate::surface::{Extracted, Extraction};
 
 /// How long after a wheel turn the view counts as moving.
 const MOVING_AFTER_WHEEL: Duration = Duration::from_millis(150);
@@ -98,6 +102,17 @@ pub enum Action {
         /// How far, in voxels (negative: back).
         steps: f64,
     },
+    /// Extract the isosurface of the view's isovalue from `level` into `path` (`.ply`, `.obj`,
+    /// `.vtk`, `.stl`; never over an existing file) in the background.
+    Extract {
+        /// The mesh file.
+        path: std::path::PathBuf,
+        /// The level (0 = finest).
+        #[serde(default)]
+        level: usize,
+    },
+    /// Stop the extraction running (nothing is written).
+    CancelExtract,
     /// The slices' window/level (data units; the width positive).
     SliceWindow {
         /// The value shown mid-grey.
@@ -198,6 +213,12 @@ pub struct Viewer {
     cursor: [f64; 3],
     slice_window: SliceWindow,
     slices: Option<Slices>,
+    extraction: Option<Extraction>,
+    /// The last extraction's outcome.
+    extracted: Option<Result<Extracted, String>>,
+    /// The path and level the extraction fields hold.
+    extract_path: String,
+    extract_level: usize,
 }
 
 /// What the viewer received from the worker over its life.
@@ -223,6 +244,10 @@ impl Viewer {
             cursor: centre.to_array().map(f64::from),
             slice_window: SliceWindow::of_range(r),
             slices: None,
+            extraction: None,
+            extracted: None,
+            extract_path: "surface.ply".into(),
+            extract_level: 0,
             histogram: histogram(&store),
             range: [r[0] as f32, r[1] as f32],
             engine,
@@ -285,7 +310,8 @@ impl Viewer {
             && shown.frame.complete
             && asked.size == self.full_size()
             && asked.key == self.key()
-            && self.slices_settled())
+            && self.slices_settled()
+            && self.extraction.is_none())
         .then_some(&shown.frame)
     }
 
@@ -328,6 +354,11 @@ impl Viewer {
             [r.left() * pixels_per_point, r.top() * pixels_per_point],
             [r.width() * pixels_per_point, r.height() * pixels_per_point],
         ))
+    }
+
+    /// The last extraction's outcome (`None` before one has finished).
+    pub fn extracted(&self) -> Option<&Result<Extracted, String>> {
+        self.extracted.as_ref()
     }
 
     /// The slices' cursor (world units).
@@ -510,6 +541,25 @@ impl Viewer {
                 let p: [f64; 3] = std::array::from_fn(|k| self.cursor[k] + f64::from(n[k]) * step);
                 return self.act(&Action::Cursor(p));
             }
+            Action::Extract { path, level } => {
+                if self.extraction.is_some() {
+                    return Err("an extraction is running: cancel it or wait for it".into());
+                }
+                let e = Extraction::start(
+                    self.store().clone(),
+                    self.state.iso,
+                    *level,
+                    path,
+                    self.engine.waker(),
+                )?;
+                self.extracted = None;
+                self.extraction = Some(e);
+            }
+            Action::CancelExtract => {
+                if let Some(e) = &self.extraction {
+                    e.cancel();
+                }
+            }
             Action::SliceWindow { center, width } => {
                 self.slice_window = SliceWindow::new(*center, *width).map_err(|e| e.to_string())?;
             }
@@ -597,6 +647,10 @@ impl Viewer {
 
     fn take_reports(&mut self, ctx: &egui::Context) {
         self.take_slices(ctx);
+        if let Some(r) = self.extraction.as_mut().and_then(Extraction::finished) {
+            self.extraction = None;
+            self.extracted = Some(r);
+        }
         for report in self.engine.poll() {
             match report {
                 Report::Frame(frame) => {
@@ -1108,6 +1162,7 @@ impl Viewer {
             let p = self.cursor;
             ui.label(format!("cursor ({:.1}, {:.1}, {:.1})", p[0], p[1], p[2]));
         }
+        self.extract_controls(ui, &mut acts);
         ui.separator();
         if ui.button("reset view (R)").clicked() {
             acts.push(Action::ResetView);
@@ -1117,6 +1172,59 @@ impl Viewer {
             if let Err(e) = self.act(&a) {
                 self.error = Some(e);
             }
+        }
+    }
+
+    /// Extraction of the isovalue's surface: file, level, start; progress and cancel while it
+    /// runs; what it wrote, or why not.
+    fn extract_controls(&mut self, ui: &mut egui::Ui, acts: &mut Vec<Action>) {
+        ui.separator();
+        ui.label(format!("surface at isovalue {:.4}", self.state.iso));
+        match &self.extraction {
+            Some(e) => {
+                let (done, total) = e.progress();
+                let f = if total > 0 {
+                    done as f32 / total as f32
+                } else {
+                    0.0
+                };
+                ui.add(egui::ProgressBar::new(f).text(format!("{done}/{total} bricks")));
+                if ui.button("cancel").clicked() {
+                    acts.push(Action::CancelExtract);
+                }
+            }
+            None => {
+                ui.horizontal(|ui| {
+                    ui.add(egui::TextEdit::singleline(&mut self.extract_path).desired_width(120.0));
+                    let max = self.store().level_count().saturating_sub(1);
+                    ui.add(
+                        egui::DragValue::new(&mut self.extract_level)
+                            .range(0..=max)
+                            .prefix("level "),
+                    );
+                    if ui.button("extract").clicked() {
+                        acts.push(Action::Extract {
+                            path: self.extract_path.clone().into(),
+                            level: self.extract_level,
+                        });
+                    }
+                });
+            }
+        }
+        match &self.extracted {
+            Some(Ok(x)) => {
+                ui.label(format!(
+                    "wrote {} ({} triangles, {:.1} MB, {:.1} s)",
+                    x.path.display(),
+                    x.triangles,
+                    x.bytes as f64 / 1e6,
+                    x.seconds
+                ));
+            }
+            Some(Err(e)) => {
+                ui.colored_label(egui::Color32::from_rgb(255, 120, 120), e);
+            }
+            None => {}
         }
     }
 
@@ -1263,7 +1371,7 @@ impl Viewer {
     /// Sends the request the view needs now, if it differs from the last one.
     fn ask(&mut self, ctx: &egui::Context) {
         self.ask_slices();
-        if !self.slices_settled() {
+        if !self.slices_settled() || self.extraction.is_some() {
             ctx.request_repaint_after(Duration::from_millis(30));
         }
         let full = self.full_size();

@@ -19,6 +19,7 @@ pub mod mpr;
 mod paint;
 mod script;
 mod state;
+pub mod surface;
 pub mod window;
 
 use std::time::{Duration, Instant};

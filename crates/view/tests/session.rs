@@ -303,3 +303,46 @@ fn mpr_panes_show_the_slices_through_the_cursor() {
         "the axial slice follows"
     );
 }
+
+/// A scripted session extracts the surface of its isovalue in the background (the wait for
+/// completion includes it) into the file named, the same surface `brickvol_iso` makes.
+#[test]
+fn sessions_extract_the_isosurface_in_the_background() {
+    let _one = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let adapters = adapters();
+    let Some(paint) = adapters.first() else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let store = ct_store(dir.path());
+    let path = dir.path().join("bone.ply");
+    let script = format!(
+        r#"{{"size": [480, 360], "steps": [
+        {{"action": {{"mode": "iso"}}}},
+        {{"action": {{"iso": 300}}}},
+        {{"action": {{"extract": {{"path": {:?}, "level": 1}}}}}},
+        {{"wait": "complete"}}
+    ]}}"#,
+        path.display().to_string()
+    );
+    let (viewer, _) = session(&store, &Backend::Cpu { decode_threads: 2 }, paint, &script);
+    let done = viewer
+        .extracted()
+        .expect("the extraction finished before the session ended")
+        .as_ref()
+        .unwrap();
+    let (want, _) = brickvol_iso::isosurface(
+        &store,
+        &brickvol_iso::IsoOptions {
+            iso: 300.0,
+            level: 1,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert!(!want.triangles.is_empty());
+    assert_eq!(done.triangles, want.triangles.len());
+    let mut r = std::io::BufReader::new(std::fs::File::open(&path).unwrap());
+    let got = brickvol_iso::read_mesh(&mut r, brickvol_iso::MeshFormat::PlyBinary).unwrap();
+    assert_eq!(got.triangles, want.triangles);
+}
