@@ -172,6 +172,11 @@ pub struct RenderOptions {
     /// macro-cell the function makes invisible are classified as the point sample they start
     /// from (the same with skipping on or off).
     pub preintegrated: bool,
+    /// A brick that fails its checks (a damaged payload, a read error) is drawn as missing — from
+    /// a coarser ancestor, or not at all — and reported in [`FrameStats::bricks_damaged`] and
+    /// [`FrameStats::damage`], instead of failing the frame. For viewers, which show the error
+    /// and go on; `render` keeps it off, so that a damaged store is an error there.
+    pub damaged_as_missing: bool,
 }
 
 impl Default for RenderOptions {
@@ -188,6 +193,7 @@ impl Default for RenderOptions {
             iso: 0.0,
             tf2d: None,
             preintegrated: false,
+            damaged_as_missing: false,
         }
     }
 }
@@ -257,6 +263,12 @@ pub struct FrameStats {
     pub bricks_culled: u64,
     /// Drawn bricks not resident: drawn from a coarser ancestor, or not at all.
     pub bricks_missing: u64,
+    /// Bricks that failed their checks this frame and were drawn as missing
+    /// ([`RenderOptions::damaged_as_missing`]); they never arrive, so a frame whose only missing
+    /// bricks are damaged is not progressive.
+    pub bricks_damaged: u64,
+    /// The first damaged brick's error.
+    pub damage: Option<String>,
     /// Bricks decoded for this frame.
     pub bricks_decoded: u64,
     /// Stored (compressed) bytes of the bricks decoded for this frame.

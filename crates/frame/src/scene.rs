@@ -249,6 +249,7 @@ impl Scene {
             tf2d,
             preintegrated: self.preintegrated.unwrap_or(false),
             shading: self.shading.unwrap_or(true).then(Shading::default),
+            damaged_as_missing: false,
         };
         Ok(Resolved {
             camera,

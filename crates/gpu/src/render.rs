@@ -222,6 +222,8 @@ struct Uploaded {
     decoded: u64,
     bytes_read: u64,
     full: bool,
+    /// Bricks found damaged (and noted) by this upload.
+    damaged: u64,
 }
 
 /// The wgpu ray caster over one store: a brick pool and page table on the GPU, the shader, and
@@ -244,6 +246,9 @@ pub struct GpuRenderer {
     kept: Option<PlannedFrame>,
     /// What the last progressive frame's shader asked for, with priorities.
     requested: Vec<(BrickKey, u64)>,
+    /// Bricks that failed their checks, with their errors, drawn as missing since
+    /// ([`RenderOptions::damaged_as_missing`]): a store does not heal, so they are not read again.
+    damaged: HashMap<BrickKey, String>,
 }
 
 impl std::fmt::Debug for GpuRenderer {
@@ -337,6 +342,7 @@ impl GpuRenderer {
             timestamps,
             kept: None,
             requested: Vec::new(),
+            damaged: HashMap::new(),
         })
     }
 
@@ -417,22 +423,34 @@ impl GpuRenderer {
         let mut bytes_read = 0u64;
         let mut samples = 0u64;
         let mut rays = 0u64;
-        let missing;
+        let mut missing;
         let image;
 
         if until_complete {
-            // Chains of the cut's own bricks: a ray waits where one is not resident.
-            k.plan.resolve(&store, &|_| true);
-            missing = 0;
+            // Chains of the cut's own bricks (damaged ones: their nearest sound ancestor): a ray
+            // waits where one is not resident.
+            let sound = |damaged: &HashMap<BrickKey, String>| {
+                let d = damaged.clone();
+                move |key: BrickKey| !d.contains_key(&key)
+            };
+            missing = k.plan.resolve(&store, &sound(&self.damaged));
             k.tables.prepare(&store, &k.plan, tf, opts);
-            let fg = self.frame_gpu(k, tf, opts, &|_| false)?;
+            let mut fg = self.frame_gpu(k, tf, opts, &|_| false)?;
             let mut wanted = non_uniform(&store, k.load.needed.iter().copied());
             wanted.sort_by_key(|&(_, p)| p);
             let mut idle = 0u32;
             loop {
                 let loading = Instant::now();
                 self.pool.begin_frame();
-                let up = self.upload(&wanted)?;
+                let up = self.upload(&wanted, opts.damaged_as_missing)?;
+                if up.damaged > 0 {
+                    // Draw those from their ancestors: the frame starts over on the new chains.
+                    missing = k.plan.resolve(&store, &sound(&self.damaged));
+                    k.tables.prepare(&store, &k.plan, tf, opts);
+                    fg = self.frame_gpu(k, tf, opts, &|_| false)?;
+                    wanted = self.wanted_of(&k.plan, &vec![1; k.plan.nodes.len()], layout);
+                    continue;
+                }
                 decoded += up.decoded;
                 bytes_read += up.bytes_read;
                 self.page.sync(&self.gpu)?;
@@ -487,7 +505,7 @@ impl GpuRenderer {
             wanted.sort_by_key(|&(_, p)| p);
             wanted.dedup_by_key(|w| w.0);
             self.pool.begin_frame();
-            let up = self.upload(&wanted)?;
+            let up = self.upload(&wanted, opts.damaged_as_missing)?;
             decoded += up.decoded;
             bytes_read += up.bytes_read;
             let pool = &self.pool;
@@ -523,15 +541,27 @@ impl GpuRenderer {
         }
 
         let plan = &k.plan;
+        // Damaged bricks never arrive: missing only those, the frame is as complete as it gets.
+        let lost = plan
+            .nodes
+            .iter()
+            .filter(|n| n.drawn(opts.ess) && self.damaged.contains_key(&n.key))
+            .count() as u64;
         let mut f = FrameStats {
             samples,
             rays_in_volume: rays,
             bricks_in_cut: plan.nodes.len() as u64,
             bricks_missing: missing,
+            bricks_damaged: lost,
+            damage: self
+                .damaged
+                .iter()
+                .min_by_key(|(k, _)| (k.level, k.coord))
+                .map(|(_, e)| e.clone()),
             bricks_decoded: decoded,
             bytes_read,
             ert_bound: opts.ert,
-            progressive: missing > 0,
+            progressive: missing > lost,
             budget_limited: plan.budget_limited,
             seconds_plan,
             seconds_load,
@@ -574,11 +604,19 @@ impl GpuRenderer {
                 continue;
             }
             let node = &plan.nodes[n];
+            // A damaged brick is drawn from its nearest sound ancestor: ask for that one.
             let mut key = Some(node.key);
+            while let Some(k) = key.filter(|k| self.damaged.contains_key(k)) {
+                key = layout.parent(k);
+            }
             for _ in 0..node.chain.len().max(1) {
                 let Some(k) = key else { break };
                 let uniform = self.store.record(k).is_some_and(|r| r.is_uniform());
-                if !uniform && self.pool.slot_of(k).is_none() && seen.insert(k) {
+                if !uniform
+                    && !self.damaged.contains_key(&k)
+                    && self.pool.slot_of(k).is_none()
+                    && seen.insert(k)
+                {
                     out.push((k, load_priority(layout, k, node.distance)));
                 }
                 key = layout.parent(k);
@@ -590,12 +628,15 @@ impl GpuRenderer {
 
     /// Pins the resident bricks of `wanted` and uploads the others, in order, until the frame's
     /// upload budget is spent or every slot is pinned.
-    fn upload(&mut self, wanted: &[(BrickKey, u64)]) -> Result<Uploaded> {
+    fn upload(&mut self, wanted: &[(BrickKey, u64)], tolerate: bool) -> Result<Uploaded> {
         let slot_bytes =
             u64::from(self.pool.edge()).pow(3) * self.pool.format().texel_bytes() as u64;
         let max = (self.opts.upload_bytes_per_frame / slot_bytes.max(1)).max(1) as usize;
         let mut todo = Vec::new();
         for &(key, _) in wanted {
+            if self.damaged.contains_key(&key) {
+                continue;
+            }
             if self.pool.pin(key).is_none() {
                 if todo.len() >= max.min(self.pool.slot_count() as usize) {
                     continue;
@@ -613,11 +654,19 @@ impl GpuRenderer {
             .filter(|k| !store.cache().contains(k))
             .copied()
             .collect();
-        let bricks: Vec<Arc<Brick>> = todo
-            .par_iter()
-            .map(|k| store.brick(*k))
-            .collect::<std::result::Result<_, _>>()
-            .map_err(brickvol_frame::RenderError::from)?;
+        let decoded: Vec<(BrickKey, std::result::Result<Arc<Brick>, _>)> =
+            todo.par_iter().map(|k| (*k, store.brick(*k))).collect();
+        let mut bricks = Vec::with_capacity(decoded.len());
+        for (key, b) in decoded {
+            match b {
+                Ok(b) => bricks.push(b),
+                Err(e) if tolerate => {
+                    self.damaged.entry(key).or_insert_with(|| e.to_string());
+                    up.damaged += 1;
+                }
+                Err(e) => return Err(brickvol_frame::RenderError::from(e).into()),
+            }
+        }
         for b in &bricks {
             let u = self.pool.upload(&self.gpu, b)?;
             if u == Upload::Full {

@@ -45,7 +45,7 @@ use brickvol_frame::{
     PlannedFrame, Relevance, RenderError, RenderOptions, Residency, TransferFunction, Wait,
     lattice_range,
 };
-use brickvol_store::{Accessor, Brick, BrickKey, Layout, Prefetcher, Store};
+use brickvol_store::{Accessor, Brick, BrickKey, Layout, Prefetcher, Store, StoreError};
 use brickvol_volume::Scalar;
 use rayon::prelude::*;
 
@@ -240,6 +240,40 @@ impl Projected {
     }
 }
 
+/// The bricks that failed their checks in a frame, with their errors, when they are drawn as
+/// missing ([`RenderOptions::damaged_as_missing`]).
+struct Damaged {
+    tolerate: bool,
+    bricks: HashMap<BrickKey, String>,
+}
+
+impl Damaged {
+    /// Notes `key`'s error, or returns it when damaged bricks fail the frame.
+    fn note(&mut self, key: BrickKey, e: StoreError) -> Result<(), RenderError> {
+        if !self.tolerate {
+            return Err(e.into());
+        }
+        self.bricks.entry(key).or_insert_with(|| e.to_string());
+        Ok(())
+    }
+
+    /// The first error, by brick order.
+    fn first(&self) -> Option<String> {
+        self.bricks
+            .iter()
+            .min_by_key(|(k, _)| (k.level, k.coord))
+            .map(|(_, e)| e.clone())
+    }
+
+    /// Drawn nodes of `plan` whose own brick is damaged (missing for good).
+    fn drawn_nodes(&self, plan: &FramePlan, ess: bool) -> u64 {
+        plan.nodes
+            .iter()
+            .filter(|n| n.drawn(ess) && self.bricks.contains_key(&n.key))
+            .count() as u64
+    }
+}
+
 /// The bricks a frame holds for its duration, by key: the CPU renderer's [`Residency`].
 struct Held(HashMap<BrickKey, Arc<Brick>>);
 
@@ -285,13 +319,26 @@ fn frame(
         .collect();
     // The bricks this frame may draw, held for its duration.
     let mut held = Held(HashMap::new());
+    // Bricks that failed their checks, when they are drawn as missing (else the first fails
+    // the frame).
+    let mut damaged = Damaged {
+        tolerate: opts.damaged_as_missing,
+        bricks: HashMap::new(),
+    };
     match prefetcher {
         None => {
-            let got: Vec<(BrickKey, Arc<Brick>)> = needed
+            let got: Vec<(BrickKey, Result<Arc<Brick>, StoreError>)> = needed
                 .par_iter()
-                .map(|(k, _)| store.brick(*k).map(|b| (*k, b)))
-                .collect::<Result<_, _>>()?;
-            held.0.extend(got);
+                .map(|(k, _)| (*k, store.brick(*k)))
+                .collect();
+            for (k, b) in got {
+                match b {
+                    Ok(b) => {
+                        held.0.insert(k, b);
+                    }
+                    Err(e) => damaged.note(k, e)?,
+                }
+            }
         }
         Some(p) => {
             for k in &resident_before {
@@ -304,11 +351,11 @@ fn frame(
             p.completed();
             p.begin_frame();
             p.request_batch(k.load.coarse.iter().chain(needed).copied());
-            let errors = |p: &Prefetcher| -> Result<(), RenderError> {
-                match p.take_errors().into_iter().next() {
-                    Some((_, e)) => Err(e.into()),
-                    None => Ok(()),
+            let errors = |p: &Prefetcher, damaged: &mut Damaged| -> Result<(), RenderError> {
+                for (key, e) in p.take_errors() {
+                    damaged.note(key, e)?;
                 }
+                Ok(())
             };
             match wait {
                 Wait::Nothing => {}
@@ -320,11 +367,19 @@ fn frame(
                                 held.0.insert(*key, b);
                                 break;
                             }
-                            errors(p)?;
+                            errors(p, &mut damaged)?;
+                            if damaged.bricks.contains_key(key) {
+                                break;
+                            }
                             cancel.check()?;
                             if p.pending() == 0 {
                                 // Evicted or never queued (resident when asked): decode here.
-                                held.0.insert(*key, store.brick(*key)?);
+                                match store.brick(*key) {
+                                    Ok(b) => {
+                                        held.0.insert(*key, b);
+                                    }
+                                    Err(e) => damaged.note(*key, e)?,
+                                }
                                 break;
                             }
                             // Woken by the next completion (or error), not by polling.
@@ -338,17 +393,25 @@ fn frame(
                     while !p.wait_idle_for(Duration::from_millis(50)) {
                         cancel.check()?;
                     }
-                    errors(p)?;
+                    errors(p, &mut damaged)?;
                     for (key, _) in needed {
-                        let b = match store.cache().peek(key) {
-                            Some(b) => b,
-                            None => store.brick(*key)?,
-                        };
-                        held.0.insert(*key, b);
+                        if damaged.bricks.contains_key(key) {
+                            continue;
+                        }
+                        match store
+                            .cache()
+                            .peek(key)
+                            .map_or_else(|| store.brick(*key), Ok)
+                        {
+                            Ok(b) => {
+                                held.0.insert(*key, b);
+                            }
+                            Err(e) => damaged.note(*key, e)?,
+                        }
                     }
                 }
             }
-            errors(p)?;
+            errors(p, &mut damaged)?;
         }
     }
     cancel.check()?;
@@ -408,10 +471,13 @@ fn frame(
         samples_merged: rays.merged,
         bricks_in_cut: plan.nodes.len() as u64,
         bricks_missing: missing,
+        bricks_damaged: damaged.bricks.len() as u64,
+        damage: damaged.first(),
         bricks_decoded: decoded.len() as u64,
         bytes_read,
         ert_bound: opts.ert,
-        progressive: missing > 0,
+        // Damaged bricks never arrive: missing only those, the frame is as complete as it gets.
+        progressive: missing > damaged.drawn_nodes(plan, opts.ess),
         budget_limited: plan.budget_limited,
         seconds_plan,
         seconds_load,

@@ -855,6 +855,13 @@ impl Viewer {
                 }
                 l += &format!("  error ≈ {:.4}", st.error_estimate);
                 lines.push(l);
+                if st.bricks_damaged > 0 {
+                    lines.push(format!(
+                        "{} damaged brick(s) drawn as missing: {}",
+                        st.bricks_damaged,
+                        st.damage.as_deref().unwrap_or("")
+                    ));
+                }
             }
         }
         let axes = self.state.axes;
@@ -1414,11 +1421,16 @@ impl Viewer {
         };
         let id = self.next_id;
         self.next_id += 1;
+        // A damaged brick is shown as missing, its error on screen, rather than failing frames.
+        let options = brickvol_frame::RenderOptions {
+            damaged_as_missing: true,
+            ..resolved.options
+        };
         self.engine.submit(Request {
             id,
             camera: resolved.camera,
             tf: resolved.tf,
-            options: resolved.options,
+            options,
             interactive,
             display: full,
         });

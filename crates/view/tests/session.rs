@@ -346,3 +346,61 @@ fn sessions_extract_the_isosurface_in_the_background() {
     let got = brickvol_iso::read_mesh(&mut r, brickvol_iso::MeshFormat::PlyBinary).unwrap();
     assert_eq!(got.triangles, want.triangles);
 }
+
+/// A damaged brick shows as missing, with its error on screen, on every renderer: the session
+/// ends on a complete frame (nothing else is missing), the frame reports the brick and its error,
+/// and the picture is the undamaged one but for that brick, drawn from its coarser ancestor.
+#[test]
+fn a_damaged_brick_shows_as_missing_not_as_a_failure() {
+    let _one = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let adapters = adapters();
+    let Some(paint) = adapters.first() else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let sound = ct_store(dir.path());
+    // A level-0 brick in the middle of the body, where the bone preset draws.
+    let key = brickvol_store::BrickKey {
+        level: 0,
+        coord: [1, 1, 2],
+    };
+    let rec = *sound.record(key).unwrap();
+    assert!(rec.length > 0 && !rec.is_uniform());
+    let script = r#"{"size": [320, 240], "steps": [
+        {"wait": "complete"},
+        {"frame_shot": "frame.png"}
+    ]}"#;
+    let (viewer, _) = session(&sound, &Backend::Cpu { decode_threads: 2 }, paint, script);
+    let reference = viewer.settled().unwrap().image.clone();
+    drop(viewer);
+    let path = sound.path().to_path_buf();
+    drop(sound);
+    let data = path.join("data.bin");
+    let mut bytes = std::fs::read(&data).unwrap();
+    bytes[rec.offset as usize + rec.length as usize / 2] ^= 0x5a;
+    std::fs::write(&data, bytes).unwrap();
+    let store = Arc::new(Store::open(&path).unwrap());
+    let mut backends = vec![Backend::Cpu { decode_threads: 2 }];
+    backends.extend(adapters.iter().map(|a| Backend::Gpu {
+        adapter: Some(a.clone()),
+        budget_bytes: 32 << 20,
+    }));
+    for backend in &backends {
+        store.cache().clear();
+        let (viewer, _) = session(&store, backend, paint, script);
+        assert_eq!(viewer.error(), None, "{backend:?}");
+        let fin = viewer
+            .settled()
+            .unwrap_or_else(|| panic!("{backend:?}: no complete frame"));
+        assert!(
+            fin.stats.bricks_damaged >= 1,
+            "{backend:?}: {:?}",
+            fin.stats
+        );
+        let damage = fin.stats.damage.as_deref().unwrap_or("");
+        assert!(damage.contains("brick"), "{backend:?}: {damage}");
+        let p = psnr(&fin.image, &reference);
+        eprintln!("{backend:?}: damaged frame vs sound frame {p:.1} dB; {damage}");
+        assert!(p.is_finite() && p >= 25.0, "{backend:?}: {p:.1} dB");
+    }
+}
