@@ -219,6 +219,10 @@ pub struct Viewer {
     /// The path and level the extraction fields hold.
     extract_path: String,
     extract_level: usize,
+    /// The actions of the session so far, when recording ([`Viewer::record`]).
+    recording: Option<Vec<Action>>,
+    /// The UI's size in points (as of the last UI frame).
+    screen: [u32; 2],
 }
 
 /// What the viewer received from the worker over its life.
@@ -248,6 +252,8 @@ impl Viewer {
             extracted: None,
             extract_path: "surface.ply".into(),
             extract_level: 0,
+            recording: None,
+            screen: [0, 0],
             histogram: histogram(&store),
             range: [r[0] as f32, r[1] as f32],
             engine,
@@ -356,6 +362,52 @@ impl Viewer {
         ))
     }
 
+    /// Starts (or stops) recording the session: every change of the view, from the mouse, the
+    /// keys or the panels, as the [`Action`] it amounts to (a drag's many small turns as one).
+    pub fn record(&mut self, on: bool) {
+        self.recording = on.then(Vec::new);
+    }
+
+    /// The session recorded so far as a script ([`crate::Script`]): the window's size, the
+    /// actions in order, then a wait for the complete frame; `None` when not recording. Replayed
+    /// with `--script`, it ends on the same view.
+    pub fn recorded(&self) -> Option<String> {
+        let actions = self.recording.as_ref()?;
+        let mut steps: Vec<serde_json::Value> = actions
+            .iter()
+            .map(|a| serde_json::json!({ "action": a }))
+            .collect();
+        steps.push(serde_json::json!({ "wait": "complete" }));
+        let script = serde_json::json!({ "size": self.screen, "steps": steps });
+        Some(serde_json::to_string_pretty(&script).expect("a script serializes") + "\n")
+    }
+
+    /// Adds `action` to the recording, merged with the last one when both are the same kind of
+    /// move (turns, zooms and pans of one gesture add up).
+    fn log(&mut self, action: &Action) {
+        let Some(log) = self.recording.as_mut() else {
+            return;
+        };
+        match (log.last_mut(), action) {
+            (Some(Action::Orbit([a, e])), Action::Orbit([da, de])) => {
+                *a += da;
+                *e += de;
+            }
+            (Some(Action::Zoom(f)), Action::Zoom(g)) => *f *= g,
+            (Some(Action::Pan([r, u])), Action::Pan([dr, du])) => {
+                *r += dr;
+                *u += du;
+            }
+            (Some(Action::Cursor(p)), Action::Cursor(q)) => *p = *q,
+            (Some(Action::MovePoint { index: i, .. }), Action::MovePoint { index: j, .. })
+                if i == j =>
+            {
+                *log.last_mut().expect("a last action") = action.clone();
+            }
+            _ => log.push(action.clone()),
+        }
+    }
+
     /// The last extraction's outcome (`None` before one has finished).
     pub fn extracted(&self) -> Option<&Result<Extracted, String>> {
         self.extracted.as_ref()
@@ -401,8 +453,21 @@ impl Viewer {
         self.shown.as_ref().map(|s| &s.frame)
     }
 
-    /// Does what `action` says.
+    /// Does what `action` says (and records it, when recording).
     pub fn act(&mut self, action: &Action) -> Result<(), String> {
+        self.apply(action)?;
+        // Paging is recorded as the cursor it moves to (the one action that calls another);
+        // extractions write files, which a replay must not repeat.
+        if !matches!(
+            action,
+            Action::Page { .. } | Action::Extract { .. } | Action::CancelExtract
+        ) {
+            self.log(action);
+        }
+        Ok(())
+    }
+
+    fn apply(&mut self, action: &Action) -> Result<(), String> {
         let s = &mut self.state;
         match action {
             Action::Mode(m) => {
@@ -581,6 +646,8 @@ impl Viewer {
 
     /// One UI frame.
     pub fn ui(&mut self, ui: &mut egui::Ui) {
+        let r = ui.ctx().content_rect();
+        self.screen = [r.width().round() as u32, r.height().round() as u32];
         self.take_reports(ui.ctx());
         let ctx = ui.ctx().clone();
         self.keys(&ctx);
@@ -769,8 +836,10 @@ impl Viewer {
         if d != egui::Vec2::ZERO {
             let shift = ui.input(|i| i.modifiers.shift);
             if response.dragged_by(egui::PointerButton::Primary) && !shift {
-                self.state
-                    .orbit(-d.x * ORBIT_PER_POINT, d.y * ORBIT_PER_POINT);
+                let _ = self.act(&Action::Orbit([
+                    -d.x * ORBIT_PER_POINT,
+                    d.y * ORBIT_PER_POINT,
+                ]));
             } else {
                 let h = rect.height().max(1.0);
                 let _ = self.act(&Action::Pan([d.x / h, -d.y / h]));
@@ -796,7 +865,7 @@ impl Viewer {
                     .sum()
             });
             if scroll != 0.0 {
-                self.state.zoom_by((scroll / 200.0).exp());
+                let _ = self.act(&Action::Zoom((scroll / 200.0).exp()));
                 self.last_wheel = Some(Instant::now());
             }
         }

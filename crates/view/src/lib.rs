@@ -41,6 +41,8 @@ pub struct SessionStats {
     pub frame_seconds: Vec<f64>,
     /// Wall seconds of the whole session.
     pub seconds: f64,
+    /// The session as a script, when the viewer recorded it ([`Viewer::record`]).
+    pub recorded: Option<String>,
 }
 
 /// Output `index` of the session's [`Script::outputs`] with its bytes, written by the caller
@@ -106,6 +108,7 @@ pub fn run_offscreen(
         }
     }
     stats.seconds = started.elapsed().as_secs_f64();
+    stats.recorded = viewer.recorded();
     Ok(stats)
 }
 

@@ -59,6 +59,7 @@ pub fn run<'w>(
         .map_err(|e| format!("the window's event loop failed: {e}"))?;
     app.result?;
     app.stats.seconds = app.started.elapsed().as_secs_f64();
+    app.stats.recorded = app.viewer.recorded();
     Ok(app.stats)
 }
 

@@ -404,3 +404,73 @@ fn a_damaged_brick_shows_as_missing_not_as_a_failure() {
         assert!(p.is_finite() && p >= 25.0, "{backend:?}: {p:.1} dB");
     }
 }
+
+/// A recorded session replays to the same view: drags, the wheel, keys and panel actions are
+/// recorded as the actions they amount to, and the recording played in a fresh viewer ends on
+/// the same state (orbit, zoom, pan, mode, transfer function) and the same scene.
+#[test]
+fn a_recorded_session_replays_to_the_same_view() {
+    let _one = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let adapters = adapters();
+    let Some(paint) = adapters.first() else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let store = ct_store(dir.path());
+    let play = |script: &str, record: bool| {
+        let script = Script::from_json(script, "session").unwrap();
+        let size = script.size.unwrap();
+        let engine = Engine::start(
+            store.clone(),
+            &Backend::Cpu { decode_threads: 2 },
+            Arc::new(|| {}),
+        )
+        .unwrap();
+        let mut viewer = Viewer::new(engine, &Scene::default()).unwrap();
+        viewer.record(record);
+        let mut surface = Offscreen::new(Some(paint), size).unwrap();
+        let mut player = Player::new(script);
+        let stats =
+            run_offscreen(&mut viewer, &mut player, &mut surface, &mut |_, _| Ok(())).unwrap();
+        (viewer, stats)
+    };
+    let (live, stats) = play(
+        r#"{"size": [480, 360], "steps": [
+        {"drag": {"from": [100, 100], "to": [160, 80], "steps": 5}},
+        {"scroll": {"at": [120, 120], "delta": 60}},
+        {"drag": {"from": [100, 100], "to": [90, 130], "button": "secondary", "steps": 3}},
+        {"key": "ArrowLeft"},
+        {"action": {"preset": "ct-bone"}},
+        {"action": {"move_point": {"index": 1, "value": 250, "opacity": 0.7}}},
+        {"action": {"move_point": {"index": 1, "value": 280, "opacity": 0.8}}},
+        {"action": {"mode": "mip"}},
+        {"wait": "complete"}
+    ]}"#,
+        true,
+    );
+    let recorded = stats.recorded.expect("a recording");
+    assert!(
+        recorded.contains("\"orbit\"") && recorded.contains("\"zoom\""),
+        "{recorded}"
+    );
+    let (replayed, stats) = play(&recorded, false);
+    assert_eq!(stats.recorded, None);
+    let (a, b) = (live.state(), replayed.state());
+    assert!(
+        (a.azimuth - b.azimuth).abs() < 1e-3,
+        "{} vs {}",
+        a.azimuth,
+        b.azimuth
+    );
+    assert!((a.elevation - b.elevation).abs() < 1e-3);
+    assert!((a.zoom / b.zoom - 1.0).abs() < 1e-4);
+    for k in 0..3 {
+        assert!(
+            (a.pan[k] - b.pan[k]).abs() < 1e-3 * (1.0 + a.pan[k].abs()),
+            "pan"
+        );
+    }
+    assert_ne!(a.pan, [0.0; 3], "the right-drag panned");
+    assert_eq!((a.mode, &a.tf), (b.mode, &b.tf));
+    assert_eq!(a.tf.points()[1].value, 280.0);
+}

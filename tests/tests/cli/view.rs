@@ -120,6 +120,51 @@ fn offscreen_sessions_on_either_renderer_end_on_the_frame_render_draws() {
         assert!(o.stderr.contains("session over"), "{o}");
         check_outputs(dir.path(), &store);
     }
+    // --record: the session as a script that replays to the same frame.
+    let script = session(dir.path());
+    let rec = dir.path().join("rec.json");
+    ok(&[
+        "view",
+        s(&store),
+        "--script",
+        s(&script),
+        "--offscreen",
+        "--cpu",
+        "--record",
+        s(&rec),
+    ]);
+    let mut replay: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&rec).unwrap()).unwrap();
+    assert_eq!(replay["size"], serde_json::json!([400, 300]), "{replay}");
+    let again = dir.path().join("again.png");
+    replay["steps"]
+        .as_array_mut()
+        .unwrap()
+        .push(serde_json::json!({ "frame_shot": s(&again) }));
+    let replay_path = dir.path().join("replay.json");
+    std::fs::write(&replay_path, replay.to_string()).unwrap();
+    ok(&[
+        "view",
+        s(&store),
+        "--script",
+        s(&replay_path),
+        "--offscreen",
+        "--cpu",
+    ]);
+    let p = psnr8(&png(&again), &png(&dir.path().join("frame.png")));
+    assert!(p >= 40.0, "replayed recording vs the session: {p:.1} dB");
+    fails(
+        &[
+            "view",
+            s(&store),
+            "--script",
+            s(&script),
+            "--offscreen",
+            "--record",
+            s(&dir.path().join("rec.txt")),
+        ],
+        &["--record", "rec.txt", ".json"],
+    );
 }
 
 /// A free X display number: no lock file and no socket.

@@ -283,6 +283,10 @@ pub struct ViewArgs {
     /// Run without a window (with --script): the viewer is painted into an offscreen texture.
     #[arg(long, requires = "script")]
     pub offscreen: bool,
+    /// Write the session, when it ends, as a script (JSON) that --script replays to the same
+    /// view: every turn, zoom, pan and panel change as the action it amounts to.
+    #[arg(long, value_name = "FILE")]
+    pub record: Option<PathBuf>,
 }
 
 #[derive(Args, Default)]

@@ -63,6 +63,15 @@ pub fn run(args: &ViewArgs) -> Result<ExitCode> {
             slots.push(files.output(&path, &format!("the session's {flag}"))?);
         }
     }
+    let record = match &args.record {
+        Some(p) => {
+            if p.extension().and_then(|e| e.to_str()) != Some("json") {
+                bail!("--record {}: name the session .json", p.display());
+            }
+            Some(files.output(p, "--record")?)
+        }
+        None => None,
+    };
     let size = match (args.size, script.as_ref().and_then(|s| s.size)) {
         (Some((w, h)), _) => [w, h],
         (None, Some(s)) => s,
@@ -90,7 +99,9 @@ pub fn run(args: &ViewArgs) -> Result<ExitCode> {
     let title = format!("brickvol view — {}", args.store.display());
     let make = |wake: Arc<dyn Fn() + Send + Sync>| -> std::result::Result<Viewer, String> {
         let engine = Engine::start(store.clone(), &backend, wake)?;
-        Viewer::new(engine, &scene)
+        let mut viewer = Viewer::new(engine, &scene)?;
+        viewer.record(record.is_some());
+        Ok(viewer)
     };
     let mut write = |index: usize, bytes: Vec<u8>| -> std::result::Result<(), String> {
         let slot = slots[index];
@@ -116,6 +127,9 @@ pub fn run(args: &ViewArgs) -> Result<ExitCode> {
         )
         .map_err(|e| anyhow!(e))?,
     };
+    if let (Some(slot), Some(text)) = (record, stats.recorded.as_ref()) {
+        files.write(slot, |w| std::io::Write::write_all(w, text.as_bytes()))?;
+    }
     files.commit()?;
     if args.script.is_some() {
         report(&stats, &args.store);
