@@ -19,7 +19,10 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use brickvol_frame::{ControlPoint, Mode, PRESETS, PatientAxes, Scene, TransferFunction};
+use brickvol_frame::{
+    ControlPoint, Mode, PRESETS, PRESETS_2D, PatientAxes, Scene, TransferFunction,
+    TransferFunction2D, Widget,
+};
 use brickvol_render::Window as SliceWindow;
 use brickvol_store::Store;
 
@@ -27,6 +30,7 @@ use crate::engine::{Delivered, Engine, Report, Request};
 use crate::mpr::{Pane, SliceImage, SliceReport, SliceRequest, Slicer};
 use crate::state::ViewState;
 use crate::surface::{Extracted, Extraction};
+use crate::tf2d_edit::{Editor2D, Histogram2DTask, new_widget};
 
 /// How long after a wheel turn the view counts as moving.
 const MOVING_AFTER_WHEEL: Duration = Duration::from_millis(150);
@@ -113,6 +117,11 @@ pub enum Action {
     },
     /// Stop the extraction running (nothing is written).
     CancelExtract,
+    /// The 2D transfer function (value × gradient magnitude) DVR uses instead of the 1D one, in
+    /// its JSON form (`{"kind": "2d", "widgets": [...]}`); `null` goes back to the 1D one.
+    Tf2d(Option<serde_json::Value>),
+    /// Show the 2D editor (true) or the 1D one in the bottom panel.
+    Editor2d(bool),
     /// The slices' window/level (data units; the width positive).
     SliceWindow {
         /// The value shown mid-grey.
@@ -223,6 +232,10 @@ pub struct Viewer {
     recording: Option<Vec<Action>>,
     /// The UI's size in points (as of the last UI frame).
     screen: [u32; 2],
+    /// The bottom panel shows the 2D editor.
+    tab_2d: bool,
+    histogram_2d: Histogram2DTask,
+    editor_2d: Editor2D,
 }
 
 /// What the viewer received from the worker over its life.
@@ -254,6 +267,9 @@ impl Viewer {
             extract_level: 0,
             recording: None,
             screen: [0, 0],
+            tab_2d: false,
+            histogram_2d: Histogram2DTask::default(),
+            editor_2d: Editor2D::default(),
             histogram: histogram(&store),
             range: [r[0] as f32, r[1] as f32],
             engine,
@@ -317,7 +333,8 @@ impl Viewer {
             && asked.size == self.full_size()
             && asked.key == self.key()
             && self.slices_settled()
-            && self.extraction.is_none())
+            && self.extraction.is_none()
+            && (!self.tab_2d || self.histogram_2d.get().is_some()))
         .then_some(&shown.frame)
     }
 
@@ -399,6 +416,7 @@ impl Viewer {
                 *u += du;
             }
             (Some(Action::Cursor(p)), Action::Cursor(q)) => *p = *q,
+            (Some(Action::Tf2d(a)), Action::Tf2d(b)) => *a = b.clone(),
             (Some(Action::MovePoint { index: i, .. }), Action::MovePoint { index: j, .. })
                 if i == j =>
             {
@@ -406,6 +424,11 @@ impl Viewer {
             }
             _ => log.push(action.clone()),
         }
+    }
+
+    /// The 2D editor (where its plot is, for scripted drags).
+    pub fn editor_2d(&self) -> &crate::tf2d_edit::Editor2D {
+        &self.editor_2d
     }
 
     /// The last extraction's outcome (`None` before one has finished).
@@ -623,6 +646,20 @@ impl Viewer {
             Action::CancelExtract => {
                 if let Some(e) = &self.extraction {
                     e.cancel();
+                }
+            }
+            Action::Editor2d(on) => self.tab_2d = *on,
+            Action::Tf2d(v) => {
+                s.tf2d = match v {
+                    None => None,
+                    Some(v) => Some(
+                        TransferFunction2D::from_json(&v.to_string(), "the 2D transfer function")
+                            .map_err(|e| e.to_string())?,
+                    ),
+                };
+                let n = s.tf2d.as_ref().map_or(0, |t| t.widgets().len());
+                if self.editor_2d.selected.is_some_and(|i| i >= n) {
+                    self.editor_2d.selected = None;
                 }
             }
             Action::SliceWindow { center, width } => {
@@ -1305,6 +1342,101 @@ impl Viewer {
     }
 
     fn tf_editor(&mut self, ui: &mut egui::Ui) {
+        // The panel's width before any control can stretch it.
+        let width = ui.max_rect().width();
+        let mut tab = self.tab_2d;
+        ui.horizontal_wrapped(|ui| {
+            ui.selectable_value(&mut tab, false, "1D transfer function");
+            ui.selectable_value(&mut tab, true, "2D (value × gradient)");
+        });
+        if tab != self.tab_2d {
+            let _ = self.act(&Action::Editor2d(tab));
+        }
+        if self.tab_2d {
+            self.tf2d_editor(ui, width);
+            return;
+        }
+        self.tf1d_editor(ui);
+    }
+
+    /// The 2D editor: its toolbar (add a box or a triangle, presets, back to 1D; the selected
+    /// widget's colour, opacity, delete), then the widgets over the histogram.
+    fn tf2d_editor(&mut self, ui: &mut egui::Ui, width: f32) {
+        let store = self.store().clone();
+        self.histogram_2d.start(&store, self.engine.waker());
+        let hist = self.histogram_2d.get();
+        let (value, gmax) = match hist {
+            Some(Ok(h)) => (h.value, h.gradient_max),
+            _ => (self.range, 1.0),
+        };
+        let json = |t: &TransferFunction2D| serde_json::from_str(&t.to_json()).ok();
+        // The function of `ws`, or the 1D one again when none is left.
+        let of = |ws: Vec<Widget>| -> Option<Action> {
+            if ws.is_empty() {
+                return Some(Action::Tf2d(None));
+            }
+            TransferFunction2D::new(ws, "the 2D editor")
+                .ok()
+                .map(|t| Action::Tf2d(json(&t)))
+        };
+        let mut act = None;
+        let current = self.state.tf2d.clone();
+        let widgets: Vec<Widget> = current
+            .as_ref()
+            .map_or(Vec::new(), |t| t.widgets().to_vec());
+        // Wrapped, so a narrow panel keeps its width and the plot stays inside it.
+        ui.horizontal_wrapped(|ui| {
+            for (label, triangle) in [("add box", false), ("add triangle", true)] {
+                if ui.button(label).clicked() {
+                    let mut ws = widgets.clone();
+                    ws.push(new_widget(triangle, value, gmax));
+                    act = of(ws);
+                }
+            }
+            for (name, _) in PRESETS_2D {
+                if ui.button(*name).clicked() {
+                    act = TransferFunction2D::preset(name)
+                        .ok()
+                        .map(|t| Action::Tf2d(json(&t)));
+                }
+            }
+            if current.is_some() && ui.button("use 1D").clicked() {
+                act = Some(Action::Tf2d(None));
+            }
+            if let Some(i) = self.editor_2d.selected.filter(|i| *i < widgets.len()) {
+                let rgba = widgets[i].rgba();
+                let (mut rgb, mut a) = ([rgba[0], rgba[1], rgba[2]], rgba[3]);
+                let c = ui.color_edit_button_rgb(&mut rgb).changed();
+                let o = ui
+                    .add(egui::Slider::new(&mut a, 0.0..=1.0).text("opacity"))
+                    .changed();
+                if c || o {
+                    let mut ws = widgets.clone();
+                    let new = [rgb[0], rgb[1], rgb[2], a];
+                    match &mut ws[i] {
+                        Widget::Box(b) => b.rgba = new,
+                        Widget::Triangle(t) => t.rgba = new,
+                    }
+                    act = of(ws);
+                }
+                if ui.button("delete").clicked() {
+                    let mut ws = widgets.clone();
+                    ws.remove(i);
+                    act = of(ws);
+                }
+            }
+        });
+        if let Some(ws) = self.editor_2d.ui(ui, width, &widgets, hist, self.range) {
+            act = of(ws);
+        }
+        if let Some(a) = act
+            && let Err(e) = self.act(&a)
+        {
+            self.error = Some(e);
+        }
+    }
+
+    fn tf1d_editor(&mut self, ui: &mut egui::Ui) {
         let (rect, response) = ui.allocate_exact_size(
             egui::vec2(ui.available_width(), ui.available_height().max(60.0)),
             egui::Sense::click_and_drag(),
@@ -1447,7 +1579,8 @@ impl Viewer {
     /// Sends the request the view needs now, if it differs from the last one.
     fn ask(&mut self, ctx: &egui::Context) {
         self.ask_slices();
-        if !self.slices_settled() || self.extraction.is_some() {
+        let counting = self.tab_2d && self.histogram_2d.get().is_none();
+        if !self.slices_settled() || self.extraction.is_some() || counting {
             ctx.request_repaint_after(Duration::from_millis(30));
         }
         let full = self.full_size();

@@ -20,6 +20,7 @@ mod paint;
 mod script;
 mod state;
 pub mod surface;
+pub mod tf2d_edit;
 pub mod window;
 
 use std::time::{Duration, Instant};

@@ -5,6 +5,7 @@
 
 use brickvol_frame::{
     Aabb, Mode, PatientAxes, Resolved, Scene, SceneCamera, SceneError, TransferFunction,
+    TransferFunction2D,
 };
 use brickvol_store::Store;
 use glam::Vec3;
@@ -35,6 +36,8 @@ pub struct ViewState {
     pub tolerance: f32,
     /// The transfer function.
     pub tf: TransferFunction,
+    /// The 2D transfer function over value × gradient magnitude that DVR uses instead, if any.
+    pub tf2d: Option<TransferFunction2D>,
     /// The preset `tf` is, while unedited.
     pub preset: Option<String>,
 }
@@ -90,6 +93,7 @@ impl ViewState {
                 (Some(_), _) => None,
             },
             tf: resolved.tf,
+            tf2d: resolved.options.tf2d,
             base,
         })
     }
@@ -136,6 +140,11 @@ impl ViewState {
                 s.tf = serde_json::from_str(&self.tf.to_json()).ok();
             }
         }
+        s.preset_2d = None;
+        s.tf2d = self
+            .tf2d
+            .as_ref()
+            .and_then(|t| serde_json::from_str(&t.to_json()).ok());
         s
     }
 

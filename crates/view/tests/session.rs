@@ -474,3 +474,72 @@ fn a_recorded_session_replays_to_the_same_view() {
     assert_eq!((a.mode, &a.tf), (b.mode, &b.tf));
     assert_eq!(a.tf.points()[1].value, 280.0);
 }
+
+/// The 2D transfer function: set by its action it changes the frame, and the refined frame equals
+/// `render` of the saved scene (which carries the function); a drag on a widget in the 2D editor
+/// moves it by the drag, in the plot's units.
+#[test]
+fn the_2d_transfer_function_edits_the_frame_and_its_scene() {
+    let _one = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let adapters = adapters();
+    let Some(paint) = adapters.first() else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let store = ct_store(dir.path());
+    let tf2d = r#"{"kind": "2d", "widgets": [
+        {"type": "box", "value": [300, 1500], "gradient": [20, 100000], "falloff": [150, 10],
+         "rgba": [1.0, 0.9, 0.8, 0.7]}]}"#;
+    let script = format!(
+        r#"{{"size": [480, 360], "steps": [
+        {{"wait": "complete"}},
+        {{"frame_shot": "one.png"}},
+        {{"action": {{"editor2d": true}}}},
+        {{"action": {{"tf2d": {tf2d}}}}},
+        {{"wait": "complete"}},
+        {{"frame_shot": "two.png"}},
+        {{"save_scene": "view.json"}}
+    ]}}"#
+    );
+    let backend = Backend::Cpu { decode_threads: 2 };
+    let (viewer, out) = session(&store, &backend, paint, &script);
+    let (one, two) = (decode(&out[0]), decode(&out[1]));
+    let n = (one.width() * one.height()) as usize;
+    let c = changed(&one, &two);
+    assert!(c > n / 100, "the 2D function changed {c} pixels of {n}");
+    let scene = Scene::from_json(std::str::from_utf8(&out[2]).unwrap(), "view.json").unwrap();
+    assert!(scene.tf2d.is_some(), "the scene keeps the 2D function");
+    let r = scene.resolve(&store).unwrap();
+    assert!(r.options.tf2d.is_some());
+    let (reference, _) = brickvol_render::render(&store, &r.camera, &r.tf, &r.options).unwrap();
+    let p = psnr(&viewer.settled().unwrap().image, &reference);
+    assert!(p >= 40.0, "2D frame vs render --scene: {p:.1} dB");
+
+    // Drag the box's middle 40 points to the right in the editor.
+    let e = viewer.editor_2d();
+    let (from, (per_v, _)) = (e.point(900.0, 60.0).unwrap(), e.scale().unwrap());
+    let script = format!(
+        r#"{{"size": [480, 360], "steps": [
+        {{"action": {{"editor2d": true}}}},
+        {{"action": {{"tf2d": {tf2d}}}}},
+        {{"wait": "complete"}},
+        {{"drag": {{"from": [{}, {}], "to": [{}, {}], "steps": 4}}}},
+        {{"wait": {{"frames": 2}}}}
+    ]}}"#,
+        from[0],
+        from[1],
+        from[0] + 40.0,
+        from[1]
+    );
+    let (viewer, _) = session(&store, &backend, paint, &script);
+    let t = viewer.state().tf2d.as_ref().expect("a 2D function");
+    let brickvol_render::Widget::Box(b) = t.widgets()[0] else {
+        panic!("{t:?}")
+    };
+    let moved = b.value[0] - 300.0;
+    assert!(
+        (moved - 40.0 * per_v).abs() <= 0.05 * 40.0 * per_v,
+        "moved {moved} for 40 points of {per_v} each"
+    );
+    assert_eq!(b.value[1] - b.value[0], 1200.0, "a move keeps the width");
+}
