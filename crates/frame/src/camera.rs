@@ -382,6 +382,19 @@ impl Camera {
         Ok(camera)
     }
 
+    /// The same view in an image of `size` pixels: the eye, the directions and the vertical
+    /// field unchanged (a preview of the frame at a lower resolution, for one).
+    pub fn with_size(&self, size: [u32; 2]) -> Result<Camera, CameraError> {
+        let [w, h] = size;
+        if w == 0 || h == 0 || u64::from(w) * u64::from(h) > MAX_PIXELS {
+            return Err(CameraError(format!(
+                "image {w}×{h}: width and height must be at least 1 and the image at most \
+                 {MAX_PIXELS} pixels (16384×16384)"
+            )));
+        }
+        Ok(Camera { size, ..*self })
+    }
+
     /// The image size, `[width, height]`.
     pub fn size(&self) -> [u32; 2] {
         self.size

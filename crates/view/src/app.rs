@@ -232,6 +232,9 @@ pub struct Viewer {
     recording: Option<Vec<Action>>,
     /// The UI's size in points (as of the last UI frame).
     screen: [u32; 2],
+    /// When the viewer was made, and how long after it the first volume frame came.
+    opened: Instant,
+    first_frame: Option<f64>,
     /// The bottom panel shows the 2D editor.
     tab_2d: bool,
     histogram_2d: Histogram2DTask,
@@ -267,6 +270,8 @@ impl Viewer {
             extract_level: 0,
             recording: None,
             screen: [0, 0],
+            opened: Instant::now(),
+            first_frame: None,
             tab_2d: false,
             histogram_2d: Histogram2DTask::default(),
             editor_2d: Editor2D::default(),
@@ -424,6 +429,12 @@ impl Viewer {
             }
             _ => log.push(action.clone()),
         }
+    }
+
+    /// Seconds from the viewer's making to its first volume frame (from what was resident and
+    /// the coarsest level), once it came.
+    pub fn first_frame_seconds(&self) -> Option<f64> {
+        self.first_frame
     }
 
     /// The 2D editor (where its plot is, for scripted drags).
@@ -759,6 +770,8 @@ impl Viewer {
             match report {
                 Report::Frame(frame) => {
                     self.received.frames += 1;
+                    self.first_frame
+                        .get_or_insert_with(|| self.opened.elapsed().as_secs_f64());
                     self.received.bytes_read += frame.stats.bytes_read;
                     self.received.bricks_decoded += frame.stats.bricks_decoded;
                     if self.shown.as_ref().is_some_and(|s| s.id > frame.id) {

@@ -295,6 +295,10 @@ impl Drop for Engine {
     }
 }
 
+/// The side of the session's first frame, the preview, as a fraction of the view's: a 25th of
+/// its pixels.
+const PREVIEW_SIDE: f32 = 0.2;
+
 /// The worker's loop: the newest request, drawn until complete or replaced.
 fn work(
     mut drawer: Drawer,
@@ -304,6 +308,8 @@ fn work(
 ) {
     let mut next: Option<(Request, Cancel)> = None;
     let mut image = Image::default();
+    // Nothing is on screen until the first frame: it comes as a preview first.
+    let mut shown_any = false;
     loop {
         let (mut req, mut cancel) = match next.take() {
             Some(r) => r,
@@ -321,12 +327,47 @@ fn work(
         } else {
             Wait::Coarse
         };
+        if !shown_any && !req.interactive {
+            // The first frame of a session: a preview at a 25th of the pixels from the coarsest
+            // level, so the store shows at once (a full frame of a large view takes seconds on a
+            // CPU), then the frame asked for.
+            let [w, h] = req.camera.size();
+            let small = [
+                (w as f32 * PREVIEW_SIDE) as u32,
+                (h as f32 * PREVIEW_SIDE) as u32,
+            ];
+            if let Ok(camera) = req.camera.with_size(small.map(|v| v.max(16))) {
+                let preview = Request {
+                    camera,
+                    ..req.clone()
+                };
+                let started = Instant::now();
+                if let Ok((stats, pool)) = drawer.frame(&preview, Wait::Coarse, &cancel, &mut image)
+                {
+                    let frame = Delivered {
+                        id: req.id,
+                        rgba: display_rgba(&image, req.display),
+                        display: req.display,
+                        image: std::mem::take(&mut image),
+                        stats,
+                        complete: false,
+                        seconds: started.elapsed().as_secs_f64(),
+                        pool,
+                    };
+                    if reports.send(Report::Frame(Box::new(frame))).is_err() {
+                        return;
+                    }
+                    wake();
+                }
+            }
+        }
         loop {
             let started = Instant::now();
             let drawn = drawer.frame(&req, wait, &cancel, &mut image);
             let seconds = started.elapsed().as_secs_f64();
             let complete = match drawn {
                 Ok((stats, pool)) => {
+                    shown_any = true;
                     let complete = !stats.progressive;
                     let frame = Delivered {
                         id: req.id,

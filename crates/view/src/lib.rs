@@ -44,6 +44,9 @@ pub struct SessionStats {
     pub seconds: f64,
     /// The session as a script, when the viewer recorded it ([`Viewer::record`]).
     pub recorded: Option<String>,
+    /// Seconds from the viewer's making to its first volume frame
+    /// ([`Viewer::first_frame_seconds`]).
+    pub first_frame_seconds: Option<f64>,
 }
 
 /// Output `index` of the session's [`Script::outputs`] with its bytes, written by the caller
@@ -110,6 +113,7 @@ pub fn run_offscreen(
     }
     stats.seconds = started.elapsed().as_secs_f64();
     stats.recorded = viewer.recorded();
+    stats.first_frame_seconds = viewer.first_frame_seconds();
     Ok(stats)
 }
 

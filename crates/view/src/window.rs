@@ -60,6 +60,7 @@ pub fn run<'w>(
     app.result?;
     app.stats.seconds = app.started.elapsed().as_secs_f64();
     app.stats.recorded = app.viewer.recorded();
+    app.stats.first_frame_seconds = app.viewer.first_frame_seconds();
     Ok(app.stats)
 }
 

@@ -321,8 +321,11 @@ fn bench_view_reports_a_row_per_renderer() {
         .filter(|l| l.starts_with("| cpu") || l.starts_with("| gpu"))
     {
         let cells: Vec<&str> = line.split('|').map(str::trim).collect();
-        // renderer, UI frames, p50, p95, max, max after 1st, frames to complete, s, worker frames.
-        let worker: u64 = cells[9].parse().unwrap();
+        // renderer, first frame ms, UI frames, p50, p95, max, max after 1st, frames to complete,
+        // s, worker frames.
+        let first: f64 = cells[2].parse().unwrap();
+        assert!(first > 0.0, "the first frame came: {line}");
+        let worker: u64 = cells[10].parse().unwrap();
         assert!(
             worker >= 2,
             "the orbit and the settled view delivered frames: {line}"

@@ -172,8 +172,12 @@ fn report(stats: &SessionStats, store: &Path) {
         f.get(((f.len() as f64 - 1.0) * p).round() as usize)
             .copied()
     };
+    let first = stats
+        .first_frame_seconds
+        .map_or("none".into(), |s| format!("{:.0} ms", s * 1e3));
     eprintln!(
-        "session over: {} UI frames in {:.1} s on {} (UI frame p50 {:.1} ms, max {:.1} ms)",
+        "session over: {} UI frames in {:.1} s on {} (first frame after {first}; UI frame p50 \
+         {:.1} ms, max {:.1} ms)",
         stats.frames,
         stats.seconds,
         store.display(),

@@ -31,6 +31,8 @@ pub struct ViewBench {
 
 struct Row {
     renderer: String,
+    /// Seconds from the viewer's making to its first volume frame.
+    first_frame: Option<f64>,
     orbit: SessionStats,
     settle: SessionStats,
     delivered: u64,
@@ -94,12 +96,14 @@ pub fn run(b: &ViewBench) -> Result<ExitCode> {
             other => anyhow::bail!("--renderers {other}: give cpu, gpu or both (cpu,gpu)"),
         };
         // A cold brick cache: the store opened afresh for each renderer.
+        let opening = std::time::Instant::now();
         let store = Arc::new(crate::cmd::open_store(&path, b.cache_bytes)?);
         let engine =
             Engine::start(store.clone(), &backend, Arc::new(|| {})).map_err(|e| anyhow!(e))?;
         let renderer = format!("{r} [{}]", engine.label());
         eprintln!("{renderer}: orbit of {} frames at {w}×{h} …", b.frames);
         let mut viewer = Viewer::new(engine, &scene).map_err(|e| anyhow!(e))?;
+        let made = opening.elapsed().as_secs_f64();
         // A fresh UI (egui context) per viewer, as a new window would have.
         let mut surface = Offscreen::new(b.adapter.as_deref(), [w, h]).map_err(|e| anyhow!(e))?;
         painted_on = surface.adapter();
@@ -131,6 +135,7 @@ pub fn run(b: &ViewBench) -> Result<ExitCode> {
         .map_err(|e| anyhow!(e))?;
         let got = viewer.received();
         rows.push(Row {
+            first_frame: viewer.first_frame_seconds().map(|s| made + s),
             renderer,
             orbit: o,
             settle: s,
@@ -140,6 +145,7 @@ pub fn run(b: &ViewBench) -> Result<ExitCode> {
     }
     let mut table = Table::new(&[
         ("renderer", Align::Left),
+        ("first frame ms", Align::Right),
         ("UI frames", Align::Right),
         ("UI p50 ms", Align::Right),
         ("UI p95 ms", Align::Right),
@@ -161,6 +167,8 @@ pub fn run(b: &ViewBench) -> Result<ExitCode> {
         let ms = |p: f64| format!("{:.1}", quantile(&all, p) * 1e3);
         table.row([
             r.renderer.clone(),
+            r.first_frame
+                .map_or("–".into(), |s| format!("{:.0}", s * 1e3)),
             all.len().to_string(),
             ms(0.5),
             ms(0.95),
@@ -181,7 +189,8 @@ pub fn run(b: &ViewBench) -> Result<ExitCode> {
         "Store `{}` ({}×{}×{}), window {w}×{h} offscreen (egui-wgpu on {}), preset {}, cache \
          {} MiB, cold brick cache per renderer (the OS page cache may be warm). A drag orbits \
          the camera over {} UI frames, then the UI runs until the full-resolution frame is \
-         complete. UI frame: the UI code and painting on the UI thread, which never waits for \
+         complete. First frame: from opening the store (then starting the renderer and the UI) to \
+         the first volume frame, drawn from the coarsest level. UI frame: the UI code and painting on the UI thread, which never waits for \
          the renderer (frames arrive from its worker thread). The first frames also compile the \
          UI's pipelines and rasterize its glyphs while the first frame's bricks decode on every \
          core: the max over frames 11 and later is the steady state. Worker frames: frames the \
