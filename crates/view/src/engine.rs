@@ -295,6 +295,27 @@ impl Drop for Engine {
     }
 }
 
+/// The frame drawn into `image` for `req`, scaled to its display (`image` is taken).
+fn delivered(
+    req: &Request,
+    image: &mut Image,
+    stats: FrameStats,
+    pool: Option<(usize, u32)>,
+    complete: bool,
+    seconds: f64,
+) -> Delivered {
+    Delivered {
+        id: req.id,
+        rgba: display_rgba(image, req.display),
+        display: req.display,
+        image: std::mem::take(image),
+        stats,
+        complete,
+        seconds,
+        pool,
+    }
+}
+
 /// The side of the session's first frame, the preview, as a fraction of the view's: a 25th of
 /// its pixels.
 const PREVIEW_SIDE: f32 = 0.2;
@@ -344,16 +365,8 @@ fn work(
                 let started = Instant::now();
                 if let Ok((stats, pool)) = drawer.frame(&preview, Wait::Coarse, &cancel, &mut image)
                 {
-                    let frame = Delivered {
-                        id: req.id,
-                        rgba: display_rgba(&image, req.display),
-                        display: req.display,
-                        image: std::mem::take(&mut image),
-                        stats,
-                        complete: false,
-                        seconds: started.elapsed().as_secs_f64(),
-                        pool,
-                    };
+                    let seconds = started.elapsed().as_secs_f64();
+                    let frame = delivered(&req, &mut image, stats, pool, false, seconds);
                     if reports.send(Report::Frame(Box::new(frame))).is_err() {
                         return;
                     }
@@ -369,16 +382,7 @@ fn work(
                 Ok((stats, pool)) => {
                     shown_any = true;
                     let complete = !stats.progressive;
-                    let frame = Delivered {
-                        id: req.id,
-                        rgba: display_rgba(&image, req.display),
-                        display: req.display,
-                        image: std::mem::take(&mut image),
-                        stats,
-                        complete,
-                        seconds,
-                        pool,
-                    };
+                    let frame = delivered(&req, &mut image, stats, pool, complete, seconds);
                     if reports.send(Report::Frame(Box::new(frame))).is_err() {
                         return;
                     }

@@ -71,6 +71,21 @@ fn psnr(a: &Image, b: &Image) -> f64 {
     }
 }
 
+/// What every session test starts from: the lock that runs them one at a time, the adapters
+/// (the first paints), a folder; `None` (skipped) where no adapter is found outside CI.
+fn setup() -> Option<(
+    std::sync::MutexGuard<'static, ()>,
+    Vec<String>,
+    tempfile::TempDir,
+)> {
+    let one = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let adapters = adapters();
+    if adapters.is_empty() {
+        return None;
+    }
+    Some((one, adapters, tempfile::tempdir().unwrap()))
+}
+
 /// The outputs of a session, in order.
 type Outputs = Vec<Vec<u8>>;
 
@@ -147,12 +162,10 @@ fn check(store: &Arc<Store>, backend: &Backend, paint: &str) {
 
 #[test]
 fn scripted_sessions_orbit_edit_and_end_on_the_render_of_their_scene() {
-    let _one = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
-    let adapters = adapters();
-    let Some(paint) = adapters.first() else {
+    let Some((_one, adapters, dir)) = setup() else {
         return;
     };
-    let dir = tempfile::tempdir().unwrap();
+    let paint = &adapters[0];
     let store = ct_store(dir.path());
     check(&store, &Backend::Cpu { decode_threads: 2 }, paint);
     for a in &adapters {
@@ -177,12 +190,10 @@ fn mpr_panes_show_the_slices_through_the_cursor() {
     use brickvol_render::{Plane, SliceOptions, Window, slice};
     use brickvol_view::mpr::Pane;
     use brickvol_volume::Direction;
-    let _one = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
-    let adapters = adapters();
-    let Some(paint) = adapters.first() else {
+    let Some((_one, adapters, dir)) = setup() else {
         return;
     };
-    let dir = tempfile::tempdir().unwrap();
+    let paint = &adapters[0];
     let store = ct_store(dir.path());
     let layout = store.layout();
     let voxel = [24usize, 20, 30];
@@ -308,12 +319,10 @@ fn mpr_panes_show_the_slices_through_the_cursor() {
 /// completion includes it) into the file named, the same surface `brickvol_iso` makes.
 #[test]
 fn sessions_extract_the_isosurface_in_the_background() {
-    let _one = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
-    let adapters = adapters();
-    let Some(paint) = adapters.first() else {
+    let Some((_one, adapters, dir)) = setup() else {
         return;
     };
-    let dir = tempfile::tempdir().unwrap();
+    let paint = &adapters[0];
     let store = ct_store(dir.path());
     let path = dir.path().join("bone.ply");
     let script = format!(
@@ -352,12 +361,10 @@ fn sessions_extract_the_isosurface_in_the_background() {
 /// and the picture is the undamaged one but for that brick, drawn from its coarser ancestor.
 #[test]
 fn a_damaged_brick_shows_as_missing_not_as_a_failure() {
-    let _one = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
-    let adapters = adapters();
-    let Some(paint) = adapters.first() else {
+    let Some((_one, adapters, dir)) = setup() else {
         return;
     };
-    let dir = tempfile::tempdir().unwrap();
+    let paint = &adapters[0];
     let sound = ct_store(dir.path());
     // A level-0 brick in the middle of the body, where the bone preset draws.
     let key = brickvol_store::BrickKey {
@@ -410,12 +417,10 @@ fn a_damaged_brick_shows_as_missing_not_as_a_failure() {
 /// the same state (orbit, zoom, pan, mode, transfer function) and the same scene.
 #[test]
 fn a_recorded_session_replays_to_the_same_view() {
-    let _one = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
-    let adapters = adapters();
-    let Some(paint) = adapters.first() else {
+    let Some((_one, adapters, dir)) = setup() else {
         return;
     };
-    let dir = tempfile::tempdir().unwrap();
+    let paint = &adapters[0];
     let store = ct_store(dir.path());
     let play = |script: &str, record: bool| {
         let script = Script::from_json(script, "session").unwrap();
@@ -480,12 +485,10 @@ fn a_recorded_session_replays_to_the_same_view() {
 /// moves it by the drag, in the plot's units.
 #[test]
 fn the_2d_transfer_function_edits_the_frame_and_its_scene() {
-    let _one = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
-    let adapters = adapters();
-    let Some(paint) = adapters.first() else {
+    let Some((_one, adapters, dir)) = setup() else {
         return;
     };
-    let dir = tempfile::tempdir().unwrap();
+    let paint = &adapters[0];
     let store = ct_store(dir.path());
     let tf2d = r#"{"kind": "2d", "widgets": [
         {"type": "box", "value": [300, 1500], "gradient": [20, 100000], "falloff": [150, 10],
