@@ -404,6 +404,10 @@ impl GpuRenderer {
     ) -> Result<(Image, GpuFrameStats)> {
         let store = Arc::clone(&self.store);
         let layout = store.layout();
+        if !opts.damaged_as_missing {
+            // Damage fails this frame: bricks found damaged before are read (and fail) again.
+            self.damaged.clear();
+        }
         let seconds_plan = if reused {
             started.elapsed().as_secs_f64()
         } else {

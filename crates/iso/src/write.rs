@@ -287,10 +287,7 @@ impl Spool {
             p.push(ext);
             PathBuf::from(p)
         };
-        let files = SpoolFiles {
-            vertices: name(".vertices"),
-            triangles: name(".triangles"),
-        };
+        let (vpath, tpath) = (name(".vertices"), name(".triangles"));
         let open = |p: &Path| {
             std::fs::OpenOptions::new()
                 .read(true)
@@ -299,8 +296,21 @@ impl Spool {
                 .open(p)
                 .map(|f| std::io::BufWriter::with_capacity(1 << 20, f))
         };
-        let vertices = open(&files.vertices)?;
-        let triangles = open(&files.triangles)?;
+        // Only files this call made are removed (create_new refuses a name that exists, and that
+        // file is not ours to delete).
+        let vertices = open(&vpath)?;
+        let triangles = match open(&tpath) {
+            Ok(t) => t,
+            Err(e) => {
+                drop(vertices);
+                let _ = std::fs::remove_file(&vpath);
+                return Err(e);
+            }
+        };
+        let files = SpoolFiles {
+            vertices: vpath,
+            triangles: tpath,
+        };
         Ok(Spool {
             files,
             vertices,
@@ -636,6 +646,31 @@ mod tests {
     }
     use super::*;
     use proptest::prelude::*;
+
+    /// A spool refuses names that exist and removes only what it made: a file already named as
+    /// either of its files is kept as it was.
+    #[test]
+    fn a_spool_never_removes_a_file_it_did_not_make() {
+        let dir = tempfile::tempdir().unwrap();
+        for taken in [".vertices", ".triangles"] {
+            let prefix = dir.path().join(format!("p{taken}"));
+            let mut theirs = prefix.as_os_str().to_owned();
+            theirs.push(taken);
+            std::fs::write(&theirs, b"mine").unwrap();
+            assert!(Spool::create(&prefix).is_err(), "{taken}");
+            assert_eq!(std::fs::read(&theirs).unwrap(), b"mine", "{taken}");
+            let mut other = prefix.as_os_str().to_owned();
+            other.push(if taken == ".vertices" {
+                ".triangles"
+            } else {
+                ".vertices"
+            });
+            assert!(
+                !std::path::Path::new(&other).exists(),
+                "{taken}: left behind"
+            );
+        }
+    }
 
     /// A regular octahedron around an awkward centre (decimal fractions, a large and a tiny
     /// coordinate), with unit normals that are not round numbers either.

@@ -20,8 +20,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use brickvol_frame::{
-    ControlPoint, Mode, PRESETS, PRESETS_2D, PatientAxes, Scene, TransferFunction,
-    TransferFunction2D, Widget,
+    ControlPoint, Mode, PRESETS, PRESETS_2D, Scene, TransferFunction, TransferFunction2D, Widget,
 };
 use brickvol_render::Window as SliceWindow;
 use brickvol_store::Store;
@@ -629,7 +628,7 @@ impl Viewer {
                 if !steps.is_finite() {
                     return Err(format!("page by {steps}: give a finite number of voxels"));
                 }
-                let axes = PatientAxes::of(Some(crate::mpr::orientation_of(self.store())));
+                let axes = self.state.axes;
                 let n = pane.normal(&axes, -self.state.back()).normalize_or_zero();
                 let spacing = self.store().layout().grid().spacing;
                 // One voxel along the normal: the spacing of the axis it runs most along.
@@ -896,24 +895,7 @@ impl Viewer {
             }
         }
         if response.hovered() {
-            // The wheel's own steps (not egui's smoothing), so a session's zoom is exact.
-            let scroll: f32 = ui.input(|i| {
-                i.raw
-                    .events
-                    .iter()
-                    .map(|e| match e {
-                        egui::Event::MouseWheel { unit, delta, .. } => {
-                            delta.y
-                                * match unit {
-                                    egui::MouseWheelUnit::Point => 1.0,
-                                    egui::MouseWheelUnit::Line => 40.0,
-                                    egui::MouseWheelUnit::Page => 400.0,
-                                }
-                        }
-                        _ => 0.0,
-                    })
-                    .sum()
-            });
+            let scroll = wheel(ui);
             if scroll != 0.0 {
                 let _ = self.act(&Action::Zoom((scroll / 200.0).exp()));
                 self.last_wheel = Some(Instant::now());
@@ -1019,7 +1001,7 @@ impl Viewer {
         let (top, bottom) = area.split_top_bottom_at_fraction(0.5);
         let (a, b) = top.split_left_right_at_fraction(0.5);
         let (c, d) = bottom.split_left_right_at_fraction(0.5);
-        let axes = PatientAxes::of(Some(crate::mpr::orientation_of(self.store())));
+        let axes = self.state.axes;
         let mut acts = Vec::new();
         for (i, rect) in [a, b, c, d].into_iter().enumerate() {
             let rect = rect.shrink(1.0);
@@ -1127,20 +1109,12 @@ impl Viewer {
                 });
             }
             if response.hovered() {
-                let scroll: f32 = ui.input(|i| {
-                    i.raw
-                        .events
-                        .iter()
-                        .map(|e| match e {
-                            egui::Event::MouseWheel { delta, .. } => delta.y.signum(),
-                            _ => 0.0,
-                        })
-                        .sum()
-                });
+                // One slice per frame the wheel turns, whichever way.
+                let scroll = wheel(ui);
                 if scroll != 0.0 {
                     acts.push(Action::Page {
                         pane,
-                        steps: f64::from(scroll),
+                        steps: f64::from(scroll.signum()),
                     });
                 }
             }
@@ -1657,6 +1631,28 @@ impl Viewer {
         });
         ctx.request_repaint_after(Duration::from_millis(30));
     }
+}
+
+/// The points the wheel turned this frame (positive: away from the user), from the wheel's own
+/// events rather than egui's smoothed scroll, so a session's zoom is exact.
+fn wheel(ui: &egui::Ui) -> f32 {
+    ui.input(|i| {
+        i.raw
+            .events
+            .iter()
+            .map(|e| match e {
+                egui::Event::MouseWheel { unit, delta, .. } => {
+                    delta.y
+                        * match unit {
+                            egui::MouseWheelUnit::Point => 1.0,
+                            egui::MouseWheelUnit::Line => 40.0,
+                            egui::MouseWheelUnit::Page => 400.0,
+                        }
+                }
+                _ => 0.0,
+            })
+            .sum()
+    })
 }
 
 /// Level and width fields for a window over values spanning `span`; true when either changed.

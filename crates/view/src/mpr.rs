@@ -208,8 +208,18 @@ fn worker(
         while let Ok(r) = requests.try_recv() {
             req = r;
         }
+        // Each pane's plane and levels, once per request.
+        let planned: Vec<(Plane, [usize; 2])> = Pane::ALL
+            .iter()
+            .zip(req.sizes)
+            .map(|(&pane, size)| {
+                let plane = plane_of(pane, &axes, req.cursor, req.view);
+                let levels = levels_for(store, &plane, orientation, size);
+                (plane, levels)
+            })
+            .collect();
         'passes: for pass in 0..2 {
-            for (i, &pane) in Pane::ALL.iter().enumerate() {
+            for (&pane, &(plane, [wanted, coarsest])) in Pane::ALL.iter().zip(&planned) {
                 match requests.try_recv() {
                     Ok(newer) => {
                         pending = Some(newer);
@@ -218,8 +228,6 @@ fn worker(
                     Err(TryRecvError::Disconnected) => return,
                     Err(TryRecvError::Empty) => {}
                 }
-                let plane = plane_of(pane, &axes, req.cursor, req.view);
-                let [wanted, coarsest] = levels_for(store, &plane, orientation, req.sizes[i]);
                 let level = if pass == 0 { coarsest } else { wanted };
                 if pass == 1 && wanted == coarsest {
                     continue;

@@ -215,12 +215,15 @@ fn extract(
     let mut mesh = spool
         .finish()
         .map_err(|e| format!("{shown}: cannot write the mesh: {e}"))?;
+    // Removed afterwards only if this run made it: a file of that name that was there is kept.
+    let mut made = false;
     let written = (|| -> Result<u64, String> {
         let file = std::fs::OpenOptions::new()
             .write(true)
             .create_new(true)
             .open(&tmp)
             .map_err(|e| format!("{}: {e}", tmp.display()))?;
+        made = true;
         let mut w = std::io::BufWriter::new(file);
         write_source(&mut mesh, format, &mut w).map_err(|e| e.to_string())?;
         let file = w.into_inner().map_err(|e| e.error().to_string())?;
@@ -235,7 +238,9 @@ fn extract(
         })?;
         Ok(file.metadata().map(|m| m.len()).unwrap_or(0))
     })();
-    let _ = std::fs::remove_file(&tmp);
+    if made {
+        let _ = std::fs::remove_file(&tmp);
+    }
     let bytes = written.map_err(|e| format!("{shown}: cannot write the mesh: {e}"))?;
     Ok(Extracted {
         path: path.to_path_buf(),
@@ -328,6 +333,35 @@ mod tests {
                     .unwrap();
             assert!(err.contains(want), "{err}");
         }
+    }
+
+    /// A file that happens to have the temporary's name is never removed: the extraction fails
+    /// and leaves it as it was.
+    #[test]
+    fn a_file_named_as_the_temporary_is_kept() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = store(dir.path());
+        let path = dir.path().join("ball.ply");
+        let squatter = temporary(&path);
+        std::fs::write(&squatter, b"mine").unwrap();
+        let cancel = AtomicBool::new(false);
+        let progress = [AtomicU64::new(0), AtomicU64::new(0)];
+        let iso = 0.5
+            * (store.manifest().value_range.unwrap()[0] as f32
+                + store.manifest().value_range.unwrap()[1] as f32);
+        let err = extract(
+            &store,
+            iso,
+            0,
+            &path,
+            MeshFormat::PlyBinary,
+            &cancel,
+            &progress,
+        )
+        .unwrap_err();
+        assert!(err.contains("cannot write"), "{err}");
+        assert_eq!(std::fs::read(&squatter).unwrap(), b"mine");
+        assert!(!path.exists());
     }
 
     /// A cancelled extraction ends with "cancelled" and leaves no file, spool or temporary.

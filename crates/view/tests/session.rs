@@ -90,6 +90,18 @@ fn setup() -> Option<(
 type Outputs = Vec<Vec<u8>>;
 
 fn session(store: &Arc<Store>, backend: &Backend, paint: &str, script: &str) -> (Viewer, Outputs) {
+    let (viewer, outputs, _) = run(store, backend, paint, script, false);
+    (viewer, outputs)
+}
+
+/// A session from the bone preset, its outputs and figures; `record`: the viewer records it.
+fn run(
+    store: &Arc<Store>,
+    backend: &Backend,
+    paint: &str,
+    script: &str,
+    record: bool,
+) -> (Viewer, Outputs, brickvol_view::SessionStats) {
     let script = Script::from_json(script, "test session").unwrap();
     let size = script.size.unwrap();
     let engine = Engine::start(store.clone(), backend, Arc::new(|| {})).unwrap();
@@ -98,6 +110,7 @@ fn session(store: &Arc<Store>, backend: &Backend, paint: &str, script: &str) -> 
         ..Default::default()
     };
     let mut viewer = Viewer::new(engine, &scene).unwrap();
+    viewer.record(record);
     let mut surface = Offscreen::new(Some(paint), size).unwrap();
     let mut outputs: Outputs = vec![Vec::new(); script.outputs().len()];
     let mut player = Player::new(script);
@@ -105,8 +118,8 @@ fn session(store: &Arc<Store>, backend: &Backend, paint: &str, script: &str) -> 
         outputs[i] = b;
         Ok(())
     };
-    run_offscreen(&mut viewer, &mut player, &mut surface, &mut write).unwrap();
-    (viewer, outputs)
+    let stats = run_offscreen(&mut viewer, &mut player, &mut surface, &mut write).unwrap();
+    (viewer, outputs, stats)
 }
 
 fn decode(png: &[u8]) -> image::RgbImage {
@@ -387,6 +400,27 @@ fn a_damaged_brick_shows_as_missing_not_as_a_failure() {
     bytes[rec.offset as usize + rec.length as usize / 2] ^= 0x5a;
     std::fs::write(&data, bytes).unwrap();
     let store = Arc::new(Store::open(&path).unwrap());
+    // Without the viewer's option, both renderers fail on it (render must not hide damage).
+    let scene = Scene {
+        preset: Some("ct-bone".into()),
+        size: Some([320, 240]),
+        ..Default::default()
+    };
+    let r = scene.resolve(&store).unwrap();
+    assert!(!r.options.damaged_as_missing);
+    let e = brickvol_render::render(&store, &r.camera, &r.tf, &r.options).unwrap_err();
+    assert!(e.to_string().contains("checksum"), "CPU: {e}");
+    for a in &adapters {
+        store.cache().clear();
+        let gpu = brickvol_gpu::Gpu::new(&GpuOptions {
+            adapter: Some(a.clone()),
+            ..Default::default()
+        })
+        .unwrap();
+        let mut g = brickvol_gpu::GpuRenderer::new(gpu, store.clone(), Default::default()).unwrap();
+        let e = g.frame(&r.camera, &r.tf, &r.options, true).unwrap_err();
+        assert!(e.to_string().contains("checksum"), "{a}: {e}");
+    }
     let mut backends = vec![Backend::Cpu { decode_threads: 2 }];
     backends.extend(adapters.iter().map(|a| Backend::Gpu {
         adapter: Some(a.clone()),
@@ -423,20 +457,13 @@ fn a_recorded_session_replays_to_the_same_view() {
     let paint = &adapters[0];
     let store = ct_store(dir.path());
     let play = |script: &str, record: bool| {
-        let script = Script::from_json(script, "session").unwrap();
-        let size = script.size.unwrap();
-        let engine = Engine::start(
-            store.clone(),
+        let (viewer, _, stats) = run(
+            &store,
             &Backend::Cpu { decode_threads: 2 },
-            Arc::new(|| {}),
-        )
-        .unwrap();
-        let mut viewer = Viewer::new(engine, &Scene::default()).unwrap();
-        viewer.record(record);
-        let mut surface = Offscreen::new(Some(paint), size).unwrap();
-        let mut player = Player::new(script);
-        let stats =
-            run_offscreen(&mut viewer, &mut player, &mut surface, &mut |_, _| Ok(())).unwrap();
+            paint,
+            script,
+            record,
+        );
         (viewer, stats)
     };
     let (live, stats) = play(
